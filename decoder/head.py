@@ -1,0 +1,182 @@
+"""The head model: neutral mesh per part, feature points, FAPUs, shading data.
+
+A :class:`HeadModel` is plain data (numpy arrays) that the animation deforms and the
+renderer draws.  :func:`load_generic_head` returns the generic head shipped with the
+package (built from the CC0 MakeHuman head by ``tools/build_generic_head.py``); FDP
+personalisation produces the same type.
+
+Axes follow MPEG-4: +y up, +z out of the face (the gaze), +x to the face's own left.
+Model units are MakeHuman decimetres: the head is about 2.7 units tall and the eye
+separation ES0 about 0.62.
+"""
+from __future__ import annotations
+
+import functools
+import json
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import Mapping
+
+import numpy as np
+
+from . import tables
+from .fapu import Fapu, fapu_from_feature_points
+from .mesh import VertexNormals
+
+__all__ = ["PART_NAMES", "MATERIALS", "MOUTH_MATERIALS", "UNITS", "HeadModel", "FeaturePointSet", "load_generic_head"]
+
+#: The parts of every head, in vertex order.
+PART_NAMES = ("skin", "eye_l", "eye_r", "teeth_upper", "teeth_lower", "tongue")
+#: Per-vertex material ids (the shader chooses its shading from them).
+MATERIALS = {"skin": 0, "mouth": 1, "eye": 2, "cornea": 3, "teeth": 4, "gum": 5, "tongue": 6, "socket": 7}
+#: Materials inside the mouth (hidden while the lips are sealed).
+MOUTH_MATERIALS = (MATERIALS["mouth"], MATERIALS["teeth"], MATERIALS["gum"], MATERIALS["tongue"])
+#: What one model unit is.
+UNITS = "decimetre (MakeHuman model unit; the generic head is about 2.7 units tall)"
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.ascontiguousarray(a)
+    a.setflags(write=False)
+    return a
+
+
+class FeaturePointSet:
+    """The 84 feature points as anchors on a mesh.
+
+    Each point is ``sum_k weights[k] * positions[vertices[k]] + offset``: a vertex (one
+    weight), a point on an edge or triangle (two or three weights), or a free point (no
+    vertex, only the offset, e.g. 7.1 inside the neck).  Evaluating all 84 for a new pose
+    is one gather and one weighted sum.
+    """
+
+    def __init__(self, labels, parts, vertices, weights, offsets):
+        self.labels: tuple[str, ...] = tuple(labels)
+        self.parts: tuple[str | None, ...] = tuple(parts)
+        self.vertices = _readonly(np.asarray(vertices, dtype=np.int64))     # (84, K)
+        self.weights = _readonly(np.asarray(weights, dtype=np.float64))     # (84, K)
+        self.offsets = _readonly(np.asarray(offsets, dtype=np.float64))     # (84, 3)
+        self._index = {lab: k for k, lab in enumerate(self.labels)}
+
+    @classmethod
+    def from_json(cls, doc: Mapping) -> "FeaturePointSet":
+        pts = doc["points"]
+        labels = tables.feature_point_labels()
+        K = max(1, max(len(pts[lab]["vertices"]) for lab in labels))
+        V = np.zeros((len(labels), K), np.int64)
+        W = np.zeros((len(labels), K))
+        O = np.zeros((len(labels), 3))
+        parts = []
+        for i, lab in enumerate(labels):
+            p = pts[lab]
+            n = len(p["vertices"])
+            V[i, :n] = p["vertices"]
+            W[i, :n] = p["weights"]
+            O[i] = p.get("offset", (0.0, 0.0, 0.0))
+            parts.append(p["part"])
+        return cls(labels, parts, V, W, O)
+
+    def index(self, label: str) -> int:
+        return self._index[label]
+
+    def positions(self, vertex_positions: np.ndarray) -> np.ndarray:
+        """``(84, 3)`` positions (model units) in the standard's order."""
+        v = np.asarray(vertex_positions)
+        return np.einsum("pk,pkc->pc", self.weights, v[self.vertices]) + self.offsets
+
+    def as_dict(self, vertex_positions: np.ndarray) -> dict[str, np.ndarray]:
+        return dict(zip(self.labels, self.positions(vertex_positions)))
+
+
+@dataclass(eq=False)
+class HeadModel:
+    """A head: one vertex array for all parts, with per-part ranges."""
+
+    positions: np.ndarray          # (N, 3) float64, neutral, model units
+    triangles: np.ndarray          # (T, 3) int32
+    part_ranges: dict[str, tuple[int, int]]   # vertex index ranges [start, stop)
+    material: np.ndarray           # (N,) uint8, values of MATERIALS
+    albedo: np.ndarray             # (N, 3) float32, linear RGB
+    ao: np.ndarray                 # (N,) float32, baked ambient occlusion (1 = open)
+    lip: np.ndarray                # (N,) float32, lip (vermilion) weight; the shader's 0.5 iso-line is the border
+    lip_color: np.ndarray          # (3,) float32, linear RGB of the lips
+    lip_pairs: np.ndarray          # (K, 2) upper/lower vertex pairs along the lip contact line
+    eye_dir: np.ndarray            # (N, 4) float32: unit direction from the eye centre in
+                                   # the eye's own frame (xyz), +1 left / -1 right eye (w), 0 elsewhere
+    eye_centres: np.ndarray        # (2, 3) left, right eyeball centres
+    eye_radius: float              # eyeball radius (model units)
+    iris_radius: float             # iris radius on the eyeball (model units) = IRISD0 / 2
+    pupil_radius: float            # neutral pupil radius = iris_radius / 3
+    feature_points: FeaturePointSet
+    units: str = UNITS
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.positions)
+
+    def part(self, name: str) -> slice:
+        a, b = self.part_ranges[name]
+        return slice(a, b)
+
+    def part_triangles(self, name: str) -> np.ndarray:
+        a, b = self.part_ranges[name]
+        t = self.triangles
+        return t[(t[:, 0] >= a) & (t[:, 0] < b)]
+
+    def feature_point_positions(self, positions: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Feature points (label -> xyz, model units) on ``positions`` (default: neutral)."""
+        return self.feature_points.as_dict(self.positions if positions is None else positions)
+
+    @property
+    def fapu(self) -> Fapu:
+        """FAPUs measured on this head's neutral feature points (cached)."""
+        if "fapu" not in self._cache:
+            self._cache["fapu"] = fapu_from_feature_points(self.feature_point_positions(), "generic head")
+        return self._cache["fapu"]
+
+    def lips_sealed(self, positions: np.ndarray, tolerance: float = 2e-4) -> bool:
+        """True when no pair along the lip contact line is further apart than in the
+        neutral face (plus ``tolerance``, model units): nothing inside the mouth shows."""
+        p = self.lip_pairs
+        if "lip_gap0" not in self._cache:
+            n = self.positions
+            self._cache["lip_gap0"] = np.linalg.norm(n[p[:, 0]] - n[p[:, 1]], axis=1)
+        gap = np.linalg.norm(positions[p[:, 0]] - positions[p[:, 1]], axis=1)
+        return bool(np.all(gap <= self._cache["lip_gap0"] + tolerance))
+
+    @property
+    def normals(self) -> VertexNormals:
+        """Vertex-normal computer for this topology (cached): ``head.normals(positions)``."""
+        if "normals" not in self._cache:
+            self._cache["normals"] = VertexNormals(self.triangles, self.n_vertices)
+        return self._cache["normals"]
+
+
+@functools.cache
+def load_generic_head() -> HeadModel:
+    """The package's generic head (loaded once; arrays are read-only)."""
+    folder = resources.files(__package__).joinpath("data", "head")
+    with folder.joinpath("generic_head.npz").open("rb") as fh:
+        z = np.load(fh)
+        data = {k: z[k] for k in z.files}
+    doc = json.loads(folder.joinpath("feature_points.json").read_text("utf-8"))
+    names = [str(s) for s in data["part_names"]]
+    ranges = {n: (int(a), int(b)) for n, (a, b) in zip(names, data["part_ranges"])}
+    return HeadModel(
+        positions=_readonly(data["positions"].astype(np.float64)),
+        triangles=_readonly(data["triangles"].astype(np.int32)),
+        part_ranges=ranges,
+        material=_readonly(data["material"]),
+        albedo=_readonly(data["albedo"]),
+        ao=_readonly(data["ao"]),
+        lip=_readonly(data["lip"]),
+        lip_color=_readonly(data["lip_color"]),
+        lip_pairs=_readonly(data["lip_pairs"].astype(np.int64)),
+        eye_dir=_readonly(data["eye_dir"]),
+        eye_centres=_readonly(data["eye_centres"]),
+        eye_radius=float(data["eye_radius"]),
+        iris_radius=float(data["iris_radius"]),
+        pupil_radius=float(data["pupil_radius"]),
+        feature_points=FeaturePointSet.from_json(doc),
+    )

@@ -1,0 +1,194 @@
+"""Triangle-mesh helpers in plain numpy: triangulation, normals, edges, loops, symmetry.
+
+Nothing here knows about faces or MPEG-4; it is the geometric core that the head model,
+the personalisation and the renderer share.  Positions are ``(N, 3)`` arrays in model
+units; triangles are ``(T, 3)`` integer arrays of vertex indices, counter-clockwise when
+seen from outside.
+"""
+from __future__ import annotations
+
+from collections import defaultdict
+from typing import Iterable, Sequence
+
+import numpy as np
+
+
+def triangulate(polygons: Iterable[Sequence[int]]) -> np.ndarray:
+    """Fan-triangulate polygons (quads become two triangles) into a ``(T, 3)`` array."""
+    tris: list[tuple[int, int, int]] = []
+    for poly in polygons:
+        for k in range(1, len(poly) - 1):
+            tris.append((poly[0], poly[k], poly[k + 1]))
+    return np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+
+
+class VertexNormals:
+    """Area-weighted per-vertex normals, recomputed cheaply for every new pose.
+
+    The scatter of triangle normals onto vertices is a sparse ``(N, T)`` incidence
+    matrix built once, so a call is three gathers, a cross product and one sparse
+    product: no Python loop over vertices.
+
+    >>> vn = VertexNormals(triangles, len(positions))
+    >>> normals = vn(positions)            # (N, 3) float32, unit length
+    """
+
+    def __init__(self, triangles: np.ndarray, n_vertices: int):
+        from scipy.sparse import csr_matrix
+
+        tri = np.ascontiguousarray(triangles, dtype=np.intp)
+        if tri.ndim != 2 or tri.shape[1] != 3:
+            raise ValueError("triangles must be (T, 3)")
+        self.triangles = tri
+        self.n_vertices = int(n_vertices)
+        t = len(tri)
+        self._incidence = csr_matrix((np.ones(3 * t, np.float32), (tri.ravel(), np.repeat(np.arange(t), 3))),
+                                     shape=(self.n_vertices, t))
+
+    def face_normals(self, positions: np.ndarray) -> np.ndarray:
+        """Un-normalised triangle normals (length = twice the area)."""
+        p = positions
+        t = self.triangles
+        a = p[t[:, 0]]
+        return np.cross(p[t[:, 1]] - a, p[t[:, 2]] - a)
+
+    def __call__(self, positions: np.ndarray, dtype=np.float32) -> np.ndarray:
+        pos = np.asarray(positions, dtype=dtype)
+        out = np.asarray(self._incidence.astype(dtype, copy=False) @ self.face_normals(pos), dtype=dtype)
+        length = np.sqrt(np.einsum("ij,ij->i", out, out))
+        bad = ~(length > 1e-20)
+        length[bad] = 1.0
+        out /= length[:, None]
+        out[bad] = (0.0, 0.0, 1.0)          # isolated or degenerate vertices
+        return out
+
+
+def edges_of(triangles: np.ndarray) -> np.ndarray:
+    """Unique undirected edges ``(E, 2)`` (smaller index first)."""
+    e = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    e.sort(axis=1)
+    return np.unique(e, axis=0)
+
+
+def boundary_edges(triangles: np.ndarray) -> np.ndarray:
+    """Directed edges used by exactly one triangle, oriented as in that triangle."""
+    d = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    key = np.sort(d, axis=1)
+    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    return d[counts[inverse.ravel()] == 1]
+
+
+def boundary_loops(triangles: np.ndarray) -> list[np.ndarray]:
+    """Closed boundary loops, each an array of vertex indices in triangle orientation."""
+    nxt: dict[int, int] = {}
+    for a, b in boundary_edges(triangles):
+        nxt[int(a)] = int(b)
+    loops = []
+    seen: set[int] = set()
+    for start in list(nxt):
+        if start in seen:
+            continue
+        loop = [start]
+        seen.add(start)
+        v = nxt[start]
+        while v != start and v not in seen and v in nxt:
+            loop.append(v)
+            seen.add(v)
+            v = nxt[v]
+        loops.append(np.asarray(loop, dtype=np.int64))
+    return loops
+
+
+def neighbours(triangles: np.ndarray, n_vertices: int) -> list[np.ndarray]:
+    """Sorted one-ring neighbour indices of every vertex."""
+    nb: list[set[int]] = [set() for _ in range(n_vertices)]
+    for a, b in edges_of(triangles):
+        nb[int(a)].add(int(b))
+        nb[int(b)].add(int(a))
+    return [np.asarray(sorted(s), dtype=np.int64) for s in nb]
+
+
+def mirror_map(positions: np.ndarray, tolerance: float) -> np.ndarray:
+    """For each vertex, the index of the vertex at ``(-x, y, z)``, or -1 if none is
+    within ``tolerance`` (model units)."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(positions)
+    mirrored = positions * np.array([-1.0, 1.0, 1.0])
+    dist, idx = tree.query(mirrored)
+    idx = np.where(dist <= tolerance, idx, -1)
+    return idx.astype(np.int64)
+
+
+class QuadTopology:
+    """Edge loops of a quad mesh (used to find lip and eyelid contours).
+
+    An edge loop continues through each valence-4 vertex along the edge that shares no
+    face with the incoming edge.
+    """
+
+    def __init__(self, quads: Sequence[Sequence[int]]):
+        self.edge_faces: dict[frozenset, list[int]] = defaultdict(list)
+        self.vertex_neighbours: dict[int, set[int]] = defaultdict(set)
+        for fi, q in enumerate(quads):
+            n = len(q)
+            for k in range(n):
+                a, b = int(q[k]), int(q[(k + 1) % n])
+                self.edge_faces[frozenset((a, b))].append(fi)
+                self.vertex_neighbours[a].add(b)
+                self.vertex_neighbours[b].add(a)
+
+    def loop(self, a: int, b: int, max_length: int = 10000) -> list[int]:
+        """The edge loop that starts along ``a -> b``; closed loops end with ``a`` again."""
+        path = [int(a), int(b)]
+        while len(path) < max_length:
+            prev, cur = path[-2], path[-1]
+            nb = self.vertex_neighbours[cur]
+            if len(nb) != 4:
+                break
+            faces = set(self.edge_faces[frozenset((prev, cur))])
+            cand = [n for n in nb if n != prev and not (set(self.edge_faces[frozenset((cur, n))]) & faces)]
+            if len(cand) != 1:
+                break
+            path.append(cand[0])
+            if cand[0] == path[0]:
+                break
+        return path
+
+
+def ray_hits(positions: np.ndarray, triangles: np.ndarray, origins: np.ndarray,
+             direction: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest hit of each ray ``origins[i] + t * direction`` (t > 0) with the triangles.
+
+    Returns ``(t, triangle, barycentric)``: ``t`` is ``inf`` and ``triangle`` is -1 for a
+    miss; ``barycentric`` holds the weights of the triangle's three corners.  Vectorised
+    over triangles (Moller-Trumbore); loops over rays, so meant for tens of rays, not
+    millions.
+    """
+    origins = np.atleast_2d(np.asarray(origins, dtype=np.float64))
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / np.linalg.norm(d)
+    a = positions[triangles[:, 0]].astype(np.float64)
+    e1 = positions[triangles[:, 1]] - a
+    e2 = positions[triangles[:, 2]] - a
+    p = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, p)
+    ok = np.abs(det) > 1e-14
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    n = len(origins)
+    t_out = np.full(n, np.inf)
+    tri_out = np.full(n, -1, dtype=np.int64)
+    bary_out = np.zeros((n, 3))
+    for r, o in enumerate(origins):
+        s = o - a
+        u = np.einsum("ij,ij->i", s, p) * inv
+        q = np.cross(s, e1)
+        v = (q @ d) * inv
+        t = np.einsum("ij,ij->i", q, e2) * inv
+        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9)
+        if hit.any():
+            idx = np.flatnonzero(hit)
+            j = idx[np.argmin(t[idx])]
+            t_out[r], tri_out[r] = t[j], j
+            bary_out[r] = (1.0 - u[j] - v[j], u[j], v[j])
+    return t_out, tri_out, bary_out

@@ -1,0 +1,105 @@
+"""Wavefront OBJ reading (positions, texture coordinates, polygons, groups).
+
+Only what meshes for faces need: ``v``, ``vt``, ``vn``, ``f`` (with ``v``, ``v/vt``,
+``v//vn``, ``v/vt/vn`` and negative indices), ``g``/``o`` groups.  Other statements
+(``usemtl``, ``mtllib``, ``s``, ``l``, ...) are ignored.  Errors name the file and line.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError
+
+
+@dataclass
+class ObjMesh:
+    positions: np.ndarray                    # (N, 3) float64
+    texcoords: np.ndarray                    # (M, 2) float64, may be empty
+    #: group name -> list of polygons, each a list of position indices (0-based)
+    groups: dict[str, list[list[int]]] = field(default_factory=dict)
+    #: group name -> list of polygons of texture-coordinate indices (or None per corner)
+    group_texcoords: dict[str, list[list[int | None]]] = field(default_factory=dict)
+
+
+def read_obj(path: str | os.PathLike) -> ObjMesh:
+    path = os.fspath(path)
+    try:
+        with open(path, "r", encoding="utf-8", errors="strict") as fh:
+            lines = fh.read().splitlines()
+    except FileNotFoundError:
+        raise InputError("file not found", path) from None
+    except UnicodeDecodeError as exc:
+        raise InputError(f"not a text OBJ file ({exc.reason} at byte {exc.start})", path) from None
+    except OSError as exc:
+        raise InputError(f"cannot read ({exc.strerror})", path) from None
+    pos: list[tuple[float, float, float]] = []
+    uv: list[tuple[float, float]] = []
+    groups: dict[str, list[list[int]]] = {}
+    guv: dict[str, list[list[int | None]]] = {}
+    current = "default"
+    for lineno, raw in enumerate(lines, 1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        parts = line.split()
+        tag = parts[0]
+        try:
+            if tag == "v":
+                if len(parts) < 4:
+                    raise ValueError("a vertex needs x y z")
+                xyz = tuple(float(t) for t in parts[1:4])
+                if not all(math.isfinite(c) for c in xyz):
+                    raise ValueError("vertex coordinate is not finite")
+                pos.append(xyz)  # type: ignore[arg-type]
+            elif tag == "vt":
+                if len(parts) < 2:
+                    raise ValueError("a texture coordinate needs u [v]")
+                u = float(parts[1])
+                v = float(parts[2]) if len(parts) > 2 else 0.0
+                if not (math.isfinite(u) and math.isfinite(v)):
+                    raise ValueError("texture coordinate is not finite")
+                uv.append((u, v))
+            elif tag in ("g", "o"):
+                current = parts[1] if len(parts) > 1 else "default"
+            elif tag == "f":
+                if len(parts) < 4:
+                    raise ValueError("a face needs at least 3 corners")
+                poly, tpoly = [], []
+                for corner in parts[1:]:
+                    fields = corner.split("/")
+                    vi = _index(fields[0], len(pos), "vertex")
+                    ti = _index(fields[1], len(uv), "texture coordinate") if len(fields) > 1 and fields[1] else None
+                    poly.append(vi)
+                    tpoly.append(ti)
+                if len(set(poly)) < 3:
+                    raise ValueError("degenerate face (fewer than 3 distinct vertices)")
+                groups.setdefault(current, []).append(poly)
+                guv.setdefault(current, []).append(tpoly)
+        except ValueError as exc:
+            raise InputError(str(exc), path, lineno) from None
+    if not pos:
+        raise InputError("no vertices", path)
+    if not groups:
+        raise InputError("no faces", path)
+    return ObjMesh(np.asarray(pos, dtype=np.float64), np.asarray(uv, dtype=np.float64).reshape(-1, 2),
+                   groups, guv)
+
+
+def _index(text: str, count: int, what: str) -> int:
+    try:
+        i = int(text)
+    except ValueError:
+        raise ValueError(f"bad {what} index {text!r}") from None
+    if i > 0:
+        i -= 1
+    elif i < 0:
+        i += count
+    else:
+        raise ValueError(f"{what} index 0 (OBJ indices start at 1)")
+    if not 0 <= i < count:
+        raise ValueError(f"{what} index {text} refers to a {what} not yet defined")
+    return i

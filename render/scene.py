@@ -1,0 +1,140 @@
+"""The head scene: every GL object needed to draw a head, shared by all presentations.
+
+A :class:`HeadScene` owns the vertex buffers and programs for one head on one context.
+Each frame the decoder hands it new vertex positions (model units); the scene
+recomputes the normals (numpy, vectorised), uploads both, and draws into whatever
+framebuffer is bound: the offscreen one (``render.offscreen``) or a window's.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import moderngl
+import numpy as np
+
+from ..decoder.head import MATERIALS, MOUTH_MATERIALS, HeadModel
+from .camera import Camera, gl_bytes
+from .context import check_gl_error
+from .shaders import load_program
+
+BACKGROUND_TOP = (0.36, 0.38, 0.42)       # sRGB
+BACKGROUND_BOTTOM = (0.14, 0.15, 0.17)
+IRIS_COLOR = (0.16, 0.22, 0.30)            # linear RGB, blue-grey
+
+
+@dataclass
+class EyeState:
+    """Per-frame eye shading: pupil radius as a multiple of the neutral pupil."""
+
+    pupil_scale_l: float = 1.0
+    pupil_scale_r: float = 1.0
+
+
+class HeadScene:
+    """GL objects for one head: three programs (skin and mouth parts, eyeballs, cornea)
+    sharing one vertex layout, one dynamic buffer (positions + normals) and one static
+    buffer (albedo, occlusion, material, eye direction, lip weight)."""
+
+    def __init__(self, ctx: moderngl.Context, head: HeadModel):
+        self.ctx = ctx
+        self.head = head
+        self.programs = {
+            "skin": load_program(ctx, "skin.vert", "skin.frag"),
+            "eye": load_program(ctx, "head.vert", "eye.frag"),
+            "cornea": load_program(ctx, "head.vert", "cornea.frag"),
+        }
+        self.background = load_program(ctx, "background.vert", "background.frag")
+        n = head.n_vertices
+        static = np.empty((n, 10), dtype="f4")
+        static[:, 0:3] = head.albedo
+        static[:, 3] = head.ao
+        static[:, 4] = head.material
+        static[:, 5:9] = head.eye_dir
+        static[:, 9] = head.lip
+        self._static = ctx.buffer(static.tobytes())
+        self._dynamic_data = np.empty((n, 6), dtype="f4")
+        self._dynamic = ctx.buffer(reserve=self._dynamic_data.nbytes, dynamic=True)
+        tri = np.asarray(head.triangles, dtype="i4")
+        tri_material = head.material[tri[:, 0]]
+        inside_mouth = np.isin(tri_material, MOUTH_MATERIALS)
+        groups = {
+            "skin": ~inside_mouth & ~np.isin(tri_material, (MATERIALS["eye"], MATERIALS["cornea"])),
+            "mouth": inside_mouth,
+            "eye": tri_material == MATERIALS["eye"],
+            "cornea": tri_material == MATERIALS["cornea"],
+        }
+        programs = {"skin": "skin", "mouth": "skin", "eye": "eye", "cornea": "cornea"}
+        layout = [(self._dynamic, "3f 3f", "in_position", "in_normal"),
+                  (self._static, "3f 1f 1f 4f 1f", "in_albedo", "in_ao", "in_material", "in_eye", "in_lip")]
+        self._ibos = {}
+        self._vaos = {}
+        for name, mask in groups.items():
+            self._ibos[name] = ctx.buffer(np.ascontiguousarray(tri[mask]).tobytes())
+            self._vaos[name] = ctx.vertex_array(self.programs[programs[name]], layout, index_buffer=self._ibos[name],
+                                                index_element_size=4, skip_errors=True)
+        self._vao_background = ctx.vertex_array(self.background, [])
+        self.positions = None
+        self.set_positions(head.positions)
+        check_gl_error(ctx, "creating the head scene")
+
+    def set_positions(self, positions: np.ndarray) -> None:
+        """Upload a new pose: ``(N, 3)`` vertex positions in model units."""
+        positions = np.asarray(positions)
+        if positions.shape != (self.head.n_vertices, 3):
+            raise ValueError(f"positions must be ({self.head.n_vertices}, 3), got {positions.shape}")
+        d = self._dynamic_data
+        d[:, 0:3] = positions
+        d[:, 3:6] = self.head.normals(d[:, 0:3])
+        self._dynamic.write(d)
+        self.positions = positions
+        # teeth, tongue and the mouth cavity cannot show through sealed lips
+        self.mouth_visible = not self.head.lips_sealed(positions)
+
+    def draw(self, camera: Camera, size: tuple[int, int], eyes: EyeState | None = None) -> None:
+        """Draw background and head into the bound framebuffer (viewport = ``size``)."""
+        ctx = self.ctx
+        eyes = eyes or EyeState()
+        w, h = size
+        ctx.viewport = (0, 0, w, h)
+        view = gl_bytes(camera.view_matrix())
+        proj = gl_bytes(camera.projection_matrix(w / h))
+        for prog in self.programs.values():
+            prog["u_view"].write(view)
+            prog["u_proj"].write(proj)
+        skin = self.programs["skin"]
+        skin["u_lip_color"].value = tuple(float(c) for c in self.head.lip_color)
+        eye = self.programs["eye"]
+        r = self.head.eye_radius
+        eye["u_iris_cos"].value = math.cos(math.asin(min(self.head.iris_radius / r, 1.0)))
+        pupil = [min(self.head.pupil_radius * s / r, 0.999 * self.head.iris_radius / r)
+                 for s in (eyes.pupil_scale_l, eyes.pupil_scale_r)]
+        eye["u_pupil_cos"].value = tuple(math.cos(math.asin(max(x, 0.0))) for x in pupil)
+        eye["u_iris_color"].value = IRIS_COLOR
+        # every part is a closed or outward-facing surface: back faces never show
+        ctx.disable(moderngl.BLEND)
+        ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+        ctx.depth_func = "<"
+        self._vaos["skin"].render(moderngl.TRIANGLES)
+        if self.mouth_visible:
+            self._vaos["mouth"].render(moderngl.TRIANGLES)
+        self._vaos["eye"].render(moderngl.TRIANGLES)
+        # the backdrop goes last, at the far plane, so only uncovered pixels are shaded
+        ctx.depth_func = "<="
+        self.background["u_top"].value = BACKGROUND_TOP
+        self.background["u_bottom"].value = BACKGROUND_BOTTOM
+        self._vao_background.render(moderngl.TRIANGLES, vertices=3)
+        ctx.depth_func = "<"
+        # the cornea adds its highlight over the eyeball, without writing depth
+        fbo = ctx.fbo
+        ctx.enable(moderngl.BLEND)
+        ctx.blend_func = moderngl.ONE, moderngl.ONE
+        fbo.depth_mask = False
+        self._vaos["cornea"].render(moderngl.TRIANGLES)
+        fbo.depth_mask = True
+        ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
+
+    def release(self) -> None:
+        for obj in (*self._vaos.values(), *self._ibos.values(), self._vao_background,
+                    self._static, self._dynamic, *self.programs.values(), self.background):
+            obj.release()
