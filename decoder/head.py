@@ -23,14 +23,16 @@ from . import tables
 from .fapu import Fapu, fapu_from_feature_points
 from .mesh import VertexNormals
 
-__all__ = ["PART_NAMES", "MATERIALS", "MOUTH_MATERIALS", "UNITS", "HeadModel", "FeaturePointSet", "load_generic_head"]
+__all__ = ["PART_NAMES", "MATERIALS", "MOUTH_MATERIALS", "MOUTH_SOLID_MATERIALS", "UNITS", "HeadModel", "FeaturePointSet", "load_generic_head"]
 
 #: The parts of every head, in vertex order.
 PART_NAMES = ("skin", "eye_l", "eye_r", "teeth_upper", "teeth_lower", "tongue")
 #: Per-vertex material ids (the shader chooses its shading from them).
 MATERIALS = {"skin": 0, "mouth": 1, "eye": 2, "cornea": 3, "teeth": 4, "gum": 5, "tongue": 6, "socket": 7}
-#: Materials inside the mouth (hidden while the lips are sealed).
+#: Materials inside the mouth.
 MOUTH_MATERIALS = (MATERIALS["mouth"], MATERIALS["teeth"], MATERIALS["gum"], MATERIALS["tongue"])
+#: The solid parts in the mouth, which the renderer may skip while the lips are sealed.
+MOUTH_SOLID_MATERIALS = (MATERIALS["teeth"], MATERIALS["gum"], MATERIALS["tongue"])
 #: What one model unit is.
 UNITS = "decimetre (MakeHuman model unit; the generic head is about 2.7 units tall)"
 

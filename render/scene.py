@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import moderngl
 import numpy as np
 
-from ..decoder.head import MATERIALS, MOUTH_MATERIALS, HeadModel
+from ..decoder.head import MATERIALS, MOUTH_SOLID_MATERIALS, HeadModel
 from .camera import Camera, gl_bytes
 from .context import check_gl_error
 from .shaders import load_program
@@ -57,7 +57,7 @@ class HeadScene:
         self._dynamic = ctx.buffer(reserve=self._dynamic_data.nbytes, dynamic=True)
         tri = np.asarray(head.triangles, dtype="i4")
         tri_material = head.material[tri[:, 0]]
-        inside_mouth = np.isin(tri_material, MOUTH_MATERIALS)
+        inside_mouth = np.isin(tri_material, MOUTH_SOLID_MATERIALS)
         groups = {
             "skin": ~inside_mouth & ~np.isin(tri_material, (MATERIALS["eye"], MATERIALS["cornea"])),
             "mouth": inside_mouth,
@@ -88,7 +88,8 @@ class HeadScene:
         d[:, 3:6] = self.head.normals(d[:, 0:3])
         self._dynamic.write(d)
         self.positions = positions
-        # teeth, tongue and the mouth cavity cannot show through sealed lips
+        # teeth, gums and tongue cannot show through sealed lips (the cavity walls are
+        # always drawn, so the sub-pixel seam between the lips still looks dark)
         self.mouth_visible = not self.head.lips_sealed(positions)
 
     def draw(self, camera: Camera, size: tuple[int, int], eyes: EyeState | None = None) -> None:

@@ -41,11 +41,15 @@ def _basis(d):
 
 
 def bake_ambient_occlusion(positions: np.ndarray, triangles: np.ndarray, directions: int = 256,
-                           resolution: int = 1024, push: float = 0.004) -> np.ndarray:
+                           resolution: int = 1024, push: float = 0.004,
+                           occluders: np.ndarray | None = None) -> np.ndarray:
+    """Occlusion of every vertex (normals from ``triangles``) by ``occluders``
+    (default: the same triangles)."""
     ctx = moderngl.create_standalone_context(backend="egl")
     prog = ctx.program(vertex_shader=VS, fragment_shader=FS)
     vbo = ctx.buffer(positions.astype("f4").tobytes())
-    ibo = ctx.buffer(triangles.astype("i4").tobytes())
+    occ = triangles if occluders is None else occluders
+    ibo = ctx.buffer(occ.astype("i4").tobytes())
     vao = ctx.vertex_array(prog, [(vbo, "3f", "in_position")], index_buffer=ibo, index_element_size=4)
     depth = ctx.depth_texture((resolution, resolution))
     fbo = ctx.framebuffer(color_attachments=[ctx.renderbuffer((resolution, resolution))], depth_attachment=depth)

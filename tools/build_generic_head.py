@@ -44,7 +44,7 @@ sys.path.insert(0, ROOT)
 from decoder import mesh as M  # noqa: E402  (run from a checkout, not the installed package)
 from decoder.obj import read_obj  # noqa: E402
 from decoder import tables  # noqa: E402
-from decoder.head import MATERIALS, PART_NAMES  # noqa: E402
+from decoder.head import MATERIALS, MOUTH_MATERIALS, PART_NAMES  # noqa: E402
 
 SOURCE = os.path.join(ROOT, "assets", "makehuman", "mh_head.obj")
 OUT_DIR = os.path.join(ROOT, "decoder", "data", "head")
@@ -57,6 +57,7 @@ NECK_CUT_Y = 5.90             # height of the planar neck cut (model units)
 #: hm08 (ear landmarks, the alae); left side, hm08 skin numbering; mirrored for the right.
 HAND_PICKED = {"10.1": 3944, "10.3": 3971, "10.5": 4261, "10.7": 4281, "10.9": 4270,
                "9.1": 2539, "9.5": 2492}
+AO_FLOOR = 0.12                # darkest ambient occlusion kept (fully hidden vertices)
 LIP_GAP_LEFT = 0.0             # remaining vertical gap between the lips (model units)
 
 
@@ -376,12 +377,16 @@ def place_feature_points(pos, tri, ranges, mirror, info):
     fp["6.3"] = ray(part_tri["tongue"], (3.0, yb, zc), (-1, 0, 0), "left border of the tongue at z=6.2.z", part="tongue")
 
     # --- teeth (group 9) --------------------------------------------------------------
-    for label_top, label_bottom, part in (("9.8", "9.10", "teeth_upper"), ("9.11", "9.9", "teeth_lower")):
+    for label_top, label_bottom, part, top_how, bottom_how in (
+            ("9.8", "9.10", "teeth_upper", "highest points (gum line) of the two upper central incisors, averaged",
+             "lowest points (incisal edges) of the two upper central incisors, averaged"),
+            ("9.11", "9.9", "teeth_lower", "highest points (incisal edges) of the two lower central incisors, averaged",
+             "lowest points (gum line) of the two lower central incisors, averaged")):
         inc = info[f"incisor_{part}"]
         vt = int(inc[np.argmax(pos[inc, 1])])
         vb = int(inc[np.argmin(pos[inc, 1])])
-        fp[label_top] = FP(part, [vt, mirror[vt]], [0.5, 0.5], how="midpoint of the tops of the central incisors")
-        fp[label_bottom] = FP(part, [vb, mirror[vb]], [0.5, 0.5], how="midpoint of the edges of the central incisors")
+        fp[label_top] = FP(part, [vt, mirror[vt]], [0.5, 0.5], how=top_how)
+        fp[label_bottom] = FP(part, [vb, mirror[vb]], [0.5, 0.5], how=bottom_how)
 
     # --- top of the spine (group 7) -----------------------------------------------------
     canal = (pos[HAND_PICKED["10.9"]] + pos[HAND_PICKED["10.7"]]) / 2
@@ -641,6 +646,16 @@ def build(args):
     if not args.no_ao:
         from bake_ao import bake_ambient_occlusion
         ao = bake_ambient_occlusion(pos.astype(np.float32), tri.astype(np.int32), directions=args.ao_directions)
+        # Inside the closed mouth no light arrives at all.  Bake the mouth parts
+        # (cavity, teeth, gums, tongue) as occluded by the teeth, gums and tongue only,
+        # as they will be seen when the lips part; the cavity's darkness is its albedo.
+        inner = np.isin(material, MOUTH_MATERIALS)
+        solid = np.isin(material, (MATERIALS["teeth"], MATERIALS["gum"], MATERIALS["tongue"]))
+        ao_inner = bake_ambient_occlusion(pos.astype(np.float32), tri.astype(np.int32),
+                                          directions=args.ao_directions,
+                                          occluders=tri[solid[tri[:, 0]]].astype(np.int32))
+        ao[inner] = ao_inner[inner]
+        ao = np.maximum(ao, AO_FLOOR)
 
     radius = (info["eye_radius_l"] + info["eye_radius_r"]) / 2
     data = dict(
@@ -660,8 +675,9 @@ def build(args):
         iris_radius=np.float64(irisd0 / 2),
         pupil_radius=np.float64(irisd0 / 6),
     )
-    os.makedirs(OUT_DIR, exist_ok=True)
-    np.savez_compressed(os.path.join(OUT_DIR, "generic_head.npz"), **data)
+    out_dir = args.out_dir
+    os.makedirs(out_dir, exist_ok=True)
+    np.savez_compressed(os.path.join(out_dir, "generic_head.npz"), **data)
     digest = hashlib.sha256(pos.astype(np.float32).tobytes()).hexdigest()[:16]
     doc = {
         "format": "mpeg4face-feature-points/1",
@@ -671,12 +687,12 @@ def build(args):
         "note": "position = sum(weights[i] * vertex[vertices[i]]) + offset; 'position' is the neutral value",
         "points": {lab: fps[lab].as_json(pos) for lab in tables.feature_point_labels()},
     }
-    with open(os.path.join(OUT_DIR, "feature_points.json"), "w") as fh:
+    with open(os.path.join(out_dir, "feature_points.json"), "w") as fh:
         json.dump(doc, fh, indent=1)
         fh.write("\n")
     for line in report:
         print(line)
-    print(f"wrote {OUT_DIR}: {n} vertices, {len(tri)} triangles")
+    print(f"wrote {out_dir}: {n} vertices, {len(tri)} triangles")
 
 
 def _sorted_xy(pos, half):
@@ -689,6 +705,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--no-ao", action="store_true", help="skip the ambient-occlusion bake (faster)")
     ap.add_argument("--ao-directions", type=int, default=256)
+    ap.add_argument("--out-dir", default=OUT_DIR, help="where to write (default: the package data folder)")
     args = ap.parse_args(argv)
     build(args)
 

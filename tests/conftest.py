@@ -1,0 +1,69 @@
+"""Shared fixtures.  GL fixtures render for real through EGL (Mesa llvmpipe on CI) and
+check that OpenGL recorded no error after each test that used them."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+DATA = os.path.join(os.path.dirname(__file__), "data")
+
+
+@pytest.fixture(scope="session")
+def head():
+    from mpeg4face.decoder.head import load_generic_head
+
+    return load_generic_head()
+
+
+@pytest.fixture(scope="session")
+def fp(head):
+    return head.feature_point_positions()
+
+
+@pytest.fixture(scope="session")
+def gl_context():
+    from mpeg4face.render.context import create_headless_context
+
+    ctx = create_headless_context()
+    yield ctx
+    ctx.release()
+
+
+@pytest.fixture()
+def ctx(gl_context):
+    """The session's EGL context; fails the test if OpenGL recorded an error."""
+    gl_context.error  # reset any stale flag
+    yield gl_context
+    err = gl_context.error
+    assert err == "GL_NO_ERROR", f"OpenGL error after the test: {err}"
+
+
+@pytest.fixture(scope="session")
+def _renderer_256(gl_context):
+    from mpeg4face.render.offscreen import OffscreenRenderer
+
+    return OffscreenRenderer((256, 256), samples=4, ctx=gl_context)
+
+
+@pytest.fixture()
+def renderer(ctx, _renderer_256):
+    """A 256x256, 4x MSAA offscreen renderer of the generic head (neutral pose)."""
+    _renderer_256.scene.set_positions(_renderer_256.head.positions)
+    return _renderer_256
+
+
+def run_cli(*args, timeout=120):
+    """Run ``python -m mpeg4face ARGS`` as a user would; returns CompletedProcess."""
+    return subprocess.run([sys.executable, "-m", "mpeg4face", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def load_png(path):
+    from PIL import Image
+
+    with Image.open(path) as im:
+        return np.asarray(im.convert("RGB"))
