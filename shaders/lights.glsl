@@ -3,19 +3,19 @@
 // two side fills and two rim lights, plus a sky/ground ambient term.
 const int N_LIGHTS = 5;
 const vec3 L_DIR[N_LIGHTS] = vec3[](
-    vec3(0.0, 0.409, 0.912),      // key, above the camera (unit vectors)
-    vec3(0.865, 0.046, 0.501),    // fill, right of camera
-    vec3(-0.865, 0.046, 0.501),   // fill, left of camera
+    vec3(0.0, 0.574, 0.819),      // key, 35 degrees above the camera (unit vectors)
+    vec3(0.909, -0.045, 0.414),   // fill, right of camera
+    vec3(-0.909, -0.045, 0.414),  // fill, left of camera
     vec3(0.631, 0.276, -0.710),   // rim
     vec3(-0.631, 0.276, -0.710)); // rim
 const vec3 L_COL[N_LIGHTS] = vec3[](
-    vec3(1.00, 0.97, 0.92) * 1.10,
-    vec3(0.80, 0.86, 1.00) * 0.32,
-    vec3(0.80, 0.86, 1.00) * 0.32,
-    vec3(1.00, 0.95, 0.90) * 0.45,
-    vec3(1.00, 0.95, 0.90) * 0.45);
-const vec3 SKY = vec3(0.30, 0.33, 0.38);
-const vec3 GROUND = vec3(0.18, 0.15, 0.13);
+    vec3(1.00, 0.96, 0.90) * 1.30,
+    vec3(0.80, 0.86, 1.00) * 0.24,
+    vec3(0.80, 0.86, 1.00) * 0.24,
+    vec3(1.00, 0.95, 0.90) * 0.55,
+    vec3(1.00, 0.95, 0.90) * 0.55);
+const vec3 SKY = vec3(0.25, 0.28, 0.33);
+const vec3 GROUND = vec3(0.14, 0.11, 0.10);
 
 // Wrapped Lambert diffuse from all lights; `sss` tints the terminator red (skin).
 vec3 rig_diffuse(vec3 n, float wrap, float sss) {

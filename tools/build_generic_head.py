@@ -414,7 +414,7 @@ def place_feature_points(pos, tri, ranges, mirror, info):
 
 # ----------------------------------------------------------------------------- albedo
 
-SKIN = np.array([0.60, 0.39, 0.30])
+SKIN = np.array([0.60, 0.37, 0.27])
 LIP = np.array([0.50, 0.20, 0.19])
 BROW = np.array([0.10, 0.065, 0.045])
 MOUTH = np.array([0.20, 0.05, 0.05])
@@ -475,11 +475,11 @@ def bake_albedo(pos, tri, n, ranges, info, fps):
     for a, b, cc in (("4.1", "4.3", "4.5"), ("4.2", "4.4", "4.6")):
         pa, pb, pc = (fps[k].position(pos) for k in (a, b, cc))
         curve = np.array([_bezier(pa, pb, pc, t) for t in np.linspace(0, 1, 40)])
-        widths = np.linspace(0.05, 0.022, 40)
+        widths = np.linspace(0.055, 0.025, 40)
         dist = np.linalg.norm(pos[skin, None, :] - curve[None], axis=2)
         k = np.argmin(dist / widths[None], axis=1)
         r = dist[np.arange(len(skin)), k] / widths[k]
-        wb = (1.0 - smoothstep(0.2, 1.0, r)) * 0.7
+        wb = (1.0 - smoothstep(0.25, 1.0, r)) * 0.85
         albedo[skin] = albedo[skin] * (1 - wb[:, None]) + BROW * wb[:, None]
     # other parts
     for part, mat, col in (("teeth_upper", "teeth", (0.92, 0.89, 0.80)), ("teeth_lower", "teeth", (0.92, 0.89, 0.80)),
