@@ -52,12 +52,15 @@ class FeaturePointSet:
     is one gather and one weighted sum.
     """
 
-    def __init__(self, labels, parts, vertices, weights, offsets):
+    def __init__(self, labels, parts, vertices, weights, offsets, normal_points=()):
         self.labels: tuple[str, ...] = tuple(labels)
         self.parts: tuple[str | None, ...] = tuple(parts)
         self.vertices = _readonly(np.asarray(vertices, dtype=np.int64))     # (84, K)
         self.weights = _readonly(np.asarray(weights, dtype=np.float64))     # (84, K)
         self.offsets = _readonly(np.asarray(offsets, dtype=np.float64))     # (84, 3)
+        #: points offset along the surface normal: (index, triangles (M, 3), distance)
+        self.normal_points = tuple((int(i), _readonly(np.asarray(t, np.int64)), float(d))
+                                   for i, t, d in normal_points)
         self._index = {lab: k for k, lab in enumerate(self.labels)}
 
     @classmethod
@@ -68,7 +71,7 @@ class FeaturePointSet:
         V = np.zeros((len(labels), K), np.int64)
         W = np.zeros((len(labels), K))
         O = np.zeros((len(labels), 3))
-        parts = []
+        parts, normal = [], []
         for i, lab in enumerate(labels):
             p = pts[lab]
             n = len(p["vertices"])
@@ -76,7 +79,9 @@ class FeaturePointSet:
             W[i, :n] = p["weights"]
             O[i] = p.get("offset", (0.0, 0.0, 0.0))
             parts.append(p["part"])
-        return cls(labels, parts, V, W, O)
+            if p.get("normal_offset"):
+                normal.append((i, p["normal_triangles"], p["normal_offset"]))
+        return cls(labels, parts, V, W, O, normal)
 
     def index(self, label: str) -> int:
         return self._index[label]
@@ -84,7 +89,11 @@ class FeaturePointSet:
     def positions(self, vertex_positions: np.ndarray) -> np.ndarray:
         """``(84, 3)`` positions (model units) in the standard's order."""
         v = np.asarray(vertex_positions)
-        return np.einsum("pk,pkc->pc", self.weights, v[self.vertices]) + self.offsets
+        out = np.einsum("pk,pkc->pc", self.weights, v[self.vertices]) + self.offsets
+        for i, t, d in self.normal_points:
+            n = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]]).sum(axis=0)
+            out[i] += d * n / np.linalg.norm(n)
+        return out
 
     def as_dict(self, vertex_positions: np.ndarray) -> dict[str, np.ndarray]:
         return dict(zip(self.labels, self.positions(vertex_positions)))
@@ -103,6 +112,7 @@ class HeadModel:
     lip: np.ndarray                # (N,) float32, lip (vermilion) weight; the shader's 0.5 iso-line is the border
     lip_color: np.ndarray          # (3,) float32, linear RGB of the lips
     lip_pairs: np.ndarray          # (K, 2) upper/lower vertex pairs along the lip contact line
+    contours: dict[str, np.ndarray]  # named vertex loops (lip_inner_upper, lid_upper_l, ...), +x end first
     eye_dir: np.ndarray            # (N, 4) float32: unit direction from the eye centre in
                                    # the eye's own frame (xyz), +1 left / -1 right eye (w), 0 elsewhere
     eye_centres: np.ndarray        # (2, 3) left, right eyeball centres
@@ -175,6 +185,7 @@ def load_generic_head() -> HeadModel:
         lip=_readonly(data["lip"]),
         lip_color=_readonly(data["lip_color"]),
         lip_pairs=_readonly(data["lip_pairs"].astype(np.int64)),
+        contours={k[len("contour_"):]: _readonly(v.astype(np.int64)) for k, v in data.items() if k.startswith("contour_")},
         eye_dir=_readonly(data["eye_dir"]),
         eye_centres=_readonly(data["eye_centres"]),
         eye_radius=float(data["eye_radius"]),

@@ -102,8 +102,10 @@ def test_materials_and_shading_data(head):
     assert np.all(m[head.part("eye_l")] >= MATERIALS["eye"])
     assert (m[head.part("skin")] == MATERIALS["mouth"]).sum() > 100
     assert 0 < head.ao.min() and head.ao.max() <= 1.0
-    # the mouth parts are baked as seen when the lips part: not black
-    assert head.ao[head.part("tongue")].mean() > 0.3
+    # the mouth parts are baked as seen when the lips part: the front teeth are open,
+    # the tongue is dim but not black
+    assert np.percentile(head.ao[head.part("teeth_upper")], 90) > 0.7
+    assert head.ao[head.part("tongue")].max() > 0.2
     # the mouth interior is darker (occluded) than the forehead
     fore = head.feature_point_positions()["11.1"]
     near = np.argmin(np.linalg.norm(head.positions - fore, axis=1))

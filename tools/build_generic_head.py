@@ -215,28 +215,42 @@ def build_cap(pos, tri, skin_range):
 # ----------------------------------------------------------------------------- points
 
 class FP:
-    def __init__(self, part, vertices, weights, offset=(0.0, 0.0, 0.0), how=""):
+    """A feature point: sum(weights * vertices) + offset, plus optionally a distance
+    along the surface normal at the anchor (the normal of the given triangles)."""
+
+    def __init__(self, part, vertices, weights, offset=(0.0, 0.0, 0.0), how="",
+                 normal_offset=0.0, normal_tris=()):
         self.part = part
         self.vertices = [int(v) for v in vertices]
         self.weights = [float(w) for w in weights]
         self.offset = [float(o) for o in offset]
+        self.normal_offset = float(normal_offset)
+        self.normal_tris = [[int(i) for i in t] for t in normal_tris]
         self.how = how
 
     def position(self, pos):
         p = np.asarray(self.offset, dtype=np.float64).copy()
         for v, w in zip(self.vertices, self.weights):
             p += w * pos[v]
+        if self.normal_offset:
+            t = np.asarray(self.normal_tris)
+            n = np.cross(pos[t[:, 1]] - pos[t[:, 0]], pos[t[:, 2]] - pos[t[:, 0]]).sum(0)
+            p += self.normal_offset * n / np.linalg.norm(n)
         return p
 
     def mirrored(self, mirror):
         return FP(self.part, [mirror[v] for v in self.vertices], self.weights,
-                  (-self.offset[0], self.offset[1], self.offset[2]), "mirror of left point")
+                  (-self.offset[0], self.offset[1], self.offset[2]), "mirror of left point",
+                  self.normal_offset, [[mirror[i] for i in t][::-1] for t in self.normal_tris])
 
     def as_json(self, pos):
         d = {"part": self.part, "vertices": self.vertices,
              "weights": [round(w, 6) for w in self.weights]}
         if any(self.offset):
             d["offset"] = [round(o, 6) for o in self.offset]
+        if self.normal_offset:
+            d["normal_offset"] = self.normal_offset
+            d["normal_triangles"] = self.normal_tris
         d["position"] = [round(float(c), 6) for c in self.position(pos)]
         d["placement"] = self.how
         return d
@@ -360,7 +374,8 @@ def place_feature_points(pos, tri, ranges, mirror, info):
     fp["11.3"] = front(fp["4.5"].position(pos)[0], y111 - 0.08, "front surface above 4.5, 0.08 below 11.1")
     crown = int(mid[np.argmax(pos[mid, 1])])
     fp["11.4"] = vertex(crown, "highest midline vertex (vertex of the skull)")
-    fp["11.5"] = FP("skin", [crown], [1.0], offset=(0.0, 0.1, 0.0), how="0.1 (1 cm of notional hair) above 11.4")
+    fp["11.5"] = FP("skin", [crown], [1.0], normal_offset=0.1, normal_tris=skin_tri[np.any(skin_tri == crown, axis=1)],
+                    how="0.1 (1 cm of notional hair) out from 11.4 along the surface normal")
     fp["11.6"] = ray(skin_tri, (0.0, ypupil, -10.0), (0, 0, 1), "midline back surface at the height of the pupils")
 
     # --- tongue (group 6) -------------------------------------------------------------
@@ -627,6 +642,7 @@ def build(args):
             info[key] = sh(info[key])
     for f in fps.values():
         f.vertices = [int(v) for v in sh(f.vertices)]
+        f.normal_tris = [[int(i) for i in sh(t)] for t in f.normal_tris]
     ranges = {p: ((a, b + shift) if p == "skin" else (a + shift, b + shift)) for p, (a, b) in ranges.items()}
     n = len(pos)
     report.append(f"neck closed with {k} rim vertices and one centre vertex")
@@ -655,6 +671,10 @@ def build(args):
                                           directions=args.ao_directions,
                                           occluders=tri[solid[tri[:, 0]]].astype(np.int32))
         ao[inner] = ao_inner[inner]
+        # and the lips shade the mouth: the deeper inside, the darker
+        z_front = (fps["9.10"].position(pos)[2] + fps["2.3"].position(pos)[2]) / 2
+        depth = smoothstep(z_front - 0.5, z_front - 0.02, pos[:, 2])
+        ao[inner] *= (0.2 + 0.8 * depth[inner]).astype(np.float32)
         ao = np.maximum(ao, AO_FLOOR)
 
     radius = (info["eye_radius_l"] + info["eye_radius_r"]) / 2
@@ -669,6 +689,15 @@ def build(args):
         lip=lip,
         lip_color=LIP.astype(np.float32),
         lip_pairs=lip_pairs,
+        # named contours (vertex loops, each from the left (+x) end to the right end)
+        contour_lip_inner_upper=np.asarray(info["inner_upper"], np.int32),
+        contour_lip_inner_lower=np.asarray(info["inner_lower"], np.int32),
+        contour_lip_outer_upper=np.asarray(info["outer_upper"], np.int32),
+        contour_lip_outer_lower=np.asarray(info["outer_lower"], np.int32),
+        contour_lid_upper_l=np.asarray(info["eye_upper"], np.int32),
+        contour_lid_lower_l=np.asarray(info["eye_lower"], np.int32),
+        contour_lid_upper_r=np.asarray([mirror[v] for v in info["eye_upper"]][::-1], np.int32),
+        contour_lid_lower_r=np.asarray([mirror[v] for v in info["eye_lower"]][::-1], np.int32),
         eye_dir=eye_dir,
         eye_centres=np.asarray([info["eye_centre_l"], info["eye_centre_r"]], np.float64),
         eye_radius=np.float64(radius),
