@@ -103,3 +103,27 @@ def _index(text: str, count: int, what: str) -> int:
     if not 0 <= i < count:
         raise ValueError(f"{what} index {text} refers to a {what} not yet defined")
     return i
+
+
+def format_obj(positions: np.ndarray, triangles: np.ndarray, groups: dict[str, tuple[int, int]],
+               comment: str = "") -> str:
+    """OBJ text: all vertices, then one ``g`` group of triangles per vertex range."""
+    lines = []
+    if comment:
+        lines += [f"# {line}" for line in comment.splitlines()]
+    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in np.asarray(positions, float)]
+    tri = np.asarray(triangles, np.int64)
+    for name, (a, b) in groups.items():
+        lines.append(f"g {name}")
+        sel = tri[(tri[:, 0] >= a) & (tri[:, 0] < b)] + 1
+        lines += [f"f {i} {j} {k}" for i, j, k in sel]
+    return "\n".join(lines) + "\n"
+
+
+def write_obj(path, positions, triangles, groups, comment: str = "") -> None:
+    """Write an OBJ file atomically (see :func:`format_obj`)."""
+    from .atomic import atomic_output
+
+    text = format_obj(positions, triangles, groups, comment)
+    with atomic_output(path, "w") as fh:
+        fh.write(text)

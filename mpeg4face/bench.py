@@ -9,7 +9,9 @@ Rows (later issues add theirs):
 * normals: recomputing the vertex normals of a deformed head (numpy);
 * steady frames/s: per frame, a new pose (positions changed), normals, upload, draw
   with multisampling, resolve and read-back of the pixels; once with the head moving
-  and the lips sealed (the mouth interior is skipped), once with every part drawn.
+  and the lips sealed (the mouth interior is skipped), once with every part drawn;
+* FAP rig build, deformation per frame with all 66 low-level FAPs active, and headless
+  playback with per-frame deformation against the same loop drawing a static mesh.
 """
 from __future__ import annotations
 
@@ -30,6 +32,25 @@ def _median_time(fn, repeat: int) -> tuple[float, list[float]]:
         fn()
         times.append(time.perf_counter() - t0)
     return statistics.median(times), times
+
+
+def synthetic_fap_stream(frames: int, seed: int = 5) -> list[np.ndarray]:
+    """``frames`` FAP vectors with all 66 low-level FAPs moving smoothly within moderate
+    ranges (the lips apart, the eyes and head turning): a busy talking face."""
+    from .decoder import tables
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(frames) / 25.0
+    out = np.zeros((frames, 68))
+    for f in tables.faps()[2:]:
+        amp = 20000.0 if f.is_rotation else 200.0
+        if f.number in (48, 49, 50):
+            amp = 8000.0
+        phase, freq = rng.uniform(0, 2 * np.pi), rng.uniform(0.3, 2.0)
+        wave = np.sin(2 * np.pi * freq * t + phase)
+        out[:, f.number - 1] = amp * (np.abs(wave) if f.unidirectional else wave)
+    out[:, 4] = -250 - 150 * np.abs(np.sin(2 * np.pi * 1.3 * t))     # lower lip down: lips apart
+    return list(out)
 
 
 def _head_motion_poses(head, count: int) -> list[np.ndarray]:
@@ -54,6 +75,7 @@ def _row(name: str, value: float, unit: str, target: str = "", samples: list[flo
 def run_benchmarks(size=(512, 512), repeat: int = 5, frames: int = 120) -> list[dict]:
     from .decoder.head import load_generic_head
     from .render.offscreen import OffscreenRenderer
+    from .render.scene import EyeState
 
     rows = []
     med, s = _median_time(load_generic_head.__wrapped__, repeat)
@@ -116,6 +138,38 @@ def run_benchmarks(size=(512, 512), repeat: int = 5, frames: int = 120) -> list[
         rates.append(frames / (time.perf_counter() - t0))
     rows.append(_row(f"draw only frames/s {size[0]}x{size[1]} 4x MSAA (no pose, no read-back)",
                      statistics.median(rates), "frames/s", "", rates))
+    # ---- animation (issue 3) -------------------------------------------------------
+    from .decoder.animation import generic_rig
+
+    t0 = time.perf_counter()
+    rig = generic_rig.__wrapped__()
+    rows.append(_row("FAP rig build (generic head, once per head)", (time.perf_counter() - t0) * 1e3, "ms", "", None))
+    stream = synthetic_fap_stream(frames)
+    med, s = _median_time(lambda: [rig.pose(v) for v in stream], repeat)
+    rows.append(_row("deformation per frame, all 66 low-level FAPs active", med / len(stream) * 1e3, "ms",
+                     "<= 1 ms", s))
+
+    def playback(animated: bool):
+        rates = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            for v in stream:
+                if animated:
+                    pose = rig.pose(v)
+                    r.render(positions=pose.positions, camera=cam, eyes=EyeState(*pose.pupil_scale))
+                else:
+                    r.render(positions=head.positions, camera=cam)
+            rates.append(len(stream) / (time.perf_counter() - t0))
+        return rates
+
+    static = playback(False)
+    animated = playback(True)
+    rows.append(_row(f"headless playback {size[0]}x{size[1]} 4x MSAA, static mesh (upload+draw+read)",
+                     statistics.median(static), "frames/s", "", static))
+    rows.append(_row(f"headless playback {size[0]}x{size[1]} 4x MSAA, per-frame deformation, all FAPs",
+                     statistics.median(animated), "frames/s", ">= 60", animated))
+    ratio = statistics.median(static) / statistics.median(animated)
+    rows.append(_row("animated / static frame time", ratio, "x", "<= 1.15", None))
     renderer = r.ctx.info.get("GL_RENDERER", "?")
     rows.append({"metric": "OpenGL renderer", "median": renderer, "unit": "", "target": "", "runs": 0})
     r.release()

@@ -108,3 +108,91 @@ def test_bench_prints_its_table():
     for words in ("model load", "first frame", "shell to neutral.png", "steady headless frames/s"):
         assert words in r.stdout
     _clean_error(run_cli("bench", "--repeat", "0"))
+
+
+SAMPLES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "samples")
+
+
+def test_render_one_fap_frame(tmp_path):
+    out = tmp_path / "smile.png"
+    r = run_cli("render", "--fap", os.path.join(SAMPLES, "smile.fap"), "--frame", "40", "--out", str(out),
+                "--size", "160x160")
+    assert r.returncode == 0, r.stderr
+    neutral = tmp_path / "n.png"
+    assert run_cli("render", "--out", str(neutral), "--size", "160x160").returncode == 0
+    assert np.abs(load_png(out).astype(int) - load_png(neutral).astype(int)).max() > 40
+
+
+def test_render_all_frames_numbered(tmp_path):
+    from mpeg4face.decoder.fap_file import read_fap
+
+    path = os.path.join(SAMPLES, "blink.fap")
+    out = tmp_path / "frames"
+    r = run_cli("render", "--fap", path, "--all-frames", "--out-dir", str(out), "--size", "64x64")
+    assert r.returncode == 0, r.stderr
+    names = sorted(p.name for p in out.iterdir())
+    n = len(read_fap(path))
+    assert names == [f"frame_{i:05d}.png" for i in range(n)]
+    assert load_png(out / names[-1]).shape == (64, 64, 3)
+
+
+def test_fap_input_errors(tmp_path):
+    smile = os.path.join(SAMPLES, "smile.fap")
+    err = _clean_error(run_cli("render", "--fap", smile, "--frame", "9999", "--out", str(tmp_path / "a.png")))
+    assert "out of range" in err
+    err = _clean_error(run_cli("render", "--fap", str(tmp_path / "none.fap"), "--out", str(tmp_path / "a.png")))
+    assert "not found" in err
+    bad = tmp_path / "bad.fap"
+    bad.write_text("2.1 bad 25 1\n0 0 1\n0 5\n")
+    err = _clean_error(run_cli("render", "--fap", str(bad), "--out", str(tmp_path / "a.png")))
+    assert f"{bad}:2:" in err
+    empty = tmp_path / "empty.fap"
+    empty.write_text("2.1 empty 25 0\n")
+    err = _clean_error(run_cli("render", "--fap", str(empty), "--out", str(tmp_path / "a.png")))
+    assert "no frames" in err
+    _clean_error(run_cli("render", "--fap", smile, "--all-frames", "--out", str(tmp_path / "a.png")))
+    _clean_error(run_cli("render", "--all-frames", "--out-dir", str(tmp_path / "d")))
+    _clean_error(run_cli("render", "--fap", smile, "--all-frames", "--out-dir", str(tmp_path / "x" / "y")))
+    assert not (tmp_path / "a.png").exists()
+
+
+def test_export_obj_and_feature_points(tmp_path, head):
+    from mpeg4face.decoder.animation import generic_rig
+    from mpeg4face.decoder.fap_file import read_fap
+    from mpeg4face.decoder.obj import read_obj
+
+    mesh, fpj = tmp_path / "m.obj", tmp_path / "fp.json"
+    speech = os.path.join(SAMPLES, "speech.fap")
+    r = run_cli("export", "--fap", speech, "--frame", "20", "--out", str(mesh), "--fp-json", str(fpj))
+    assert r.returncode == 0, r.stderr
+    obj = read_obj(mesh)
+    assert list(obj.groups) == ["skin", "eye_l", "eye_r", "teeth_upper", "teeth_lower", "tongue"]
+    assert len(obj.positions) == head.n_vertices
+    assert sum(len(f) for f in obj.groups.values()) == len(head.triangles)
+    for part, faces in obj.groups.items():
+        a, b = head.part_ranges[part]
+        used = np.unique(np.asarray(faces))
+        assert used.min() >= a and used.max() < b
+    pose = generic_rig().pose(read_fap(speech).held_values()[0][20])
+    assert np.allclose(obj.positions, pose.positions, atol=2e-6)
+    doc = json.loads(fpj.read_text())
+    assert set(doc) == {"feature_points", "fapu"} and len(doc["feature_points"]) == 84
+    fp = head.feature_points.as_dict(pose.positions)
+    assert np.allclose(doc["feature_points"]["2.3"], fp["2.3"], atol=2e-6)
+    assert doc["fapu"]["MNS"] == pytest.approx(head.fapu.MNS)
+    # neutral export
+    assert run_cli("export", "--out", str(mesh)).returncode == 0
+    assert np.allclose(read_obj(mesh).positions, head.positions, atol=2e-6)
+    _clean_error(run_cli("export", "--out", str(tmp_path / "m.stl")))
+    _clean_error(run_cli("export", "--out", str(tmp_path / "no" / "m.obj")))
+
+
+def test_samples_are_valid_and_move():
+    from mpeg4face.decoder.fap_file import read_fap
+
+    names = sorted(p for p in os.listdir(SAMPLES) if p.endswith(".fap"))
+    assert names == ["blink.fap", "head_turn.fap", "look_around.fap", "smile.fap", "speech.fap"]
+    for name in names:
+        s = read_fap(os.path.join(SAMPLES, name))
+        assert s.warnings == [] and s.fps == 25 and s.duration >= 2.5, name
+        assert np.abs(s.values).max() > 100, name

@@ -129,3 +129,26 @@ def test_sealed_lips_hide_the_mouth_and_parted_lips_show_it(renderer, head, fp):
     sc.mouth_visible = False
     hidden = renderer.render(camera=cam)
     assert _diff(hidden, opened).max(axis=2).sum() > 1000
+
+
+FAP_FRAMES = [("fap_smile_f40_256.png", "smile", 40, "front"),
+              ("fap_speech_f20_256.png", "speech", 20, "three-quarter"),
+              ("fap_blink_f17_256.png", "blink", 17, "front"),
+              ("fap_head_turn_f12_256.png", "head_turn", 12, "front")]
+
+
+@pytest.mark.parametrize("name, sample, frame, view", FAP_FRAMES)
+def test_fap_frames_match_their_references(renderer, name, sample, frame, view):
+    import sys
+
+    sys.path.insert(0, os.path.join(os.path.dirname(DATA), "..", "tools"))
+    from update_test_references import render_fap_frame
+
+    img = render_fap_frame(renderer, sample, frame, view)
+    ref = load_png(os.path.join(DATA, name))
+    d = _diff(img, ref)
+    assert d.mean() < 2.0, d.mean()
+    assert np.percentile(d, 99) < 40
+    # and the frame is not the neutral face
+    changed = _diff(img, renderer.render(positions=renderer.head.positions, view=view)).max(axis=2) > 20
+    assert changed.sum() > 40

@@ -11,9 +11,17 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 from mpeg4face.render.image_io import save_png  # noqa: E402
+from mpeg4face.decoder.animation import generic_rig  # noqa: E402
+from mpeg4face.decoder.fap_file import read_fap  # noqa: E402
 from mpeg4face.render.offscreen import OffscreenRenderer  # noqa: E402
+from mpeg4face.render.scene import EyeState  # noqa: E402
 
 REFERENCES = {"neutral_front_256.png": "front", "neutral_three-quarter_256.png": "three-quarter"}
+#: FAP frames: reference name -> (sample, frame index, view)
+FAP_REFERENCES = {"fap_smile_f40_256.png": ("smile", 40, "front"),
+                  "fap_speech_f20_256.png": ("speech", 20, "three-quarter"),
+                  "fap_blink_f17_256.png": ("blink", 17, "front"),
+                  "fap_head_turn_f12_256.png": ("head_turn", 12, "front")}
 
 
 def main():
@@ -22,6 +30,17 @@ def main():
         path = os.path.join(ROOT, "tests", "data", name)
         save_png(path, r.render(view=view))
         print("wrote", path)
+    for name, (sample, frame, view) in FAP_REFERENCES.items():
+        path = os.path.join(ROOT, "tests", "data", name)
+        save_png(path, render_fap_frame(r, sample, frame, view))
+        print("wrote", path)
+
+
+def render_fap_frame(renderer, sample, frame, view):
+    """The image of one frame of samples/<sample>.fap (shared with the tests)."""
+    values = read_fap(os.path.join(ROOT, "samples", f"{sample}.fap")).held_values()[0][frame]
+    pose = generic_rig().pose(values)
+    return renderer.render(positions=pose.positions, view=view, eyes=EyeState(*pose.pupil_scale))
 
 
 if __name__ == "__main__":
