@@ -104,7 +104,7 @@ def run_benchmarks(size=(512, 512), repeat: int = 5, frames: int = 120) -> list[
     poses = _head_motion_poses(head, 8)
     normals = head.normals
     med, s = _median_time(lambda: [normals(p) for p in poses], repeat)
-    rows.append(_row("vertex normals per pose (9.5k vertices)", med / len(poses) * 1e3, "ms", "", s))
+    rows.append(_row(f"vertex normals per pose ({head.n_vertices} vertices)", med / len(poses) * 1e3, "ms", "", s))
 
     r = OffscreenRenderer(size, samples=4)
     r.render()
@@ -149,22 +149,21 @@ def run_benchmarks(size=(512, 512), repeat: int = 5, frames: int = 120) -> list[
     rows.append(_row("deformation per frame, all 66 low-level FAPs active", med / len(stream) * 1e3, "ms",
                      "<= 1 ms", s))
 
+    still = rig.pose(stream[0])       # the "static mesh": one pose of the stream, lips apart
+
     def playback(animated: bool):
         rates = []
         for _ in range(repeat):
             t0 = time.perf_counter()
             for v in stream:
-                if animated:
-                    pose = rig.pose(v)
-                    r.render(positions=pose.positions, camera=cam, eyes=EyeState(*pose.pupil_scale))
-                else:
-                    r.render(positions=head.positions, camera=cam)
+                pose = rig.pose(v) if animated else still
+                r.render(positions=pose.positions, camera=cam, eyes=EyeState(*pose.pupil_scale))
             rates.append(len(stream) / (time.perf_counter() - t0))
         return rates
 
     static = playback(False)
     animated = playback(True)
-    rows.append(_row(f"headless playback {size[0]}x{size[1]} 4x MSAA, static mesh (upload+draw+read)",
+    rows.append(_row(f"headless playback {size[0]}x{size[1]} 4x MSAA, static mesh, same content (upload+draw+read)",
                      statistics.median(static), "frames/s", "", static))
     rows.append(_row(f"headless playback {size[0]}x{size[1]} 4x MSAA, per-frame deformation, all FAPs",
                      statistics.median(animated), "frames/s", ">= 60", animated))

@@ -58,6 +58,8 @@ NECK_CUT_Y = 5.90             # height of the planar neck cut (model units)
 HAND_PICKED = {"10.1": 3944, "10.3": 3971, "10.5": 4261, "10.7": 4281, "10.9": 4270,
                "9.1": 2539, "9.5": 2492}
 AO_FLOOR = 0.12                # darkest ambient occlusion kept (fully hidden vertices)
+TEETH_KEEP = 0.3              # fraction of each tooth's triangles kept by the decimation
+GUM_KEEP = 0.45               # fraction of the gums' triangles kept
 LIP_GAP_LEFT = 0.0             # remaining vertical gap between the lips (model units)
 
 
@@ -87,6 +89,86 @@ def load_parts(path: str) -> Parts:
     pos = np.concatenate(positions)
     assert ranges["skin"] == (0, 4328), "skin must keep hm08 numbering"
     return Parts(pos, quads, ranges)
+
+
+def _simplify(points, tris, keep):
+    """Quadric-error decimation keeping about ``keep`` of the triangles and every border
+    vertex (fast-simplification, MIT; a build-time dependency only)."""
+    import fast_simplification
+
+    p, t = fast_simplification.simplify(np.asarray(points, float), np.asarray(tris, np.int32),
+                                        target_reduction=1.0 - keep, preserve_border=True)
+    return np.asarray(p), np.asarray(t, np.int64)
+
+
+def _mirror_half(points, tris):
+    """The mesh and its mirror image across x = 0, welded on the plane."""
+    n = len(points)
+    on_plane = np.abs(points[:, 0]) < 1e-7
+    mirrored = points * (-1.0, 1.0, 1.0)
+    index = np.where(on_plane, np.arange(n), n + np.arange(n))
+    all_points = np.r_[points, mirrored]
+    all_tris = np.r_[tris, index[tris][:, ::-1]]
+    used = np.unique(all_tris)
+    remap = -np.ones(len(all_points), np.int64)
+    remap[used] = np.arange(len(used))
+    return all_points[used], remap[all_tris]
+
+
+def decimate_teeth(parts: "Parts", keep_teeth: float = TEETH_KEEP, keep_gum: float = GUM_KEEP) -> list[str]:
+    """Decimate the teeth proxies symmetrically: each left tooth is simplified and
+    mirrored onto its right twin; the left half of each gum is simplified (its border,
+    the midline included, kept) and mirrored.  Renumbers the parts that follow."""
+    report = []
+    positions, quads, ranges = [], {}, {}
+    offset = 0
+    for name in PART_NAMES:
+        a, b = parts.ranges[name]
+        local_pos = parts.positions[a:b]
+        local_tri = M.triangulate([[v - a for v in q] for q in parts.quads[name]])
+        if name.startswith("teeth_"):
+            before = len(local_tri)
+            comps = components(local_tri.tolist(), len(local_pos))
+            comps.sort(key=len)
+            gum, teeth = comps[-1], comps[:-1]
+            pieces = []
+            # the gum: left half, simplified with its border, then mirrored
+            in_gum = np.zeros(len(local_pos), bool)
+            in_gum[gum] = True
+            gt = local_tri[in_gum[local_tri[:, 0]]]
+            left = gt[(local_pos[gt][:, :, 0] >= -1e-9).all(axis=1)]
+            used = np.unique(left)
+            remap = -np.ones(len(local_pos), np.int64)
+            remap[used] = np.arange(len(used))
+            pieces.append(_mirror_half(*_simplify(local_pos[used], remap[left], keep_gum)))
+            for tooth in teeth:
+                if local_pos[tooth, 0].mean() <= 0:
+                    continue
+                mask = np.zeros(len(local_pos), bool)
+                mask[tooth] = True
+                tt = local_tri[mask[local_tri[:, 0]]]
+                remap = -np.ones(len(local_pos), np.int64)
+                remap[tooth] = np.arange(len(tooth))
+                p_s, t_s = _simplify(local_pos[tooth], remap[tt], keep_teeth)
+                pieces.append((p_s, t_s))
+                pieces.append((p_s * (-1.0, 1.0, 1.0), t_s[:, ::-1]))
+            pts, tris, base = [], [], 0
+            for p_s, t_s in pieces:
+                pts.append(p_s)
+                tris.append(t_s + base)
+                base += len(p_s)
+            local_pos = np.concatenate(pts)
+            local_tri = np.concatenate(tris)
+            report.append(f"{name}: {before} -> {len(local_tri)} triangles (symmetric decimation)")
+        positions.append(local_pos)
+        quads[name] = (local_tri + offset).tolist() if name.startswith("teeth_") else \
+            [[v - a + offset for v in q] for q in parts.quads[name]]
+        ranges[name] = (offset, offset + len(local_pos))
+        offset += len(local_pos)
+    parts.positions = np.concatenate(positions)
+    parts.quads = quads
+    parts.ranges = ranges
+    return report
 
 
 def components(quads: list[list[int]], n: int) -> list[np.ndarray]:
@@ -525,13 +607,13 @@ def _bezier(a, b, c, t):
 
 def build(args):
     parts = load_parts(SOURCE)
+    report: list[str] = decimate_teeth(parts)
     pos = parts.positions.copy()
     ranges = dict(parts.ranges)
     quads_all = [q for p in PART_NAMES for q in parts.quads[p]]
     tri = M.triangulate(quads_all)
     n = len(pos)
     info: dict = {}
-    report: list[str] = []
 
     mirror = M.mirror_map(pos, 2e-4)
     # --- eyes ---------------------------------------------------------------------------
