@@ -67,13 +67,15 @@ class OffscreenRenderer:
             self.scene.set_positions(positions)
         cam = camera or self.camera(view)
         self._fbo_ms.use()
-        self._fbo_ms.clear(0.0, 0.0, 0.0, 1.0, depth=1.0)
-        self.scene.draw(cam, self.size, eyes)
+        self._fbo_ms.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)     # transparent: the backdrop comes last
+        self.scene.draw(cam, self.size, eyes, backdrop=False)
         if self.samples:
             self.ctx.copy_framebuffer(self._fbo, self._fbo_ms)   # resolve the samples
             src = self._fbo
         else:
             src = self._fbo_ms
+        src.use()
+        self.scene.draw_backdrop_under(self.size)     # one pass over pixels, not samples
         data = src.read(components=3, alignment=1)
         check_gl_error(self.ctx, "rendering")
         img = np.frombuffer(data, dtype=np.uint8).reshape(self.size[1], self.size[0], 3)

@@ -92,8 +92,12 @@ class HeadScene:
         # always drawn, so the sub-pixel seam between the lips still looks dark)
         self.mouth_visible = not self.head.lips_sealed(positions)
 
-    def draw(self, camera: Camera, size: tuple[int, int], eyes: EyeState | None = None) -> None:
-        """Draw background and head into the bound framebuffer (viewport = ``size``)."""
+    def draw(self, camera: Camera, size: tuple[int, int], eyes: EyeState | None = None,
+             backdrop: bool = True) -> None:
+        """Draw the head into the bound framebuffer (viewport = ``size``), then, with
+        ``backdrop``, the studio backdrop behind it.  With ``backdrop=False`` the head is
+        left over whatever the framebuffer was cleared to (clear to transparent black and
+        use :meth:`draw_backdrop_under` after resolving: cheaper on software GL)."""
         ctx = self.ctx
         eyes = eyes or EyeState()
         w, h = size
@@ -120,12 +124,6 @@ class HeadScene:
         if self.mouth_visible:
             self._vaos["mouth"].render(moderngl.TRIANGLES)
         self._vaos["eye"].render(moderngl.TRIANGLES)
-        # the backdrop goes last, at the far plane, so only uncovered pixels are shaded
-        ctx.depth_func = "<="
-        self.background["u_top"].value = BACKGROUND_TOP
-        self.background["u_bottom"].value = BACKGROUND_BOTTOM
-        self._vao_background.render(moderngl.TRIANGLES, vertices=3)
-        ctx.depth_func = "<"
         # the cornea adds its highlight over the eyeball, without writing depth
         fbo = ctx.fbo
         ctx.enable(moderngl.BLEND)
@@ -134,6 +132,27 @@ class HeadScene:
         self._vaos["cornea"].render(moderngl.TRIANGLES)
         fbo.depth_mask = True
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
+        if backdrop:
+            # at the far plane, last, so only uncovered pixels are shaded
+            ctx.depth_func = "<="
+            self._draw_backdrop()
+            ctx.depth_func = "<"
+
+    def draw_backdrop_under(self, size: tuple[int, int]) -> None:
+        """Composite the backdrop under the (premultiplied, alpha-covered) image in the
+        bound single-sample framebuffer: out = image + backdrop * (1 - alpha)."""
+        ctx = self.ctx
+        ctx.viewport = (0, 0, *size)
+        ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+        ctx.enable(moderngl.BLEND)
+        ctx.blend_func = moderngl.ONE_MINUS_DST_ALPHA, moderngl.ONE
+        self._draw_backdrop()
+        ctx.disable(moderngl.BLEND)
+
+    def _draw_backdrop(self) -> None:
+        self.background["u_top"].value = BACKGROUND_TOP
+        self.background["u_bottom"].value = BACKGROUND_BOTTOM
+        self._vao_background.render(moderngl.TRIANGLES, vertices=3)
 
     def release(self) -> None:
         for obj in (*self._vaos.values(), *self._ibos.values(), self._vao_background,
