@@ -53,6 +53,89 @@ def synthetic_fap_stream(frames: int, seed: int = 5) -> list[np.ndarray]:
     return list(out)
 
 
+def _stream_file(stream, folder: str) -> str:
+    from .decoder.fap_file import FapSequence, write_fap
+
+    seq = FapSequence.empty(25.0, "bench", len(stream))
+    seq.masks[:, 2:] = True
+    seq.values[:] = np.round(np.asarray(stream)).astype(np.int32)
+    path = os.path.join(folder, "bench.fap")
+    write_fap(path, seq)
+    return path
+
+
+def _display():
+    """A DISPLAY to run the player on: the user's, or a private Xvfb (None if neither)."""
+    import shutil
+
+    if os.environ.get("DISPLAY"):
+        return os.environ["DISPLAY"], None
+    exe = shutil.which("Xvfb")
+    if not exe:
+        return None, None
+    r, w = os.pipe()
+    proc = subprocess.Popen([exe, "-displayfd", str(w), "-screen", "0", "1280x1024x24", "-nolisten", "tcp"],
+                            pass_fds=(w,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    os.close(w)
+    with os.fdopen(r) as fh:
+        number = fh.readline().strip()
+    return (f":{number}", proc) if number else (None, proc)
+
+
+def _window_and_video_rows(stream, repeat: int) -> list[dict]:
+    import json
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        fap = _stream_file(stream, tmp)
+        display, xvfb = _display()
+        try:
+            if display is None:
+                rows.append({"metric": "window playback", "median": "n/a (no display, no Xvfb)", "unit": "",
+                             "target": "", "runs": 0})
+            else:
+                env = {**os.environ, "DISPLAY": display}
+                for label, extra in (("25 fps stream", []), ("turntable: every frame re-rendered",
+                                                              ["--turntable", "30"])):
+                    stats = []
+                    for k in range(max(1, min(repeat, 3))):
+                        status = os.path.join(tmp, f"status{k}.json")
+                        subprocess.run([sys.executable, "-m", "mpeg4face", "play", "--fap", fap, "--loop",
+                                        "--exit-after", "4", "--size", "800x800", "--status-file", status, *extra],
+                                       env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                        with open(status) as fh:
+                            stats.append(json.load(fh))
+                    shown = [s["presented"] / s["seconds"] for s in stats]
+                    drawn = [s["rendered"] / s["seconds"] for s in stats]
+                    rows.append(_row(f"window 800x800 4x MSAA (Xvfb), {label}: frames shown/s",
+                                     statistics.median(shown), "frames/s", ">= 60" if not extra else "", shown))
+                    rows.append(_row(f"window 800x800 4x MSAA (Xvfb), {label}: 3D frames drawn/s",
+                                     statistics.median(drawn), "frames/s", "", drawn))
+                    if not extra:
+                        rows.append(_row("window, 25 fps stream: dropped frames in 4 s",
+                                         float(statistics.median([s["dropped"] for s in stats])), "frames", "0",
+                                         None))
+        finally:
+            if xvfb is not None:
+                xvfb.terminate()
+                xvfb.wait()
+        import shutil
+
+        if shutil.which("ffmpeg"):
+            speed = []
+            for k in range(max(1, min(repeat, 3))):
+                out = os.path.join(tmp, f"v{k}.mp4")
+                t0 = time.perf_counter()
+                subprocess.run([sys.executable, "-m", "mpeg4face", "render", "--fap", fap, "--video", out,
+                                "--size", "512x512"], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                speed.append(len(stream) / 25.0 / (time.perf_counter() - t0))
+            rows.append(_row(f"video export 512x512 4x MSAA, H.264 ({len(stream)} frames, fresh process)",
+                             statistics.median(speed), "x real time", ">= 4", speed))
+        else:
+            rows.append({"metric": "video export", "median": "n/a (no ffmpeg)", "unit": "", "target": "", "runs": 0})
+    return rows
+
+
 def _head_motion_poses(head, count: int) -> list[np.ndarray]:
     """Rigid nods and turns of the whole head about feature point 7.1 (up to 0.1 rad)."""
     pivot = head.feature_point_positions()["7.1"]
@@ -132,7 +215,7 @@ def run_benchmarks(size=(512, 512), repeat: int = 5, frames: int = 120) -> list[
     for _ in range(repeat):
         t0 = time.perf_counter()
         for k in range(frames):
-            r._fbo_ms.use()
+            r.target.multisampled.use()
             r.scene.draw(cam, r.size)
         r.ctx.finish()
         rates.append(frames / (time.perf_counter() - t0))
@@ -169,6 +252,8 @@ def run_benchmarks(size=(512, 512), repeat: int = 5, frames: int = 120) -> list[
                      statistics.median(animated), "frames/s", ">= 60", animated))
     ratio = statistics.median(static) / statistics.median(animated)
     rows.append(_row("animated / static frame time", ratio, "x", "<= 1.15", None))
+    # ---- window playback and video export (issue 4) ----------------------------------
+    rows += _window_and_video_rows(stream, repeat)
     renderer = r.ctx.info.get("GL_RENDERER", "?")
     rows.append({"metric": "OpenGL renderer", "median": renderer, "unit": "", "target": "", "runs": 0})
     r.release()

@@ -46,12 +46,37 @@ def build_parser() -> argparse.ArgumentParser:
                    help="frame of the FAP stream to render (0 = the first frame of the file; default 0)")
     p.add_argument("--all-frames", action="store_true", help="render every frame of --fap into --out-dir")
     p.add_argument("--out-dir", metavar="DIR", help="folder for --all-frames (created if missing)")
+    p.add_argument("--video", metavar="OUT.mp4", help="render every frame of --fap into an H.264 MP4 "
+                   "at the stream's frame rate")
+    p.add_argument("--audio", metavar="A.wav", help="WAV to mux into --video")
     _add_size(p, "512x512")
     p.add_argument("--view", default="front", choices=VIEW_NAMES,
                    help="camera preset: front, left (the face's own left side), right, three-quarter (default front)")
     p.add_argument("--samples", type=int, default=4, choices=(0, 2, 4, 8),
-                   help="multisampling (default 4; 0 = off)")
+                   help="multisampling samples per pixel (default 4; 0 = off, the fastest video export)")
     p.set_defaults(func=cmd_render)
+
+    from .render.controls import KEYS_HELP
+
+    p = sub.add_parser("play", help="play a FAP session in a window, in real time",
+                       description="Play a FAP stream on the head in a window (glfw, OpenGL 3.3 core, 4x "
+                       "multisampled) at the stream's frame rate, on the wall clock or on the audio clock "
+                       "when --audio plays. Frames are dropped or held to keep time, never played slow.",
+                       epilog=KEYS_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--fap", required=True, metavar="FILE.fap", help="FAP stream to play")
+    p.add_argument("--audio", metavar="A.wav", help="WAV to play in sync (the FAP clock follows it)")
+    p.add_argument("--loop", action="store_true", help="start again at the end")
+    p.add_argument("--speed", type=float, default=1.0, metavar="X", help="playback speed (0.25..4; default 1)")
+    _add_size(p, "800x800")
+    p.add_argument("--samples", type=int, default=4, choices=(0, 2, 4, 8), help="multisampling (default 4)")
+    p.add_argument("--view", default="front", choices=VIEW_NAMES, help="initial camera (default front)")
+    p.add_argument("--no-overlay", action="store_true", help="start with the overlay hidden (f toggles it)")
+    p.add_argument("--turntable", type=float, default=0.0, metavar="DEG_PER_S",
+                   help="orbit the camera around the head continuously (degrees per second)")
+    p.add_argument("--exit-after", type=float, metavar="SECONDS", help="quit after this many seconds")
+    p.add_argument("--screenshot", metavar="FILE.png", help="write the last frame as PNG at exit")
+    p.add_argument("--status-file", metavar="FILE.json", help="write the player's final state as JSON at exit")
+    p.set_defaults(func=cmd_play)
 
     p = sub.add_parser("export", help="write the (deformed) head as OBJ, and its feature points as JSON",
                        description="Write the head mesh, neutral or deformed by one FAP frame, as a Wavefront "
@@ -123,6 +148,10 @@ def cmd_render(args) -> int:
     from .render.scene import EyeState
 
     size = parse_size(args.size)
+    if args.video:
+        return _render_video(args, size)
+    if args.audio:
+        raise InputError("--audio goes with --video (or with play)", "render")
     if args.all_frames:
         if not args.fap:
             raise InputError("--all-frames needs --fap", "render")
@@ -165,6 +194,113 @@ def cmd_render(args) -> int:
         save_png(os.path.join(args.out_dir, f"frame_{i:05d}.png") if args.all_frames else args.out, img)
     if args.all_frames:
         print(f"mpeg4face: wrote {len(values)} frames to {args.out_dir}", file=sys.stderr)
+    return EXIT_OK
+
+
+def _progress(done: int, total: int, started: float) -> None:
+    """A progress bar on a terminal (stderr); nothing when stderr is not a TTY."""
+    import time
+
+    if not sys.stderr.isatty():
+        return
+    width = 30
+    filled = int(width * done / max(total, 1))
+    rate = done / max(time.perf_counter() - started, 1e-9)
+    sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} frames  {rate:5.1f} frames/s")
+    if done == total:
+        sys.stderr.write("\n")
+    sys.stderr.flush()
+
+
+def _render_video(args, size) -> int:
+    import time
+
+    from .audio import read_wav
+    from .decoder.animation import generic_rig
+    from .decoder.atomic import check_writable
+    from .decoder.errors import InputError
+    from .decoder.session import Playback, PlaybackClock, PoseSource
+    from .render.offscreen import OffscreenRenderer
+    from .render.scene import EyeState
+    from .render.video import VideoWriter, ffmpeg_executable
+
+    if not args.fap:
+        raise InputError("--video needs --fap", "render")
+    if args.out or args.all_frames or args.out_dir:
+        raise InputError("--video writes one file: no --out, --all-frames or --out-dir with it", "render")
+    if not args.video.lower().endswith(".mp4"):
+        raise InputError(f"{args.video!r}: the video is written as MP4 (use a .mp4 name)", "--video")
+    check_writable(args.video)
+    if size[0] % 2 or size[1] % 2:
+        raise InputError(f"video size {size[0]}x{size[1]} must be even in both directions", "--size")
+    ffmpeg_executable()
+    if args.audio:
+        read_wav(args.audio)                 # validate before the long work
+    seq = _load_fap(args.fap)
+    if len(seq) == 0:
+        raise InputError("the FAP stream has no frames", args.fap)
+    poses = PoseSource(seq, generic_rig())
+    playback = Playback.for_sequence(seq, PlaybackClock())
+    n = int(seq.frame_numbers[-1] - seq.frame_numbers[0]) + 1      # one video frame per stream tick
+    renderer = OffscreenRenderer(size, samples=args.samples)
+    camera = renderer.camera(args.view)
+    started = time.perf_counter()
+    with VideoWriter(args.video, size, seq.fps, audio=args.audio) as video:
+        for i in range(n):
+            pose = poses.pose(playback.due(i / seq.fps))
+            video.write(renderer.render(positions=pose.positions, camera=camera, eyes=EyeState(*pose.pupil_scale)))
+            _progress(i + 1, n, started)
+    seconds = time.perf_counter() - started
+    print(f"mpeg4face: wrote {args.video}: {n} frames at {seq.fps:g} fps in {seconds:.1f} s "
+          f"({n / seq.fps / max(seconds, 1e-9):.1f}x real time)", file=sys.stderr)
+    return EXIT_OK
+
+
+def cmd_play(args) -> int:
+    from .audio import open_output, read_wav
+    from .decoder.animation import generic_rig
+    from .decoder.atomic import check_writable
+    from .decoder.errors import InputError
+    from .decoder.head import load_generic_head
+    from .decoder.session import Playback, PlaybackClock, PoseSource
+    from .render.offscreen import parse_size
+
+    size = parse_size(args.size)
+    if not 0.25 <= args.speed <= 4.0:
+        raise InputError(f"speed {args.speed:g} is out of range (0.25..4)", "--speed")
+    if args.exit_after is not None and not args.exit_after > 0:
+        raise InputError("--exit-after must be a positive number of seconds", "--exit-after")
+    for path in (args.screenshot, args.status_file):
+        if path:
+            check_writable(path)
+    if args.screenshot:
+        _check_png_name(args.screenshot, "--screenshot")
+    wav = read_wav(args.audio) if args.audio else None
+    seq = _load_fap(args.fap)
+    if len(seq) == 0:
+        raise InputError("the FAP stream has no frames", args.fap)
+    rig = generic_rig()
+    clock = PlaybackClock(speed=args.speed)
+    output = None
+    if wav is not None:
+        output, why = open_output(wav)
+        if output is None:
+            print(f"mpeg4face: {why}: playing silently on the wall clock", file=sys.stderr)
+        else:
+            clock.external = output
+    from .render.window import PlayerWindow
+
+    window = PlayerWindow(load_generic_head(), size, samples=args.samples, view=args.view,
+                          title=f"mpeg4face - {args.fap}")
+    window.hud_visible = not args.no_overlay
+    try:
+        window.run(Playback.for_sequence(seq, clock, loop=args.loop), PoseSource(seq, rig),
+                   exit_after=args.exit_after, screenshot=args.screenshot, status_file=args.status_file,
+                   turntable=args.turntable)
+    finally:
+        window.close()
+        if output is not None:
+            output.close()
     return EXIT_OK
 
 

@@ -9,6 +9,7 @@ from ..decoder.head import HeadModel, load_generic_head
 from .camera import Camera, frame_head
 from .context import check_gl_error, create_headless_context
 from .scene import EyeState, HeadScene
+from .target import RenderTarget
 
 MAX_SIZE = 8192
 
@@ -45,17 +46,10 @@ class OffscreenRenderer:
         limit = self.ctx.info.get("GL_MAX_RENDERBUFFER_SIZE", MAX_SIZE)
         if max(self.size) > limit:
             raise InputError(f"size {self.size[0]}x{self.size[1]} exceeds this OpenGL's limit of {limit}", "--size")
-        self.samples = min(samples, self.ctx.max_samples) if samples > 1 else 0
         self.head = head or load_generic_head()
         self.scene = HeadScene(self.ctx, self.head)
-        ms = self.samples
-        self._fbo_ms = self.ctx.framebuffer(
-            color_attachments=[self.ctx.renderbuffer(self.size, 4, samples=ms)],
-            depth_attachment=self.ctx.depth_renderbuffer(self.size, samples=ms))
-        self._fbo = self.ctx.framebuffer(
-            color_attachments=[self.ctx.renderbuffer(self.size, 4)],
-            depth_attachment=self.ctx.depth_renderbuffer(self.size))
-        check_gl_error(self.ctx, "creating the offscreen framebuffers")
+        self.target = RenderTarget(self.ctx, self.size, samples)
+        self.samples = self.target.samples
 
     def camera(self, view: str = "front") -> Camera:
         return frame_head(self.head.positions, view)
@@ -65,30 +59,15 @@ class OffscreenRenderer:
         """One frame as an ``(H, W, 3)`` uint8 sRGB array (row 0 at the top)."""
         if positions is not None:
             self.scene.set_positions(positions)
-        cam = camera or self.camera(view)
-        self._fbo_ms.use()
-        self._fbo_ms.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)     # transparent: the backdrop comes last
-        self.scene.draw(cam, self.size, eyes, backdrop=False)
-        if self.samples:
-            self.ctx.copy_framebuffer(self._fbo, self._fbo_ms)   # resolve the samples
-            src = self._fbo
-        else:
-            src = self._fbo_ms
-        src.use()
-        self.scene.draw_backdrop_under(self.size)     # one pass over pixels, not samples
-        data = src.read(components=3, alignment=1)
+        self.target.render(self.scene, camera or self.camera(view), eyes)
+        img = self.target.read()
         check_gl_error(self.ctx, "rendering")
-        img = np.frombuffer(data, dtype=np.uint8).reshape(self.size[1], self.size[0], 3)
-        return img[::-1]
+        return img
 
     def read_depth(self) -> np.ndarray:
-        """Window depth of the last frame, ``(H, W)`` float32 in [0, 1], row 0 at the top
-        (from the resolved framebuffer when multisampling)."""
-        src = self._fbo if self.samples else self._fbo_ms
-        data = src.read(components=1, attachment=-1, dtype="f4")
-        return np.frombuffer(data, dtype="f4").reshape(self.size[1], self.size[0])[::-1]
+        """Window depth of the last frame, ``(H, W)`` float32 in [0, 1], row 0 at the top."""
+        return self.target.read_depth()
 
     def release(self) -> None:
         self.scene.release()
-        self._fbo_ms.release()
-        self._fbo.release()
+        self.target.release()

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# Set up, then render the bundled samples: the generic MPEG-4 head in its neutral state
-# from four views, the sheet of its 84 feature points, a smile, and every frame of the
-# speech sample.  Results go to out/.
+# Set up, then render the bundled samples to out/: the generic MPEG-4 head in its neutral
+# state from four views, the sheet of its 84 feature points, a smile, every frame of the
+# speech sample and an MP4 of it.  Where a display exists, then play the speech sample in
+# a window (q quits; see ".venv/bin/mpeg4face play --help" for the keys).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -12,4 +13,8 @@ done
 .venv/bin/mpeg4face model --overlay out/feature_points.png
 .venv/bin/mpeg4face render --fap samples/smile.fap --frame 40 --out out/smile.png
 .venv/bin/mpeg4face render --fap samples/speech.fap --all-frames --out-dir out/speech --size 384x384
-echo "wrote: $(ls out/*.png | tr '\n' ' ') and out/speech/frame_*.png"
+.venv/bin/mpeg4face render --fap samples/speech.fap --video out/speech.mp4
+echo "wrote: $(ls out/*.png out/*.mp4 | tr '\n' ' ') and out/speech/frame_*.png"
+if [ -n "${DISPLAY:-}" ]; then
+    .venv/bin/mpeg4face play --fap samples/speech.fap --loop
+fi

@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # Set up everything mpeg4face needs on a Debian/Ubuntu machine; safe to run again.
-#  - system packages for headless OpenGL (EGL + Mesa) and a virtual display (Xvfb),
-#    installed with apt-get when run as root (otherwise it says what is missing);
+#  - system packages, installed with apt-get when run as root (otherwise it says what is
+#    missing): headless OpenGL (EGL + Mesa), a virtual display and input tool for the
+#    window tests (Xvfb, xdotool), ffmpeg for video export, PortAudio for sound;
 #  - a virtualenv in .venv with the package installed editable, with its test extras.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-APT_PACKAGES=(libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libglx-mesa0 xvfb xauth)
+APT_PACKAGES=(libegl1 libegl-mesa0 libgl1 libgl1-mesa-dri libglx-mesa0 xvfb xauth xdotool ffmpeg libportaudio2)
 PYTHON=${PYTHON:-python3}
 
 apt_install() {

@@ -67,3 +67,29 @@ def load_png(path):
 
     with Image.open(path) as im:
         return np.asarray(im.convert("RGB"))
+
+
+@pytest.fixture(scope="session")
+def xvfb():
+    """A private X server (Xvfb) for window tests; yields the DISPLAY string."""
+    import shutil
+
+    exe = shutil.which("Xvfb")
+    assert exe, "Xvfb is needed for the window tests (scripts/setup.sh installs it)"
+    r, w = os.pipe()
+    proc = subprocess.Popen([exe, "-displayfd", str(w), "-screen", "0", "1280x1024x24", "-nolisten", "tcp"],
+                            pass_fds=(w,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    os.close(w)
+    with os.fdopen(r) as fh:
+        number = fh.readline().strip()
+    assert number, "Xvfb did not start"
+    yield f":{number}"
+    proc.terminate()
+    proc.wait(timeout=10)
+
+
+def run_cli_env(*args, env=None, timeout=120):
+    e = dict(os.environ)
+    e.update(env or {})
+    return subprocess.run([sys.executable, "-m", "mpeg4face", *args], capture_output=True, text=True,
+                          timeout=timeout, env=e)

@@ -58,6 +58,7 @@ NECK_CUT_Y = 5.90             # height of the planar neck cut (model units)
 HAND_PICKED = {"10.1": 3944, "10.3": 3971, "10.5": 4261, "10.7": 4281, "10.9": 4270,
                "9.1": 2539, "9.5": 2492}
 AO_FLOOR = 0.12                # darkest ambient occlusion kept (fully hidden vertices)
+CORNEA_CAP_DEG = 34.0         # the cornea shell is kept within this angle of the gaze axis
 TEETH_KEEP = 0.3              # fraction of each tooth's triangles kept by the decimation
 GUM_KEEP = 0.45               # fraction of the gums' triangles kept
 LIP_GAP_LEFT = 0.0             # remaining vertical gap between the lips (model units)
@@ -115,6 +116,24 @@ def _mirror_half(points, tris):
     return all_points[used], remap[all_tris]
 
 
+def _trim_cornea(points, quads, max_angle=CORNEA_CAP_DEG):
+    """Keep only the front cap of the cornea shell (within ``max_angle`` of the gaze
+    axis): beyond it the shell lies on the sclera, adds nothing and costs a blended pass."""
+    comps = components(quads, len(points))
+    k = int(np.argmax([points[cpt, 2].max() for cpt in comps]))     # the cornea reaches furthest forward
+    cornea, ball = comps[k], comps[1 - k]
+    centre, _ = sphere_fit(points[ball])
+    d = points - centre
+    angle = np.degrees(np.arccos(np.clip(d[:, 2] / np.linalg.norm(d, axis=1), -1, 1)))
+    keep = np.ones(len(points), bool)
+    keep[cornea] = angle[cornea] <= max_angle
+    kept = [q for q in quads if keep[q].all()]
+    used = np.unique(np.concatenate([np.asarray(q) for q in kept]))
+    remap = -np.ones(len(points), np.int64)
+    remap[used] = np.arange(len(used))
+    return points[used], [[int(remap[v]) for v in q] for q in kept]
+
+
 def decimate_teeth(parts: "Parts", keep_teeth: float = TEETH_KEEP, keep_gum: float = GUM_KEEP) -> list[str]:
     """Decimate the teeth proxies symmetrically: each left tooth is simplified and
     mirrored onto its right twin; the left half of each gum is simplified (its border,
@@ -126,6 +145,14 @@ def decimate_teeth(parts: "Parts", keep_teeth: float = TEETH_KEEP, keep_gum: flo
         a, b = parts.ranges[name]
         local_pos = parts.positions[a:b]
         local_tri = M.triangulate([[v - a for v in q] for q in parts.quads[name]])
+        if name.startswith("eye_"):
+            local_pos, kept = _trim_cornea(local_pos, [[v - a for v in q] for q in parts.quads[name]])
+            report.append(f"{name}: cornea shell trimmed to its front cap ({b - a} -> {len(local_pos)} vertices)")
+            positions.append(local_pos)
+            quads[name] = [[v + offset for v in q] for q in kept]
+            ranges[name] = (offset, offset + len(local_pos))
+            offset += len(local_pos)
+            continue
         if name.startswith("teeth_"):
             before = len(local_tri)
             comps = components(local_tri.tolist(), len(local_pos))
@@ -620,14 +647,9 @@ def build(args):
     for side in ("l", "r"):
         comps = components(parts.quads[f"eye_{side}"], n)
         assert len(comps) == 2
-        front_r = []
-        for cpt in comps:
-            c0, _ = sphere_fit(pos[cpt])
-            front_r.append(pos[cpt, 2].max() - c0[2])
-        k_cornea = int(np.argmax(front_r))          # the shell that bulges forward
+        k_cornea = int(np.argmax([pos[cpt, 2].max() for cpt in comps]))   # the cornea reaches furthest forward
         cornea, ball = comps[k_cornea], comps[1 - k_cornea]
-        both = np.r_[cornea, ball]
-        c0, _ = sphere_fit(pos[both])
+        c0, _ = sphere_fit(pos[ball])
         d = pos[ball] - c0
         ang = np.degrees(np.arccos(np.clip(d[:, 2] / np.linalg.norm(d, axis=1), -1, 1)))
         c, r = sphere_fit(pos[ball][ang > 30])
