@@ -48,6 +48,7 @@ import numpy as np
 
 from . import tables
 from .fap_fields import BiharmonicSystem, geodesic_distance
+from .mesh import edges_of
 from .head import MATERIALS, HeadModel, load_generic_head
 
 __all__ = ["FaceRig", "Pose", "generic_rig", "fap_vector", "JAW_FAPS", "EYELID_FAPS"]
@@ -109,7 +110,10 @@ class FaceRig:
     """Deformation data of one head, built once (a fraction of a second for the
     generic head); :meth:`pose` turns a FAP frame into vertex positions."""
 
-    def __init__(self, head: HeadModel):
+    def __init__(self, head: HeadModel, template: "FaceRig | None" = None):
+        """``template``: a rig of a head with the same mesh (the generic head's, for a
+        personalised head).  Its fields are unitless weights per vertex and carry over
+        unchanged: only the geometric parts (pivots, lids, neck) are measured again."""
         self.head = head
         self.fapu = head.fapu
         p = head.positions
@@ -121,6 +125,9 @@ class FaceRig:
         self.skin = slice(skin_lo, skin_hi)
         ns = skin_hi - skin_lo
         skin_tri = head.part_triangles("skin") - skin_lo
+        # the edge graph depends on topology only: a personalised head shares its template's
+        self._skin_edges = template._skin_edges if template is not None else edges_of(skin_tri)
+        skin_edges = self._skin_edges
         ps = p[self.skin]
         self._units = np.array([self.fapu.unit(f.fapu) if f.fapu else 0.0 for f in tables.faps()])
         lo_q = np.array([f.intra_range[0] if f.intra_range else 0 for f in tables.faps()], float)
@@ -135,63 +142,67 @@ class FaceRig:
             return v - skin_lo
 
         # ---- skin handle fields ------------------------------------------------------
-        special = set(JAW_FAPS + EYELID_FAPS + EYEBALL_FAPS + TONGUE_FAPS + HEAD_FAPS)
-        skin_faps = [f for f in tables.faps()[2:] if f.number not in special]
-        handles = sorted({f.feature_points[0] for f in skin_faps}, key=tables.feature_point_labels().index)
-        self.handles = tuple(handles)
-        anchors = [lab for lab, part in zip(fps.labels, fps.parts)
-                   if part == "skin" and lab not in handles and lab not in COUPLED_FREE_POINTS]
-        handle_vertices = {h: fp_vertices(h) for h in handles}
-        fixed = [fp_vertices(a) for a in anchors]
-        for key in ("lid_upper_l", "lid_lower_l", "lid_upper_r", "lid_lower_r"):
-            fixed.append(head.contours[key] - skin_lo)
-        fixed.append(np.flatnonzero(head.material[self.skin] == MATERIALS["socket"]))
-        dist = geodesic_distance(ps, skin_tri, ns, np.concatenate(list(handle_vertices.values())),
-                                 limit=FAR_RADIUS * 1.01)
-        fixed.append(np.flatnonzero(~(dist < FAR_RADIUS)))
-        fixed = np.unique(np.concatenate(fixed))
-        # The lips are solved separately from each other: a handle of one lip sees the
-        # whole contour of the other lip as fixed, so that no ripple of a smooth field
-        # crosses over at the corners (the corners themselves move both lips).
-        contour = {k: head.contours[k] - skin_lo for k in head.contours}
-        upper = np.r_[contour["lip_inner_upper"][1:-1], contour["lip_outer_upper"][1:-1]]
-        lower = np.r_[contour["lip_inner_lower"][1:-1], contour["lip_outer_lower"][1:-1]]
-        classes = {"upper lip": ({"2.2", "2.6", "2.7", "8.1", "8.5", "8.6"}, lower),
-                   "lower lip": ({"2.3", "2.8", "2.9", "8.2", "8.7", "8.8"}, upper)}
-        in_class = set().union(*(c[0] for c in classes.values()))
-        classes["rest"] = ({h for h in handles if h not in in_class}, np.zeros(0, np.int64))
-        phi = np.zeros((ns, len(handles)))
-        for members, extra in classes.values():
-            cols = [k for k, h in enumerate(handles) if h in members]
-            known_vals: dict[int, np.ndarray] = {}
-            for k, h in enumerate(handles):
-                for v in handle_vertices[h]:
-                    row = np.zeros(len(cols))
-                    if k in cols:
-                        row[cols.index(k)] = 1.0
-                    if int(v) in known_vals and not np.array_equal(known_vals[int(v)], row):
-                        raise ValueError(f"feature points share vertex {v}")
-                    known_vals[int(v)] = row
-            zero = np.zeros(len(cols))
-            for v in np.r_[fixed, extra]:
-                known_vals.setdefault(int(v), zero)
-            known = np.fromiter(known_vals.keys(), np.int64)
-            solved = BiharmonicSystem.build(ps, skin_tri, ns, known).solve(
-                np.stack([known_vals[int(v)] for v in known]))
-            phi[:, cols] = solved
-        self._phi = phi
-        # per-FAP displacement field per model unit: (ns*3, K)
-        cols, numbers = [], []
-        hindex = {h: k for k, h in enumerate(handles)}
-        for f in skin_faps:
-            d = np.asarray(f.direction_vector, float)
-            cols.append((phi[:, hindex[f.feature_points[0]], None] * d[None, :]).ravel())
-            numbers.append(f.number)
-        fields = np.stack(cols, axis=1).reshape(ns, 3, -1)
-        rows = np.flatnonzero(np.abs(fields).max(axis=(1, 2)) > 1e-7)      # vertices that can move
-        self._field_rows = rows + skin_lo
-        self._skin_fields = np.ascontiguousarray(fields[rows].reshape(len(rows) * 3, -1), np.float32)
-        self._skin_fap_index = np.asarray(numbers) - 1
+        if template is not None:
+            for name in ("handles", "_phi", "_field_rows", "_skin_fields", "_skin_fap_index"):
+                setattr(self, name, getattr(template, name))
+        else:
+            special = set(JAW_FAPS + EYELID_FAPS + EYEBALL_FAPS + TONGUE_FAPS + HEAD_FAPS)
+            skin_faps = [f for f in tables.faps()[2:] if f.number not in special]
+            handles = sorted({f.feature_points[0] for f in skin_faps}, key=tables.feature_point_labels().index)
+            self.handles = tuple(handles)
+            anchors = [lab for lab, part in zip(fps.labels, fps.parts)
+                       if part == "skin" and lab not in handles and lab not in COUPLED_FREE_POINTS]
+            handle_vertices = {h: fp_vertices(h) for h in handles}
+            fixed = [fp_vertices(a) for a in anchors]
+            for key in ("lid_upper_l", "lid_lower_l", "lid_upper_r", "lid_lower_r"):
+                fixed.append(head.contours[key] - skin_lo)
+            fixed.append(np.flatnonzero(head.material[self.skin] == MATERIALS["socket"]))
+            dist = geodesic_distance(ps, skin_tri, ns, edges=skin_edges, sources=np.concatenate(list(handle_vertices.values())),
+                                     limit=FAR_RADIUS * 1.01)
+            fixed.append(np.flatnonzero(~(dist < FAR_RADIUS)))
+            fixed = np.unique(np.concatenate(fixed))
+            # The lips are solved separately from each other: a handle of one lip sees the
+            # whole contour of the other lip as fixed, so that no ripple of a smooth field
+            # crosses over at the corners (the corners themselves move both lips).
+            contour = {k: head.contours[k] - skin_lo for k in head.contours}
+            upper = np.r_[contour["lip_inner_upper"][1:-1], contour["lip_outer_upper"][1:-1]]
+            lower = np.r_[contour["lip_inner_lower"][1:-1], contour["lip_outer_lower"][1:-1]]
+            classes = {"upper lip": ({"2.2", "2.6", "2.7", "8.1", "8.5", "8.6"}, lower),
+                       "lower lip": ({"2.3", "2.8", "2.9", "8.2", "8.7", "8.8"}, upper)}
+            in_class = set().union(*(c[0] for c in classes.values()))
+            classes["rest"] = ({h for h in handles if h not in in_class}, np.zeros(0, np.int64))
+            phi = np.zeros((ns, len(handles)))
+            for members, extra in classes.values():
+                cols = [k for k, h in enumerate(handles) if h in members]
+                known_vals: dict[int, np.ndarray] = {}
+                for k, h in enumerate(handles):
+                    for v in handle_vertices[h]:
+                        row = np.zeros(len(cols))
+                        if k in cols:
+                            row[cols.index(k)] = 1.0
+                        if int(v) in known_vals and not np.array_equal(known_vals[int(v)], row):
+                            raise ValueError(f"feature points share vertex {v}")
+                        known_vals[int(v)] = row
+                zero = np.zeros(len(cols))
+                for v in np.r_[fixed, extra]:
+                    known_vals.setdefault(int(v), zero)
+                known = np.fromiter(known_vals.keys(), np.int64)
+                solved = BiharmonicSystem.build(ps, skin_tri, ns, known).solve(
+                    np.stack([known_vals[int(v)] for v in known]))
+                phi[:, cols] = solved
+            self._phi = phi
+            # per-FAP displacement field per model unit: (ns*3, K)
+            cols, numbers = [], []
+            hindex = {h: k for k, h in enumerate(handles)}
+            for f in skin_faps:
+                d = np.asarray(f.direction_vector, float)
+                cols.append((phi[:, hindex[f.feature_points[0]], None] * d[None, :]).ravel())
+                numbers.append(f.number)
+            fields = np.stack(cols, axis=1).reshape(ns, 3, -1)
+            rows = np.flatnonzero(np.abs(fields).max(axis=(1, 2)) > 1e-7)      # vertices that can move
+            self._field_rows = rows + skin_lo
+            self._skin_fields = np.ascontiguousarray(fields[rows].reshape(len(rows) * 3, -1), np.float32)
+            self._skin_fap_index = np.asarray(numbers) - 1
 
         # ---- jaw ----------------------------------------------------------------------
         canal = (fp["10.9"] + fp["10.7"]) / 2
@@ -209,7 +220,7 @@ class FaceRig:
             if fps.parts[fps.index(lab)] == "skin" and g in (3, 4, 5, 9, 10, 11):
                 zeros.append(fp_vertices(lab))
         zeros.append(np.flatnonzero(ps[:, 1] < 6.0))          # the lower neck
-        dist_chin = geodesic_distance(ps, skin_tri, ns, fp_vertices("2.1"), limit=0.9)
+        dist_chin = geodesic_distance(ps, skin_tri, ns, edges=skin_edges, sources=fp_vertices("2.1"), limit=0.9)
         zeros.append(np.flatnonzero(~(dist_chin < 0.85)))
         jaw_known = {}
         for vs in zeros:
@@ -218,9 +229,12 @@ class FaceRig:
         for vs in one:
             for v in vs:
                 jaw_known[int(v)] = 1.0
-        keys = np.fromiter(jaw_known.keys(), np.int64)
-        jw = BiharmonicSystem.build(ps, skin_tri, ns, keys).solve(np.array([jaw_known[int(k)] for k in keys]))
-        self.jaw_weight = np.clip(jw[:, 0], 0.0, 1.0)
+        if template is not None:
+            self.jaw_weight = template.jaw_weight
+        else:
+            keys = np.fromiter(jaw_known.keys(), np.int64)
+            jw = BiharmonicSystem.build(ps, skin_tri, ns, keys).solve(np.array([jaw_known[int(k)] for k in keys]))
+            self.jaw_weight = np.clip(jw[:, 0], 0.0, 1.0)
         active = np.flatnonzero(self.jaw_weight > 1e-4)
         self._jaw_active_global = active + skin_lo
         self._jaw_w_active = self.jaw_weight[active, None].astype(np.float32)
@@ -250,13 +264,16 @@ class FaceRig:
             tk[int(v)] = (1.0, 0.0)
         for v in body:
             tk[int(v)] = (0.0, 1.0)
-        tkeys = np.fromiter(tk.keys(), np.int64)
-        tphi = BiharmonicSystem.build(pt, ttri, nt, tkeys).solve(np.array([tk[int(k)] for k in tkeys]))
-        tcols = []
-        for num, which in ((43, 0), (44, 0), (45, 0), (46, 1)):
-            d = np.asarray(tables.fap(num).direction_vector, float)
-            tcols.append((tphi[:, which, None] * d[None, :]).ravel())
-        self._tongue_fields = np.stack(tcols, axis=1)
+        if template is not None:
+            self._tongue_fields = template._tongue_fields
+        else:
+            tkeys = np.fromiter(tk.keys(), np.int64)
+            tphi = BiharmonicSystem.build(pt, ttri, nt, tkeys).solve(np.array([tk[int(k)] for k in tkeys]))
+            tcols = []
+            for num, which in ((43, 0), (44, 0), (45, 0), (46, 1)):
+                d = np.asarray(tables.fap(num).direction_vector, float)
+                tcols.append((tphi[:, which, None] * d[None, :]).ravel())
+            self._tongue_fields = np.stack(tcols, axis=1)
         self._tongue_fap_index = np.array([42, 43, 44, 45])
         b = fp["6.3"]
         self._roll_axis_point = np.array([0.0, b[1], 0.0])
@@ -282,9 +299,10 @@ class FaceRig:
         upper_fp, lower_fp, up_outer, lo_outer = (("3.1", "3.3", "3.13", "3.9") if side == "l"
                                                   else ("3.2", "3.4", "3.14", "3.10"))
         margin = np.r_[up, lo]
-        dist = geodesic_distance(ps, skin_tri, ns, margin)
-        d_up = geodesic_distance(ps, skin_tri, ns, up)
-        d_lo = geodesic_distance(ps, skin_tri, ns, lo)
+        skin_edges = self._skin_edges
+        dist = geodesic_distance(ps, skin_tri, ns, edges=skin_edges, sources=margin)
+        d_up = geodesic_distance(ps, skin_tri, ns, edges=skin_edges, sources=up)
+        d_lo = geodesic_distance(ps, skin_tri, ns, edges=skin_edges, sources=lo)
         reach_u = LID_REACH * abs(fp[up_outer][1] - fp[upper_fp][1])
         reach_l = LID_REACH * abs(fp[lower_fp][1] - fp[lo_outer][1])
         corners_x = np.sort([ps[up[0], 0], ps[up[-1], 0]])
@@ -439,23 +457,8 @@ class FaceRig:
         grow = np.where(self._lid_outside[moving] & (lift > 0), (r + lift) / np.maximum(r, 1e-9), 1.0)
         pos[idx] = new * grow[:, None] + c
 
-    @functools.cached_property
-    def _cornea_profile(self):
-        head = self.head
-        sl = head.part("eye_l")
-        cornea = head.material[sl] == MATERIALS["cornea"]
-        d = head.positions[sl][cornea] - head.eye_centres[0]
-        r = np.linalg.norm(d, axis=1)
-        cosg = d[:, 2] / r
-        bins = np.linspace(0.5, 1.0, 26)
-        idx = np.digitize(cosg, bins)
-        prof = np.array([r[idx == i].max() if np.any(idx == i) else 0.0 for i in range(len(bins) + 1)])
-        prof = np.maximum(prof - head.eye_radius, 0.0)
-        return bins, np.maximum.accumulate(prof)
-
     def _cornea_bulge(self, cos_gaze):
-        bins, prof = self._cornea_profile
-        return prof[np.digitize(cos_gaze, bins)]
+        return self.head.eye_surface_radius(cos_gaze) - self.head.eye_radius
 
     def feature_points(self, pose: Pose) -> dict[str, np.ndarray]:
         """Feature points on a pose (7.1 stays the head's pivot)."""

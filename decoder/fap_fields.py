@@ -50,9 +50,12 @@ def cotangent_laplacian(positions: np.ndarray, triangles: np.ndarray, n: int,
     return L.tocsr(), np.maximum(area, floor)
 
 
-def geodesic_distance(positions: np.ndarray, triangles: np.ndarray, n: int, sources, limit=np.inf):
-    """Shortest-path distance along mesh edges from the nearest of ``sources``."""
-    e = edges_of(triangles)
+def geodesic_distance(positions: np.ndarray, triangles: np.ndarray, n: int, sources, limit=np.inf,
+                      edges: np.ndarray | None = None):
+    """Shortest-path distance (model units) along mesh edges from the nearest of ``sources``.
+
+    ``edges``: the mesh's unique edges (:func:`edges_of`), when the caller already has them."""
+    e = edges_of(triangles) if edges is None else edges
     w = np.linalg.norm(positions[e[:, 0]] - positions[e[:, 1]], axis=1) + 1e-9
     g = coo_matrix((np.r_[w, w], (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n)).tocsr()
     return dijkstra(g, indices=np.asarray(sources, np.int64), min_only=True, limit=limit)

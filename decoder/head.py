@@ -157,6 +157,23 @@ class HeadModel:
         gap = np.linalg.norm(positions[p[:, 0]] - positions[p[:, 1]], axis=1)
         return bool(np.all(gap <= self._cache["lip_gap0"] + tolerance))
 
+    def eye_surface_radius(self, cos_gaze: np.ndarray) -> np.ndarray:
+        """Radius of the eye's outer surface (eyeball, and the cornea's bulge near the gaze
+        axis) as a function of the cosine of the angle from the gaze (model units)."""
+        if "cornea_profile" not in self._cache:
+            sl = self.part("eye_l")
+            cornea = self.material[sl] == MATERIALS["cornea"]
+            d = self.positions[sl][cornea] - self.eye_centres[0]
+            r = np.linalg.norm(d, axis=1)
+            cosg = d[:, 2] / r
+            bins = np.linspace(0.5, 1.0, 26)
+            idx = np.digitize(cosg, bins)
+            prof = np.array([r[idx == i].max() if np.any(idx == i) else 0.0 for i in range(len(bins) + 1)])
+            prof = np.maximum.accumulate(np.maximum(prof - self.eye_radius, 0.0))
+            self._cache["cornea_profile"] = (bins, prof)
+        bins, prof = self._cache["cornea_profile"]
+        return self.eye_radius + prof[np.digitize(np.asarray(cos_gaze), bins)]
+
     @property
     def normals(self) -> VertexNormals:
         """Vertex-normal computer for this topology (cached): ``head.normals(positions)``."""

@@ -65,9 +65,13 @@ class VertexNormals:
 
 def edges_of(triangles: np.ndarray) -> np.ndarray:
     """Unique undirected edges ``(E, 2)`` (smaller index first)."""
-    e = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    e = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]).astype(np.int64)
+    if len(e) == 0:
+        return np.zeros((0, 2), np.int64)
     e.sort(axis=1)
-    return np.unique(e, axis=0)
+    base = int(e.max()) + 1
+    key = np.unique(e[:, 0] * base + e[:, 1])          # a 1-D key sorts far faster than rows
+    return np.stack([key // base, key % base], axis=1)
 
 
 def boundary_edges(triangles: np.ndarray) -> np.ndarray:
@@ -192,3 +196,66 @@ def ray_hits(positions: np.ndarray, triangles: np.ndarray, origins: np.ndarray,
             t_out[r], tri_out[r] = t[j], j
             bary_out[r] = (1.0 - u[j] - v[j], u[j], v[j])
     return t_out, tri_out, bary_out
+
+
+def closest_point_on_triangles(q: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Closest point to each ``q[i]`` on triangle ``(a[i], b[i], c[i])`` (vectorised,
+    the region test of Ericson's "Real-Time Collision Detection")."""
+    ab, ac, ap = b - a, c - a, q - a
+    d1, d2 = np.einsum("ij,ij->i", ab, ap), np.einsum("ij,ij->i", ac, ap)
+    bp = q - b
+    d3, d4 = np.einsum("ij,ij->i", ab, bp), np.einsum("ij,ij->i", ac, bp)
+    cp = q - c
+    d5, d6 = np.einsum("ij,ij->i", ab, cp), np.einsum("ij,ij->i", ac, cp)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    denom = va + vb + vc
+    denom = np.where(np.abs(denom) < 1e-30, 1e-30, denom)
+    v = vb / denom
+    w = vc / denom
+    out = a + ab * v[:, None] + ac * w[:, None]                 # inside the face
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # edge regions
+        m = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+        t = np.where(m, d1 / np.where(d1 - d3 == 0, 1, d1 - d3), 0)
+        out = np.where(m[:, None], a + ab * t[:, None], out)
+        m = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+        t = np.where(m, d2 / np.where(d2 - d6 == 0, 1, d2 - d6), 0)
+        out = np.where(m[:, None], a + ac * t[:, None], out)
+        m = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
+        t = np.where(m, (d4 - d3) / np.where((d4 - d3) + (d5 - d6) == 0, 1, (d4 - d3) + (d5 - d6)), 0)
+        out = np.where(m[:, None], b + (c - b) * t[:, None], out)
+    # vertex regions
+    out = np.where(((d1 <= 0) & (d2 <= 0))[:, None], a, out)
+    out = np.where(((d3 >= 0) & (d4 <= d3))[:, None], b, out)
+    out = np.where(((d6 >= 0) & (d5 <= d6))[:, None], c, out)
+    return out
+
+
+def surface_distance(points: np.ndarray, positions: np.ndarray, triangles: np.ndarray, k: int = 8) -> np.ndarray:
+    """Distance from each point to the triangle surface (exact over the triangles around
+    its ``k`` nearest vertices)."""
+    from scipy.spatial import cKDTree
+
+    points = np.asarray(points, float)
+    tri = np.asarray(triangles, np.int64)
+    n = len(positions)
+    # vertex -> incident triangles (CSR)
+    order = np.argsort(tri.ravel(), kind="stable")
+    starts = np.searchsorted(tri.ravel()[order], np.arange(n + 1))
+    tri_of = order // 3
+    used = np.unique(tri)
+    _, near = cKDTree(positions[used]).query(points, k=min(k, len(used)))
+    near = used[np.atleast_2d(near).reshape(len(points), -1)]
+    best = np.full(len(points), np.inf)
+    for j in range(near.shape[1]):
+        v = near[:, j]
+        cnt = starts[v + 1] - starts[v]
+        rep = np.repeat(np.arange(len(points)), cnt)
+        idx = np.concatenate([tri_of[starts[a]:starts[a + 1]] for a in v]) if len(v) else np.zeros(0, np.int64)
+        t = tri[idx]
+        cp = closest_point_on_triangles(points[rep], positions[t[:, 0]], positions[t[:, 1]], positions[t[:, 2]])
+        d = np.linalg.norm(cp - points[rep], axis=1)
+        np.minimum.at(best, rep, d)
+    return best

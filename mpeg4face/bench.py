@@ -53,6 +53,82 @@ def synthetic_fap_stream(frames: int, seed: int = 5) -> list[np.ndarray]:
     return list(out)
 
 
+def _personalisation_rows(head, repeat: int) -> list[dict]:
+    from .decoder.animation import FaceRig, generic_rig
+    from .decoder.dffd import dffd_weights
+    from .decoder.fdp import FaceDefinition
+    from .decoder.personalise import fit_similarity, personalise
+
+    rows = []
+    generic = head.feature_points.positions(head.positions)
+    times = []
+    for _ in range(max(1, min(repeat, 2))):
+        t0 = time.perf_counter()
+        weights = dffd_weights(head.positions, generic, use_cache=False)
+        times.append(time.perf_counter() - t0)
+    rows.append(_row(f"Sibson coordinates, all {head.n_vertices} vertices of the generic head", statistics.median(times),
+                     "s", "<= 5 s", times))
+    ids = _identities()
+    if ids is not None:
+        person = ids.make_identity(7)
+        fdp = ids.make_fdp(person, 7)
+    else:                                     # installed without the repository: a warped copy
+        fp = head.feature_point_positions()
+        fdp = FaceDefinition({k: v * (1.05, 0.97, 1.0) for k, v in fp.items()}, "warped")
+    med, s = _median_time(lambda: personalise(head, fdp, weights), repeat)
+    rows.append(_row("personalise from an FDP, cached weights (align, missing points, DFFD, FAPUs)",
+                     med * 1e3, "ms", "<= 100 ms", s))
+    result = personalise(head, fdp, weights)
+    template = generic_rig()
+    med, s = _median_time(lambda: FaceRig(result.head, template=template), repeat)
+    rows.append(_row("carry the FAP rig over to the personalised head", med * 1e3, "ms", "", s))
+    if ids is not None:
+        from .decoder.head import MATERIALS
+        from .decoder.mesh import surface_distance
+
+        fp0 = head.feature_point_positions()
+        p = head.positions
+        face = np.zeros(len(p), bool)
+        face[head.part("skin")] = True
+        face &= (head.material == MATERIALS["skin"]) & (p[:, 2] > fp0["10.9"][2] + 0.1) \
+            & (p[:, 1] > fp0["2.1"][1]) & (p[:, 1] < fp0["11.1"][1])
+        idx = np.flatnonzero(face)
+        tri = head.part_triangles("skin")
+        tri = tri[np.all(face[tri], axis=1)]
+
+        def two_sided(a, b):
+            d = np.r_[surface_distance(a[idx], b, tri), surface_distance(b[idx], a, tri)]
+            return float(np.sqrt((d ** 2).mean()))
+
+        ours, base = [], []
+        for seed in range(1, 6):
+            idn = ids.make_identity(seed)
+            res = personalise(head, ids.make_fdp(idn, seed), weights)
+            truth = fit_similarity(idn.feature_points, res.targets).apply(idn.positions)
+            ours.append(two_sided(res.head.positions, truth))
+            base.append(two_sided(fit_similarity(generic, res.targets).apply(p), truth))
+        ratio = [a / b for a, b in zip(ours, base)]
+        rows.append(_row("test identities: face surface RMS, personalised", statistics.median(ours) * 10, "cm", "", ours))
+        rows.append(_row("test identities: face surface RMS, similarity fit only", statistics.median(base) * 10, "cm", "",
+                         base))
+        rows.append(_row("test identities: personalised / similarity-only", statistics.median(ratio), "x",
+                         "<= 0.5", ratio))
+    return rows
+
+
+def _identities():
+    """The test-identity generator (tools/identities.py) when running from a checkout."""
+    import importlib.util
+
+    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tools", "identities.py")
+    if not os.path.exists(path):
+        return None
+    spec = importlib.util.spec_from_file_location("mpeg4face_identities", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def _stream_file(stream, folder: str) -> str:
     from .decoder.fap_file import FapSequence, write_fap
 
@@ -252,6 +328,9 @@ def run_benchmarks(size=(512, 512), repeat: int = 5, frames: int = 120) -> list[
                      statistics.median(animated), "frames/s", ">= 60", animated))
     ratio = statistics.median(static) / statistics.median(animated)
     rows.append(_row("animated / static frame time", ratio, "x", "<= 1.15", None))
+    # ---- personalisation (issue 5) ---------------------------------------------------
+    rows += _personalisation_rows(head, repeat)
+
     # ---- window playback and video export (issue 4) ----------------------------------
     rows += _window_and_video_rows(stream, repeat)
     renderer = r.ctx.info.get("GL_RENDERER", "?")

@@ -24,6 +24,34 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
 
 
+def _add_fdp(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--fdp", metavar="FILE", help="facial definition parameters (FDP node .wrl/.txt, "
+                   "feature-point text, or .json) that personalise the head first")
+
+
+def _head_and_rig(args, need_rig: bool = True):
+    """The head for this command: the generic one, or personalised by ``--fdp``; and its
+    FAP rig when ``need_rig``."""
+    from .decoder.animation import FaceRig, generic_rig
+    from .decoder.head import load_generic_head
+
+    head = load_generic_head()
+    if not getattr(args, "fdp", None):
+        return head, (generic_rig() if need_rig else None)
+    from .decoder.fdp import read_fdp
+    from .decoder.personalise import personalise
+
+    fdp = read_fdp(args.fdp)
+    for w in fdp.warnings:
+        print(f"mpeg4face: warning: {args.fdp}: {w}", file=sys.stderr)
+    result = personalise(head, fdp)
+    if result.interpolated:
+        print(f"mpeg4face: {args.fdp}: {len(result.interpolated)} feature points were missing and "
+              f"interpolated", file=sys.stderr)
+    rig = FaceRig(result.head, template=generic_rig()) if need_rig else None
+    return result.head, rig
+
+
 def _add_size(p: argparse.ArgumentParser, default: str) -> None:
     p.add_argument("--size", default=default, metavar="WxH",
                    help=f"image size in pixels (default {default})")
@@ -42,6 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "(--fap F --all-frames --out-dir DIR, numbered frame_00000.png ...).")
     p.add_argument("--out", metavar="FILE.png", help="output PNG file (one frame)")
     p.add_argument("--fap", metavar="FILE.fap", help="FAP stream to animate the head with")
+    _add_fdp(p)
     p.add_argument("--frame", type=int, default=0, metavar="N",
                    help="frame of the FAP stream to render (0 = the first frame of the file; default 0)")
     p.add_argument("--all-frames", action="store_true", help="render every frame of --fap into --out-dir")
@@ -64,6 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "when --audio plays. Frames are dropped or held to keep time, never played slow.",
                        epilog=KEYS_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--fap", required=True, metavar="FILE.fap", help="FAP stream to play")
+    _add_fdp(p)
     p.add_argument("--audio", metavar="A.wav", help="WAV to play in sync (the FAP clock follows it)")
     p.add_argument("--loop", action="store_true", help="start again at the end")
     p.add_argument("--speed", type=float, default=1.0, metavar="X", help="playback speed (0.25..4; default 1)")
@@ -83,6 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "OBJ with one group per part (skin, eye_l, eye_r, teeth_upper, teeth_lower, tongue), "
                        "and optionally the feature points after deformation and the FAPUs as JSON.")
     p.add_argument("--fap", metavar="FILE.fap", help="FAP stream to deform the head with")
+    _add_fdp(p)
     p.add_argument("--frame", type=int, default=0, metavar="N", help="frame of --fap (0 = the first; default 0)")
     p.add_argument("--out", required=True, metavar="MESH.obj", help="output OBJ file")
     p.add_argument("--fp-json", metavar="FP.json", help='also write {"feature_points": {...}, "fapu": {...}}')
@@ -93,6 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "and/or render a labelled feature-point sheet (--overlay).")
     p.add_argument("--json", action="store_true", help="print one JSON object (vertices, triangles, parts, "
                    "feature_points, fapu0, fapu, units)")
+    _add_fdp(p)
     p.add_argument("--overlay", metavar="FILE.png", help="write a PNG with every feature point drawn and "
                    "labelled: front, left profile, mouth and eye close-ups")
     _add_size(p, "900x900")
@@ -170,9 +202,8 @@ def cmd_render(args) -> int:
         _check_png_name(args.out, "--out")
         check_writable(args.out)
     rig = None
+    head, _ = _head_and_rig(args, need_rig=False)
     if args.fap:
-        from .decoder.animation import generic_rig
-
         seq = _load_fap(args.fap)
         if args.all_frames:
             if len(seq) == 0:
@@ -180,8 +211,8 @@ def cmd_render(args) -> int:
             values = seq.held_values()[0]
         else:
             values = _frame_values(seq, args.frame, args.fap)[None]
-        rig = generic_rig()
-    renderer = OffscreenRenderer(size, samples=args.samples)
+        head, rig = _head_and_rig(args)
+    renderer = OffscreenRenderer(size, samples=args.samples, head=head)
     camera = renderer.camera(args.view)
     if rig is None:
         save_png(args.out, renderer.render(camera=camera))
@@ -239,10 +270,11 @@ def _render_video(args, size) -> int:
     seq = _load_fap(args.fap)
     if len(seq) == 0:
         raise InputError("the FAP stream has no frames", args.fap)
-    poses = PoseSource(seq, generic_rig())
+    head, rig = _head_and_rig(args)
+    poses = PoseSource(seq, rig)
     playback = Playback.for_sequence(seq, PlaybackClock())
     n = int(seq.frame_numbers[-1] - seq.frame_numbers[0]) + 1      # one video frame per stream tick
-    renderer = OffscreenRenderer(size, samples=args.samples)
+    renderer = OffscreenRenderer(size, samples=args.samples, head=head)
     camera = renderer.camera(args.view)
     started = time.perf_counter()
     with VideoWriter(args.video, size, seq.fps, audio=args.audio) as video:
@@ -279,7 +311,7 @@ def cmd_play(args) -> int:
     seq = _load_fap(args.fap)
     if len(seq) == 0:
         raise InputError("the FAP stream has no frames", args.fap)
-    rig = generic_rig()
+    head, rig = _head_and_rig(args)
     clock = PlaybackClock(speed=args.speed)
     output = None
     if wav is not None:
@@ -290,7 +322,7 @@ def cmd_play(args) -> int:
             clock.external = output
     from .render.window import PlayerWindow
 
-    window = PlayerWindow(load_generic_head(), size, samples=args.samples, view=args.view,
+    window = PlayerWindow(head, size, samples=args.samples, view=args.view,
                           title=f"mpeg4face - {args.fap}")
     window.hud_visible = not args.no_overlay
     try:
@@ -315,15 +347,14 @@ def cmd_export(args) -> int:
     check_writable(args.out)
     if args.fp_json:
         check_writable(args.fp_json)
-    head = load_generic_head()
+    head, rig = _head_and_rig(args, need_rig=bool(args.fap))
     positions = head.positions
-    note = "mpeg4face generic head (CC0 MakeHuman), neutral"
+    what = f"head personalised by {args.fdp}" if args.fdp else "generic head (CC0 MakeHuman)"
+    note = f"mpeg4face {what}, neutral"
     if args.fap:
-        from .decoder.animation import generic_rig
-
         seq = _load_fap(args.fap)
-        positions = generic_rig().pose(_frame_values(seq, args.frame, args.fap)).positions
-        note = f"mpeg4face generic head, frame {args.frame} of {args.fap}"
+        positions = rig.pose(_frame_values(seq, args.frame, args.fap)).positions
+        note = f"mpeg4face {what}, frame {args.frame} of {args.fap}"
     note += "\nunits: " + head.units + "; axes: +y up, +z out of the face, +x the face's left"
     write_obj(args.out, positions, head.triangles, {p: head.part_ranges[p] for p in PART_NAMES}, note)
     if args.fp_json:
@@ -336,11 +367,11 @@ def cmd_export(args) -> int:
     return EXIT_OK
 
 
-def model_summary() -> dict:
-    """The ``model --json`` object."""
+def model_summary(head=None) -> dict:
+    """The ``model --json`` object (of the generic head, or of ``head``)."""
     from .decoder.head import PART_NAMES, load_generic_head
 
-    head = load_generic_head()
+    head = head or load_generic_head()
     fapu = head.fapu
     return {
         "vertices": int(head.n_vertices),
@@ -354,6 +385,7 @@ def model_summary() -> dict:
 
 
 def cmd_model(args) -> int:
+    head, _ = _head_and_rig(args, need_rig=False)
     if args.overlay:
         from .decoder.atomic import check_writable
         from .render.image_io import save_png
@@ -363,13 +395,13 @@ def cmd_model(args) -> int:
         size = parse_size(args.size)
         _check_png_name(args.overlay, "--overlay")
         check_writable(args.overlay)
-        save_png(args.overlay, feature_point_sheet(OffscreenRenderer(size)))
-    summary = model_summary()
+        save_png(args.overlay, feature_point_sheet(OffscreenRenderer(size, head=head)))
+    summary = model_summary(head)
     if args.json:
         json.dump(summary, sys.stdout)
         sys.stdout.write("\n")
     elif not args.overlay:
-        print(f"generic head: {summary['vertices']} vertices, {summary['triangles']} triangles; units: {summary['units']}")
+        print(f"{'personalised' if args.fdp else 'generic'} head: {summary['vertices']} vertices, {summary['triangles']} triangles; units: {summary['units']}")
         for name, count in summary["parts"].items():
             print(f"  {name:12s} {count:6d} vertices")
         print("FAPU reference distances (model units): " +

@@ -93,3 +93,18 @@ def run_cli_env(*args, env=None, timeout=120):
     e.update(env or {})
     return subprocess.run([sys.executable, "-m", "mpeg4face", *args], capture_output=True, text=True,
                           timeout=timeout, env=e)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _private_cache(tmp_path_factory):
+    """Tests use their own Sibson-weight cache (computed once per test session)."""
+    os.environ["MPEG4FACE_CACHE"] = str(tmp_path_factory.mktemp("cache"))
+    yield
+
+
+@pytest.fixture(scope="session")
+def identities():
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tools"))
+    import identities as ids
+
+    return ids

@@ -196,3 +196,43 @@ def test_samples_are_valid_and_move():
         s = read_fap(os.path.join(SAMPLES, name))
         assert s.warnings == [] and s.fps == 25 and s.duration >= 2.5, name
         assert np.abs(s.values).max() > 100, name
+
+
+def test_fdp_on_every_command(tmp_path, head, xvfb):
+    from conftest import run_cli_env
+    from mpeg4face.decoder.obj import read_obj
+
+    fdp = os.path.join(SAMPLES, "person.wrl")
+    r = run_cli("model", "--fdp", fdp, "--json")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    generic = json.loads(run_cli("model", "--json").stdout)
+    assert set(d) == set(generic) and d["vertices"] == generic["vertices"]
+    assert d["fapu0"]["ES0"] != pytest.approx(generic["fapu0"]["ES0"], rel=1e-3)
+    assert not np.allclose(d["feature_points"]["2.1"], generic["feature_points"]["2.1"], atol=1e-3)
+    mesh, fpj = tmp_path / "p.obj", tmp_path / "p.json"
+    r = run_cli("export", "--fdp", fdp, "--out", str(mesh), "--fp-json", str(fpj))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(fpj.read_text())
+    assert np.allclose(doc["feature_points"]["9.3"], d["feature_points"]["9.3"], atol=1e-5)
+    assert doc["fapu"]["ES"] == pytest.approx(d["fapu"]["ES"], rel=1e-5)
+    assert np.abs(read_obj(mesh).positions - head.positions).max() > 0.01
+    partial = os.path.join(SAMPLES, "person_partial.json")
+    r = run_cli("render", "--fdp", partial, "--fap", os.path.join(SAMPLES, "smile.fap"), "--frame", "30",
+                "--out", str(tmp_path / "s.png"), "--size", "96x96")
+    assert r.returncode == 0 and "interpolated" in r.stderr, r.stderr
+    r = run_cli_env("play", "--fdp", fdp, "--fap", os.path.join(SAMPLES, "blink.fap"), "--exit-after", "1",
+                    "--size", "96x96", env={"DISPLAY": xvfb})
+    assert r.returncode == 0, r.stderr
+
+
+def test_bad_fdp_files_are_clear_errors(tmp_path):
+    bad = tmp_path / "bad.wrl"
+    bad.write_text("#VRML V2.0 utf8\nFDP {\n featurePointsCoord Coordinate { point [ 0 0 0, 1 0 0,\n 0 1 ] }\n}\n")
+    err = _clean_error(run_cli("model", "--fdp", str(bad), "--json"))
+    assert "bad.wrl:3:" in err and "multiple of 3" in err
+    few = tmp_path / "few.json"
+    few.write_text('{"feature_points": {"2.1": [0, 0, 0], "2.2": [1, 0, 0], "9.3": [0, 1, 0]}}')
+    assert "at least 4" in _clean_error(run_cli("export", "--fdp", str(few), "--out", str(tmp_path / "x.obj")))
+    assert not (tmp_path / "x.obj").exists()
+    _clean_error(run_cli("render", "--fdp", str(tmp_path / "none.wrl"), "--out", str(tmp_path / "x.png")))

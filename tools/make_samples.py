@@ -140,12 +140,34 @@ def speech():
 SAMPLES = {"blink": blink, "look_around": look_around, "head_turn": head_turn, "smile": smile, "speech": speech}
 
 
+def fdp_samples(out):
+    """Two FDPs of a test identity (MakeHuman macro targets, CC0): the complete set as
+    an MPEG-4 FDP node in millimetres in another frame, and a partial set as JSON."""
+    sys.path.insert(0, os.path.join(ROOT, "tools"))
+    import identities
+    from decoder.fdp import FaceDefinition, format_fdp_json, format_fdp_vrml
+
+    person = identities.make_identity(7, strength=1.4)
+    c, s = np.cos(0.3), np.sin(0.3)
+    frame = (100.0, np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]), np.array([10.0, -700.0, 40.0]))
+    full = identities.make_fdp(person, 7, transform=frame)
+    with open(os.path.join(out, "person.wrl"), "w") as fh:
+        fh.write(format_fdp_vrml(full))
+    keep = [k for k in tables.feature_point_labels() if not k.startswith(("6.", "7.", "10.", "11."))
+            and k not in ("9.8", "9.9", "9.10", "9.11")]
+    partial = FaceDefinition({k: full.points[k] for k in keep}, "person_partial")
+    with open(os.path.join(out, "person_partial.json"), "w") as fh:
+        fh.write(format_fdp_json(partial))
+    print("wrote", os.path.join(out, "person.wrl"), "and person_partial.json")
+
+
 def main():
     out = os.path.join(ROOT, "samples")
     for name, make in SAMPLES.items():
         path = os.path.join(out, f"{name}.fap")
         write_fap(path, make())
         print("wrote", path)
+    fdp_samples(out)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,404 @@
+"""Facial Definition Parameters: reading the three accepted forms into one model.
+
+A :class:`FaceDefinition` holds the sender's feature points (any subset of the 84, in
+the sender's own units, position and orientation), and - for the texture and calibration
+modes of a later stage - texture coordinates, a texture image and a calibration mesh.
+
+Accepted forms (:func:`read_fdp` tells them apart by their content):
+
+1. **The MPEG-4 FDP node** in scene text (VRML97 / BIFS-text)::
+
+       FDP {
+         featurePointsCoord Coordinate { point [ x y z, x y z, ... ] }
+         textureCoord TextureCoordinate { point [ u v, ... ] }
+         faceSceneGraph [ ... ]
+         useOrthoTexture FALSE
+       }
+
+   ``point`` lists the feature points in the standard's order (2.1, 2.2, ... 11.6).  An
+   absent point is written with a coordinate below -9999 (for example
+   ``-10000 -10000 -10000``); a list shorter than 84 leaves the rest absent.
+   ``#VRML`` headers, comments, commas, ``DEF`` names and other nodes around the FDP are
+   allowed; ``faceSceneGraph`` is kept as text for the texture/calibration stage.
+2. **The feature-point text form**: one point per line, ``label x y z`` (more fields are
+   ignored); ``#`` starts a comment; an optional first line that is not a point (the
+   Visage header ``1.0 name 0 0 0 0 0 0``) is skipped, as are Visage's group 12 points
+   and its ``NUL n`` / ``NLL n`` lip-contour sections.  An absent point is either left
+   out or written with a coordinate below -9999.
+3. **JSON**: ``{"feature_points": {"2.1": [x, y, z], ...}, "texture": {...},
+   "calibration_mesh": "..."}``.  An absent point is left out or given as ``null``.
+
+Errors (unknown or repeated labels, non-numbers, NaN, fewer than 4 usable points, all
+points in one spot, malformed nodes) raise :class:`InputError` with the file and line.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import tables
+from .errors import InputError
+
+__all__ = ["FaceDefinition", "read_fdp", "parse_fdp", "ABSENT_BELOW", "MIN_POINTS"]
+
+#: A coordinate below this marks an absent point (the Visage convention).
+ABSENT_BELOW = -9999.0
+#: Fewer usable points than this cannot define a similarity transform and a shape.
+MIN_POINTS = 4
+
+
+@dataclass
+class FaceDefinition:
+    """The sender's face: feature points (label -> xyz, sender's units), optionally
+    texture coordinates (label -> uv) and a texture / calibration mesh reference."""
+
+    points: dict[str, np.ndarray]
+    source: str = "<memory>"
+    texture_coords: dict[str, np.ndarray] = field(default_factory=dict)
+    texture_image: str | None = None
+    calibration_mesh: str | None = None
+    use_ortho_texture: bool = False
+    scene_graph: str | None = None           # the faceSceneGraph text of an FDP node
+    warnings: list[str] = field(default_factory=list)
+
+    def labels(self) -> list[str]:
+        order = tables.feature_point_labels()
+        return sorted(self.points, key=order.index)
+
+    def array(self) -> tuple[list[str], np.ndarray]:
+        labels = self.labels()
+        return labels, np.asarray([self.points[k] for k in labels], np.float64).reshape(-1, 3)
+
+
+def read_fdp(path: str | os.PathLike) -> FaceDefinition:
+    path = os.fspath(path)
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except FileNotFoundError:
+        raise InputError("file not found", path) from None
+    except IsADirectoryError:
+        raise InputError("is a folder, not an FDP file", path) from None
+    except OSError as exc:
+        raise InputError(f"cannot read ({exc.strerror})", path) from None
+    if b"\x00" in data:
+        raise InputError("not a text FDP file (binary data)", path)
+    text = data.decode("utf-8", errors="replace")
+    fdp = parse_fdp(text, path)
+    base = os.path.dirname(os.path.abspath(path))
+    for attr in ("texture_image", "calibration_mesh"):
+        ref = getattr(fdp, attr)
+        if ref and not os.path.isabs(ref):
+            setattr(fdp, attr, os.path.join(base, ref))
+    return fdp
+
+
+def parse_fdp(text: str, source: str = "<string>") -> FaceDefinition:
+    stripped = text.lstrip()
+    if stripped.startswith("{"):
+        fdp = _parse_json(text, source)
+    elif re.search(r"\bFDP\s*\{", _strip_vrml_comments(text)):
+        fdp = _parse_vrml(text, source)
+    else:
+        fdp = _parse_text(text, source)
+    _validate(fdp)
+    return fdp
+
+
+# --------------------------------------------------------------------------- checks
+
+def _number(tok: str, what: str) -> float:
+    try:
+        v = float(tok)
+    except ValueError:
+        raise ValueError(f"{what} {tok!r} is not a number") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{what} {tok!r} is not finite")
+    return v
+
+
+def _check_label(label: str, seen: dict, source: str, line: int | None):
+    try:
+        tables.feature_point(label)
+    except KeyError:
+        raise InputError(f"unknown feature point {label!r}", source, line) from None
+    if label in seen:
+        raise InputError(f"feature point {label} is given twice (first at line {seen[label]})", source, line)
+    seen[label] = line
+
+
+def _validate(fdp: FaceDefinition) -> None:
+    labels, pts = fdp.array()
+    if len(labels) < MIN_POINTS:
+        raise InputError(f"only {len(labels)} usable feature points; at least {MIN_POINTS} are needed", fdp.source)
+    spread = np.linalg.norm(pts - pts.mean(0), axis=1).max()
+    if not spread > 1e-9 * max(1.0, np.abs(pts).max()):
+        raise InputError("all feature points are in one place", fdp.source)
+    # points must not all lie on one line (no orientation can be found)
+    sv = np.linalg.svd(pts - pts.mean(0), compute_uv=False)
+    if sv[1] <= 1e-9 * sv[0]:
+        raise InputError("the feature points lie on one line", fdp.source)
+
+
+# --------------------------------------------------------------------------- JSON
+
+def _parse_json(text: str, source: str) -> FaceDefinition:
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"invalid JSON ({exc.msg})", source, exc.lineno, exc.colno) from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("feature_points"), dict):
+        raise InputError('JSON FDP must be an object with "feature_points": {"2.1": [x, y, z], ...}', source)
+    points: dict[str, np.ndarray] = {}
+    seen: dict = {}
+    for label, value in doc["feature_points"].items():
+        _check_label(label, seen, source, None)
+        if value is None:
+            continue
+        if not (isinstance(value, (list, tuple)) and len(value) == 3):
+            raise InputError(f"feature point {label} must be [x, y, z]", source)
+        try:
+            xyz = np.array([_number(str(c), f"feature point {label} coordinate") for c in value])
+        except ValueError as exc:
+            raise InputError(str(exc), source) from None
+        if np.any(xyz < ABSENT_BELOW):
+            continue
+        points[label] = xyz
+    fdp = FaceDefinition(points, source)
+    tex = doc.get("texture")
+    if tex is not None:
+        if not isinstance(tex, dict):
+            raise InputError('"texture" must be {"image": "face.png", "coords": {"2.1": [u, v], ...}}', source)
+        fdp.texture_image = tex.get("image")
+        for label, uv in (tex.get("coords") or {}).items():
+            _check_label(label, {}, source, None)
+            if not (isinstance(uv, (list, tuple)) and len(uv) == 2):
+                raise InputError(f"texture coordinate of {label} must be [u, v]", source)
+            try:
+                fdp.texture_coords[label] = np.array([_number(str(c), "texture coordinate") for c in uv])
+            except ValueError as exc:
+                raise InputError(str(exc), source) from None
+        fdp.use_ortho_texture = bool(tex.get("orthographic", False))
+    if doc.get("calibration_mesh") is not None:
+        if not isinstance(doc["calibration_mesh"], str):
+            raise InputError('"calibration_mesh" must be a file name', source)
+        fdp.calibration_mesh = doc["calibration_mesh"]
+    return fdp
+
+
+# --------------------------------------------------------------------------- text form
+
+_LABEL = re.compile(r"^\d+\.\d+$")
+
+
+def _parse_text(text: str, source: str) -> FaceDefinition:
+    points: dict[str, np.ndarray] = {}
+    seen: dict = {}
+    warnings: list[str] = []
+    skip = 0
+    first = True
+    for lineno, raw in enumerate(text.splitlines(), 1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        toks = line.split()
+        if skip:
+            skip -= 1
+            continue
+        if toks[0] in ("NUL", "NLL"):           # Visage lip-contour sections: skip them
+            try:
+                skip = int(toks[1])
+            except (IndexError, ValueError):
+                raise InputError(f"{toks[0]} needs a count", source, lineno) from None
+            continue
+        is_point = bool(_LABEL.match(toks[0])) and len(toks) >= 4
+        if first and not (is_point and toks[0] in tables.feature_point_labels()):
+            first = False                       # a header line (e.g. "1.0 name 0 0 0 0 0 0")
+            continue
+        first = False
+        if not _LABEL.match(toks[0]):
+            raise InputError(f"expected 'label x y z', got {line[:40]!r}", source, lineno)
+        if toks[0].startswith("12."):
+            if not warnings:
+                warnings.append("Visage group 12 points are not MPEG-4 feature points: ignored")
+            continue
+        if len(toks) < 4:
+            raise InputError(f"feature point {toks[0]} needs x y z", source, lineno)
+        _check_label(toks[0], seen, source, lineno)
+        try:
+            xyz = np.array([_number(t, f"feature point {toks[0]} coordinate") for t in toks[1:4]])
+        except ValueError as exc:
+            raise InputError(str(exc), source, lineno) from None
+        if np.any(xyz < ABSENT_BELOW):
+            continue
+        points[toks[0]] = xyz
+    return FaceDefinition(points, source, warnings=warnings)
+
+
+# --------------------------------------------------------------------------- VRML / BIFS-text
+
+def _strip_vrml_comments(text: str) -> str:
+    # '#' to end of line, outside strings
+    return re.sub(r'"(?:[^"\\]|\\.)*"|#[^\n]*', lambda m: m.group(0) if m.group(0).startswith('"') else "", text)
+
+
+_TOKEN = re.compile(r'"(?:[^"\\]|\\.)*"|[{}\[\]]|[^\s,{}\[\]"]+')
+
+
+class _Tokens:
+    def __init__(self, text: str, source: str):
+        clean = _strip_vrml_comments(text)
+        self.toks = []
+        for m in _TOKEN.finditer(clean):
+            self.toks.append((m.group(0), clean.count("\n", 0, m.start()) + 1))
+        self.i = 0
+        self.source = source
+
+    def peek(self):
+        return self.toks[self.i][0] if self.i < len(self.toks) else None
+
+    def line(self):
+        return self.toks[min(self.i, len(self.toks) - 1)][1] if self.toks else 1
+
+    def next(self):
+        if self.i >= len(self.toks):
+            raise InputError("unexpected end of the FDP node", self.source, self.line())
+        tok = self.toks[self.i][0]
+        self.i += 1
+        return tok
+
+    def expect(self, tok):
+        got = self.next()
+        if got != tok:
+            raise InputError(f"expected {tok!r}, got {got!r}", self.source, self.toks[self.i - 1][1])
+
+    def skip_value(self):
+        """Skip one field value: a node, a [ list ], or a single token."""
+        tok = self.next()
+        if tok in ("{", "["):
+            depth, close = 1, "}" if tok == "{" else "]"
+            opened = tok
+            while depth:
+                t = self.next()
+                if t == opened:
+                    depth += 1
+                elif t == close:
+                    depth -= 1
+            return
+        if self.peek() == "{":                 # NodeName { ... }
+            self.skip_value()
+
+
+def _parse_vrml(text: str, source: str) -> FaceDefinition:
+    tk = _Tokens(text, source)
+    # find the FDP node
+    while tk.peek() is not None and not (tk.peek() == "FDP" and tk.toks[tk.i + 1][0] == "{"
+                                         if tk.i + 1 < len(tk.toks) else False):
+        tk.next()
+    if tk.peek() is None:
+        raise InputError("no FDP node found", source)
+    tk.next()
+    tk.expect("{")
+    coords, tex = None, None
+    fdp = FaceDefinition({}, source)
+    while True:
+        name = tk.next()
+        line = tk.toks[tk.i - 1][1]
+        if name == "}":
+            break
+        if name in ("featurePointsCoord", "textureCoord"):
+            if tk.peek() == "NULL":
+                tk.next()
+                continue
+            if tk.peek() == "DEF":
+                tk.next()
+                tk.next()
+            node = tk.next()
+            want = "Coordinate" if name == "featurePointsCoord" else "TextureCoordinate"
+            if node != want:
+                raise InputError(f"{name} must be a {want} node, got {node!r}", source, line)
+            tk.expect("{")
+            values = None
+            while True:
+                field = tk.next()
+                if field == "}":
+                    break
+                if field != "point":
+                    tk.skip_value()
+                    continue
+                tk.expect("[")
+                values = []
+                while tk.peek() != "]":
+                    t = tk.next()
+                    try:
+                        values.append(_number(t, "coordinate"))
+                    except ValueError as exc:
+                        raise InputError(str(exc), source, tk.toks[tk.i - 1][1]) from None
+                tk.next()
+            n = 3 if name == "featurePointsCoord" else 2
+            if values is None:
+                values = []
+            if len(values) % n:
+                raise InputError(f"{name} holds {len(values)} numbers, not a multiple of {n}", source, line)
+            arr = np.asarray(values).reshape(-1, n)
+            if len(arr) > 84:
+                raise InputError(f"{name} lists {len(arr)} points; the FDP has 84 feature points", source, line)
+            if name == "featurePointsCoord":
+                coords = arr
+            else:
+                tex = arr
+        elif name == "useOrthoTexture":
+            val = tk.next()
+            if val not in ("TRUE", "FALSE"):
+                raise InputError(f"useOrthoTexture must be TRUE or FALSE, got {val!r}", source, line)
+            fdp.use_ortho_texture = val == "TRUE"
+        elif name == "faceSceneGraph":
+            start = tk.i
+            tk.skip_value()
+            fdp.scene_graph = " ".join(t for t, _ in tk.toks[start:tk.i])
+            m = re.search(r'\bImageTexture\s*\{[^}]*?\burl\s*\[?\s*"([^"]+)"', fdp.scene_graph)
+            if m:
+                fdp.texture_image = m.group(1)
+        elif re.match(r"^[A-Za-z_][A-Za-z0-9_]*$", name):
+            tk.skip_value()                      # other fields (featurePointsList, ...)
+        else:
+            raise InputError(f"unexpected {name!r} in the FDP node", source, line)
+    labels = tables.feature_point_labels()
+    if coords is None:
+        raise InputError("the FDP node has no featurePointsCoord", source)
+    for k, xyz in enumerate(coords):
+        if np.all(xyz >= ABSENT_BELOW):
+            fdp.points[labels[k]] = xyz
+    if tex is not None:
+        for k, uv in enumerate(tex):
+            if np.all(uv >= ABSENT_BELOW):
+                fdp.texture_coords[labels[k]] = uv
+    return fdp
+
+
+def format_fdp_json(fdp: FaceDefinition) -> str:
+    doc = {"feature_points": {k: [float(c) for c in fdp.points[k]] for k in fdp.labels()}}
+    return json.dumps(doc, indent=1) + "\n"
+
+
+def format_fdp_vrml(fdp: FaceDefinition) -> str:
+    """An FDP node in scene text (absent points as -10000)."""
+    rows = []
+    for label in tables.feature_point_labels():
+        p = fdp.points.get(label)
+        rows.append("      " + (" ".join(f"{c:.6g}" for c in p) if p is not None else "-10000 -10000 -10000") + f",  # {label}")
+    return ("#VRML V2.0 utf8\nFDP {\n  featurePointsCoord Coordinate {\n    point [\n" + "\n".join(rows)
+            + "\n    ]\n  }\n  useOrthoTexture FALSE\n}\n")
+
+
+def format_fdp_text(fdp: FaceDefinition) -> str:
+    lines = ["# mpeg4face feature points: label x y z"]
+    for label in tables.feature_point_labels():
+        p = fdp.points.get(label)
+        lines.append(f"{label} " + (" ".join(f"{c:.6g}" for c in p) if p is not None else "-10000 -10000 -10000"))
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,121 @@
+#!/usr/bin/env python3
+"""Test identities: ground-truth heads in the generic topology, and FDPs made from them.
+
+A test identity is the generic head plus a random mix of the four MakeHuman macro
+targets in ``assets/makehuman/targets/macrodetails`` (CC0): young/old x female/male
+body shapes, which change the head's proportions.  Its feature points come from the
+generic annotation (same topology).  :func:`make_fdp` moves them by a random similarity
+transform, as an encoder in another frame and unit would send them.
+
+Used by the tests and the benchmark; it reads the repository's ``assets/`` folder.
+"""
+from __future__ import annotations
+
+import functools
+import json
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ASSETS = os.path.join(ROOT, "assets", "makehuman")
+MACROS = ("caucasian-female-young", "caucasian-female-old", "caucasian-male-young", "caucasian-male-old")
+
+
+def _read_target(path: str) -> dict[int, np.ndarray]:
+    out = {}
+    with open(path) as fh:
+        for line in fh:
+            if line.startswith("#") or not line.strip():
+                continue
+            i, x, y, z = line.split()[:4]
+            out[int(i)] = np.array([float(x), float(y), float(z)])
+    return out
+
+
+@functools.cache
+def macro_deltas(head_positions_key: int = 0):
+    """Per-vertex deltas (4, N, 3) of the macro targets on the generic head."""
+    from mpeg4face.decoder.head import load_generic_head
+
+    head = load_generic_head()
+    with open(os.path.join(ASSETS, "mh_head_index_map.json")) as fh:
+        index_map = {int(k): int(v) for k, v in json.load(fh)["skin_vertex_to_basemesh_vertex"].items()}
+    n = head.n_vertices
+    skin = head.part("skin")
+    out = np.zeros((len(MACROS), n, 3))
+    p = head.positions
+    for m, name in enumerate(MACROS):
+        t = _read_target(os.path.join(ASSETS, "targets", "macrodetails", f"{name}.target"))
+        d = np.zeros((n, 3))
+        have = np.zeros(n, bool)
+        for v, b in index_map.items():
+            if b in t:
+                d[v] = t[b]
+            have[v] = True
+        # neck-cap vertices copy their nearest hm08 skin vertex
+        from scipy.spatial import cKDTree
+
+        known = np.flatnonzero(have[: skin.stop])
+        tree = cKDTree(p[known])
+        rest = np.setdiff1d(np.arange(skin.start, skin.stop), known)
+        if len(rest):
+            d[rest] = d[known[tree.query(p[rest])[1]]]
+        # rigid parts move with the skin around them: each eyeball with its lid margins,
+        # the teeth and tongue with the inside of the lips
+        for part, side in (("eye_l", "l"), ("eye_r", "r")):
+            ring = np.r_[head.contours[f"lid_upper_{side}"], head.contours[f"lid_lower_{side}"]]
+            d[head.part(part)] = d[ring].mean(0)
+        for part, around in (("teeth_upper", "lip_inner_upper"), ("teeth_lower", "lip_inner_lower"),
+                             ("tongue", "lip_inner_lower")):
+            ring = head.contours[around]
+            d[head.part(part)] = d[ring].mean(0)
+        out[m] = d
+    return out
+
+
+@dataclass
+class Identity:
+    positions: np.ndarray          # (N, 3) the true head, generic frame and topology
+    feature_points: np.ndarray     # (84, 3) its feature points
+    weights: np.ndarray
+
+
+def make_identity(seed: int, strength: float = 1.0) -> Identity:
+    from mpeg4face.decoder.head import load_generic_head
+
+    head = load_generic_head()
+    rng = np.random.default_rng(seed)
+    w = rng.dirichlet(np.ones(len(MACROS))) * rng.uniform(0.7, 1.0) * strength
+    pos = head.positions + np.tensordot(w, macro_deltas(), axes=1)
+    fp = head.feature_points.positions(pos)
+    # 7.1 (a free point inside the neck) moves with the skin around it
+    labels = head.feature_points.labels
+    k = labels.index("7.1")
+    near = np.linalg.norm(head.positions[head.part("skin")] - head.feature_point_positions()["7.1"], axis=1) < 0.5
+    fp[k] = head.feature_point_positions()["7.1"] + (pos - head.positions)[head.part("skin")][near].mean(0)
+    return Identity(pos, fp, w)
+
+
+def random_similarity(seed: int):
+    rng = np.random.default_rng(seed + 1000)
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    a, b, c, d = q
+    R = np.array([[a*a+b*b-c*c-d*d, 2*(b*c-a*d), 2*(b*d+a*c)],
+                  [2*(b*c+a*d), a*a-b*b+c*c-d*d, 2*(c*d-a*b)],
+                  [2*(b*d-a*c), 2*(c*d+a*b), a*a-b*b-c*c+d*d]])
+    return float(rng.uniform(5.0, 200.0)), R, rng.uniform(-500, 500, 3)
+
+
+def make_fdp(identity: Identity, seed: int, keep: list[str] | None = None, transform=None):
+    """An FDP of ``identity``: its feature points (all, or ``keep``) in a random frame."""
+    from mpeg4face.decoder import tables
+    from mpeg4face.decoder.fdp import FaceDefinition
+
+    s, R, t = transform or random_similarity(seed)
+    labels = tables.feature_point_labels()
+    pts = s * identity.feature_points @ R.T + t
+    chosen = keep if keep is not None else labels
+    return FaceDefinition({k: pts[labels.index(k)] for k in chosen}, f"identity-{seed}")
