@@ -33,6 +33,7 @@ import numpy as np
 from scipy.spatial import Delaunay
 
 from . import tables
+from .cylindrical import cylindrical_projection, head_cylinder
 from .dffd import DffdWeights, dffd_weights
 from .errors import InputError
 from .fdp import FaceDefinition
@@ -69,14 +70,6 @@ def fit_similarity(src: np.ndarray, dst: np.ndarray) -> Similarity:
     R = U @ D @ Vt
     s = float((S * np.diag(D)).sum() / var) if var > 0 else 1.0
     return Similarity(s, R, md - s * ms @ R.T)
-
-
-def cylindrical_projection(points: np.ndarray, axis_xz: tuple[float, float], radius: float) -> np.ndarray:
-    """``(radius * angle, y)`` on a vertical cylinder whose axis passes through
-    ``axis_xz``; the angle is 0 in front (+z) and +-pi behind."""
-    p = np.asarray(points, float)
-    ang = np.arctan2(p[:, 0] - axis_xz[0], p[:, 2] - axis_xz[1])
-    return np.c_[radius * ang, p[:, 1]]
 
 
 def interpolate_missing(generic: np.ndarray, given: dict[int, np.ndarray], axis_xz, radius) -> tuple[np.ndarray, list[int]]:
@@ -146,10 +139,8 @@ def personalise(head: HeadModel, fdp: FaceDefinition, weights: DffdWeights | Non
     if not (np.isfinite(sim.scale) and sim.scale > 0):
         raise InputError("the feature points cannot be aligned to a face (degenerate)", fdp.source)
     aligned = sim.apply(pts)
-    lo, hi = head.positions.min(0), head.positions.max(0)
-    axis_xz = ((lo[0] + hi[0]) / 2, (lo[2] + hi[2]) / 2)
-    radius = float(np.median(np.hypot(head.positions[:, 0] - axis_xz[0], head.positions[:, 2] - axis_xz[1])))
-    targets, missing = interpolate_missing(generic, dict(zip(index, aligned)), axis_xz, radius)
+    cyl = head_cylinder(head.positions)
+    targets, missing = interpolate_missing(generic, dict(zip(index, aligned)), cyl.axis_xz, cyl.radius)
     t1 = time.perf_counter()
     if weights is None:
         weights = dffd_weights(head.positions, generic)
@@ -169,6 +160,7 @@ def personalise(head: HeadModel, fdp: FaceDefinition, weights: DffdWeights | Non
         s = fit_similarity(head.positions[sl], pos[sl])
         pos[sl] = s.apply(head.positions[sl])
     _keep_lids_off_the_eyes(head, pos, new_eye_centres)
+    _correct_residual_smoothly(head, weights, pos, targets)
     # snap every feature point onto its target (a few rounds: anchors may be shared)
     new_fps = fps
     for _ in range(4):
@@ -195,6 +187,30 @@ def personalise(head: HeadModel, fdp: FaceDefinition, weights: DffdWeights | Non
                             "total": time.perf_counter() - t0})
 
 
+def _correct_residual_smoothly(head: HeadModel, weights: DffdWeights, pos: np.ndarray, targets: np.ndarray,
+                               rounds: int = 40, tolerance: float = 1e-10) -> None:
+    """Most feature points are blends of a few vertices, not control-point vertices, so
+    the DFFD leaves them slightly off target.  The residual is itself spread over the
+    skin by the same Sibson field, and again, until it is below ``tolerance`` (model
+    units): the correction is as smooth as the deformation, where moving only the
+    anchor vertices would put a small step into the surface around each point."""
+    fps = head.feature_points
+    skin = head.part("skin")
+    active = np.array([part == "skin" and label != "11.5" for label, part in zip(fps.labels, fps.parts)])
+    W = weights.W[skin.start:skin.stop, : weights.n_feature_points]
+    last = np.inf
+    for _ in range(rounds):
+        residual = targets - fps.positions(pos)
+        residual[~active] = 0.0
+        size = np.abs(residual).max()
+        if size < tolerance:
+            break
+        if size > 0.9 * last:                 # not converging (never seen): leave the rest to the snap
+            break
+        last = size
+        pos[skin] += W @ residual
+
+
 def _unfold(head: HeadModel, pos: np.ndarray, fps: FeaturePointSet, rounds: int = 30) -> int:
     """Where the deformation folded a triangle over (its normal turned against the
     generic one, or nearly), move the free vertices around it towards the mean of their
@@ -207,24 +223,34 @@ def _unfold(head: HeadModel, pos: np.ndarray, fps: FeaturePointSet, rounds: int 
     fixed = np.zeros(len(p0), bool)
     fixed[fps.vertices[fps.weights != 0]] = True
     found = 0
-    nbrs = None
+    mean_of_neighbours = None
     for _ in range(rounds):
         n1 = np.cross(pos[tri[:, 1]] - pos[tri[:, 0]], pos[tri[:, 2]] - pos[tri[:, 0]])
         bad = real & (np.einsum("ij,ij->i", n0, n1) <= 0.05 * np.einsum("ij,ij->i", n0, n0))
         if not bad.any():
             break
         found = max(found, int(bad.sum()))
-        if nbrs is None:
-            from .mesh import neighbours
-            nbrs = neighbours(tri, len(p0))
-        verts = np.unique(tri[bad])
-        ring = np.unique(np.concatenate([nbrs[v] for v in verts] + [verts]))
-        move = ring[~fixed[ring]]
-        new = pos.copy()
-        for v in move:                      # Laplacian smoothing of the positions untangles folds
-            new[v] = 0.5 * pos[v] + 0.5 * pos[nbrs[v]].mean(0)
-        pos[move] = new[move]
+        if mean_of_neighbours is None:
+            mean_of_neighbours = _neighbour_mean_operator(tri, len(p0))
+        # the folded triangles' vertices and their one-ring, less the anchors
+        touched = np.zeros(len(p0), bool)
+        touched[tri[bad].ravel()] = True
+        ring = touched | (mean_of_neighbours @ touched.astype(float) > 0)
+        move = np.flatnonzero(ring & ~fixed)
+        # Laplacian smoothing of the positions untangles folds
+        pos[move] = 0.5 * pos[move] + 0.5 * (mean_of_neighbours[move] @ pos)
     return found
+
+
+def _neighbour_mean_operator(tri: np.ndarray, n: int):
+    """Sparse ``(n, n)`` matrix whose row ``v`` averages ``v``'s one-ring neighbours."""
+    from scipy.sparse import coo_matrix, diags
+
+    from .mesh import edges_of
+    e = edges_of(tri)
+    A = coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n)).tocsr()
+    deg = np.asarray(A.sum(axis=1)).ravel()
+    return (diags(1.0 / np.maximum(deg, 1.0)) @ A).tocsr()
 
 
 def _keep_lids_off_the_eyes(head: HeadModel, pos: np.ndarray, centres: np.ndarray, clearance: float = 3e-3):

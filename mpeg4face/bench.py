@@ -108,8 +108,8 @@ def _personalisation_rows(head, repeat: int) -> list[dict]:
             ours.append(two_sided(res.head.positions, truth))
             base.append(two_sided(fit_similarity(generic, res.targets).apply(p), truth))
         ratio = [a / b for a, b in zip(ours, base)]
-        rows.append(_row("test identities: face surface RMS, personalised", statistics.median(ours) * 10, "cm", "", ours))
-        rows.append(_row("test identities: face surface RMS, similarity fit only", statistics.median(base) * 10, "cm", "",
+        rows.append(_row("test identities: face surface RMS, personalised", statistics.median(ours) * 100, "mm", "", ours))
+        rows.append(_row("test identities: face surface RMS, similarity fit only", statistics.median(base) * 100, "mm", "",
                          base))
         rows.append(_row("test identities: personalised / similarity-only", statistics.median(ratio), "x",
                          "<= 0.5", ratio))

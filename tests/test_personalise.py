@@ -6,6 +6,7 @@ import pytest
 
 from mpeg4face.decoder import tables
 from mpeg4face.decoder.animation import FaceRig, fap_vector, generic_rig
+from mpeg4face.decoder.cylindrical import head_cylinder
 from mpeg4face.decoder.dffd import dffd_weights
 from mpeg4face.decoder.errors import InputError
 from mpeg4face.decoder.fdp import FaceDefinition
@@ -112,9 +113,8 @@ def test_same_face_in_any_frame_gives_the_same_head(head, weights, identities):
 
 def test_missing_points_beat_the_aligned_generic_points(head, identities, generic_fp):
     idn = identities.make_identity(2)
-    lo, hi = head.positions.min(0), head.positions.max(0)
-    axis = ((lo[0] + hi[0]) / 2, (lo[2] + hi[2]) / 2)
-    radius = float(np.median(np.hypot(head.positions[:, 0] - axis[0], head.positions[:, 2] - axis[1])))
+    cyl = head_cylinder(head.positions)
+    axis, radius = cyl.axis_xz, cyl.radius
     better, err_i, err_g = 0, [], []
     for k in range(84):
         rest = [i for i in range(84) if i != k]
