@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import tables
+from . import tables, vrml
 from .errors import InputError
 
 __all__ = ["FaceDefinition", "read_fdp", "parse_fdp", "ABSENT_BELOW", "MIN_POINTS"]
@@ -64,6 +64,8 @@ class FaceDefinition:
     calibration_mesh: str | None = None
     use_ortho_texture: bool = False
     scene_graph: str | None = None           # the faceSceneGraph text of an FDP node
+    scene_nodes: list = field(default_factory=list)   # ... and its parsed nodes (vrml.Node)
+    base_dir: str | None = None              # folder that relative file names refer to
     warnings: list[str] = field(default_factory=list)
 
     def labels(self) -> list[str]:
@@ -91,6 +93,7 @@ def read_fdp(path: str | os.PathLike) -> FaceDefinition:
     text = data.decode("utf-8", errors="replace")
     fdp = parse_fdp(text, path)
     base = os.path.dirname(os.path.abspath(path))
+    fdp.base_dir = base
     for attr in ("texture_image", "calibration_mesh"):
         ref = getattr(fdp, attr)
         if ref and not os.path.isabs(ref):
@@ -177,12 +180,16 @@ def _parse_json(text: str, source: str) -> FaceDefinition:
         fdp.texture_image = tex.get("image")
         for label, uv in (tex.get("coords") or {}).items():
             _check_label(label, {}, source, None)
-            if not (isinstance(uv, (list, tuple)) and len(uv) == 2):
+            if uv is not None and not (isinstance(uv, (list, tuple)) and len(uv) == 2):
                 raise InputError(f"texture coordinate of {label} must be [u, v]", source)
+            if uv is None:
+                continue
             try:
                 fdp.texture_coords[label] = np.array([_number(str(c), "texture coordinate") for c in uv])
             except ValueError as exc:
                 raise InputError(str(exc), source) from None
+            if not np.all((fdp.texture_coords[label] >= 0.0) & (fdp.texture_coords[label] <= 1.0)):
+                raise InputError(f"texture coordinate of feature point {label} {list(uv)} is outside [0, 1]", source)
         fdp.use_ortho_texture = bool(tex.get("orthographic", False))
     if doc.get("calibration_mesh") is not None:
         if not isinstance(doc["calibration_mesh"], str):
@@ -332,13 +339,14 @@ def _parse_vrml(text: str, source: str) -> FaceDefinition:
                     tk.skip_value()
                     continue
                 tk.expect("[")
-                values = []
+                values, value_lines = [], []
                 while tk.peek() != "]":
                     t = tk.next()
                     try:
                         values.append(_number(t, "coordinate"))
                     except ValueError as exc:
                         raise InputError(str(exc), source, tk.toks[tk.i - 1][1]) from None
+                    value_lines.append(tk.toks[tk.i - 1][1])
                 tk.next()
             n = 3 if name == "featurePointsCoord" else 2
             if values is None:
@@ -352,6 +360,10 @@ def _parse_vrml(text: str, source: str) -> FaceDefinition:
                 coords = arr
             else:
                 tex = arr
+                for k, uv in enumerate(arr):
+                    if np.all(uv >= ABSENT_BELOW) and not np.all((uv >= 0.0) & (uv <= 1.0)):
+                        raise InputError(f"texture coordinate of feature point {tables.feature_point_labels()[k]} "
+                                         f"({uv[0]:g}, {uv[1]:g}) is outside [0, 1]", source, value_lines[2 * k])
         elif name == "useOrthoTexture":
             val = tk.next()
             if val not in ("TRUE", "FALSE"):
@@ -361,9 +373,8 @@ def _parse_vrml(text: str, source: str) -> FaceDefinition:
             start = tk.i
             tk.skip_value()
             fdp.scene_graph = " ".join(t for t, _ in tk.toks[start:tk.i])
-            m = re.search(r'\bImageTexture\s*\{[^}]*?\burl\s*\[?\s*"([^"]+)"', fdp.scene_graph)
-            if m:
-                fdp.texture_image = m.group(1)
+            fdp.scene_nodes = vrml.parse_nodes(tk.toks[start:tk.i], source)
+            fdp.texture_image = _first_image_url(fdp.scene_nodes)
         elif re.match(r"^[A-Za-z_][A-Za-z0-9_]*$", name):
             tk.skip_value()                      # other fields (featurePointsList, ...)
         else:
@@ -379,6 +390,25 @@ def _parse_vrml(text: str, source: str) -> FaceDefinition:
             if np.all(uv >= ABSENT_BELOW):
                 fdp.texture_coords[labels[k]] = uv
     return fdp
+
+
+def _first_image_url(nodes) -> str | None:
+    """The first ``ImageTexture`` url in a node tree (depth first)."""
+    stack = list(reversed(nodes))
+    while stack:
+        n = stack.pop()
+        if isinstance(n, list):
+            stack.extend(reversed(n))
+            continue
+        if not isinstance(n, vrml.Node):
+            continue
+        if n.type == "ImageTexture":
+            url = n.get("url")
+            url = url[0] if isinstance(url, list) and url else url
+            if isinstance(url, str):
+                return url
+        stack.extend(reversed([v for v in n.fields.values() if isinstance(v, (vrml.Node, list))]))
+    return None
 
 
 def format_fdp_json(fdp: FaceDefinition) -> str:

@@ -23,7 +23,8 @@ from . import tables
 from .fapu import Fapu, fapu_from_feature_points
 from .mesh import VertexNormals
 
-__all__ = ["PART_NAMES", "MATERIALS", "MOUTH_MATERIALS", "MOUTH_SOLID_MATERIALS", "UNITS", "HeadModel", "FeaturePointSet", "load_generic_head"]
+__all__ = ["PART_NAMES", "MATERIALS", "MOUTH_MATERIALS", "MOUTH_SOLID_MATERIALS", "UNITS", "HeadModel", "HeadTexture",
+           "FeaturePointSet", "load_generic_head"]
 
 #: The parts of every head, in vertex order.
 PART_NAMES = ("skin", "eye_l", "eye_r", "teeth_upper", "teeth_lower", "tongue")
@@ -100,6 +101,29 @@ class FeaturePointSet:
 
 
 @dataclass(eq=False)
+class HeadTexture:
+    """A textured head's texture: one atlas image and texture coordinates per *render
+    vertex*.  Render vertices are head vertices split where the texture has a seam (the
+    back of the head, the borders between the photo and the eye or mouth pictures):
+    ``vertex[k]`` is the head vertex that render vertex ``k`` copies, and ``triangles``
+    are :attr:`HeadModel.triangles` re-indexed onto render vertices (same order)."""
+
+    atlas: np.ndarray              # (H, W, 3) uint8 sRGB, row 0 at the top
+    vertex: np.ndarray             # (M,) int64 head vertex of each render vertex
+    uv: np.ndarray                 # (M, 2) float32 atlas coordinates in [0, 1], (0, 0) = top-left
+    triangles: np.ndarray          # (T, 3) int32 render-vertex triangles
+    eye_rect: tuple[float, float, float, float]   # (u0, v0, u1, v1) of the eye picture in the atlas
+    eye_theta_max: float           # radians from the gaze axis at the eye picture's inscribed circle
+    eye_iris_angle: float          # radians: the iris edge in the eye picture
+    eye_pupil_angle: float         # radians: the pupil edge in the eye picture
+    iris_color: np.ndarray         # (3,) linear RGB the eye picture was recoloured to
+    skin_color: np.ndarray         # (3,) linear RGB that fills what the photo does not show
+    source: str = ""               # where the texture came from (image path)
+    notes: tuple[str, ...] = ()    # what the fit decided (which eye gave the iris colour, ...)
+    chart: np.ndarray | None = None   # (M,) uint8 atlas region of each render vertex (texture_fit.CHARTS)
+
+
+@dataclass(eq=False)
 class HeadModel:
     """A head: one vertex array for all parts, with per-part ranges."""
 
@@ -121,6 +145,7 @@ class HeadModel:
     pupil_radius: float            # neutral pupil radius = iris_radius / 3
     feature_points: FeaturePointSet
     units: str = UNITS
+    texture: HeadTexture | None = None     # set for heads textured from a photo or a textured scan
     _cache: dict = field(default_factory=dict, repr=False)
 
     @property

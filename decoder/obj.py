@@ -105,25 +105,52 @@ def _index(text: str, count: int, what: str) -> int:
     return i
 
 
+@dataclass
+class ObjTexture:
+    """Texture coordinates for :func:`format_obj`: ``uv`` (M, 2) in OBJ's convention
+    (origin bottom-left, v up) and, per triangle corner, which of them it uses."""
+
+    uv: np.ndarray                 # (M, 2)
+    triangles: np.ndarray          # (T, 3) indices into uv, parallel to the mesh triangles
+    mtllib: str                    # file name of the material library
+    material: str = "face"
+
+
 def format_obj(positions: np.ndarray, triangles: np.ndarray, groups: dict[str, tuple[int, int]],
-               comment: str = "") -> str:
-    """OBJ text: all vertices, then one ``g`` group of triangles per vertex range."""
+               comment: str = "", texture: ObjTexture | None = None) -> str:
+    """OBJ text: all vertices (and texture coordinates), then one ``g`` group of
+    triangles per vertex range."""
     lines = []
     if comment:
         lines += [f"# {line}" for line in comment.splitlines()]
+    if texture is not None:
+        lines += [f"mtllib {texture.mtllib}"]
     lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in np.asarray(positions, float)]
     tri = np.asarray(triangles, np.int64)
+    if texture is not None:
+        lines += [f"vt {u:.6f} {v:.6f}" for u, v in np.asarray(texture.uv, float)]
+        tuv = np.asarray(texture.triangles, np.int64)
     for name, (a, b) in groups.items():
         lines.append(f"g {name}")
-        sel = tri[(tri[:, 0] >= a) & (tri[:, 0] < b)] + 1
-        lines += [f"f {i} {j} {k}" for i, j, k in sel]
+        mask = (tri[:, 0] >= a) & (tri[:, 0] < b)
+        sel = tri[mask] + 1
+        if texture is None:
+            lines += [f"f {i} {j} {k}" for i, j, k in sel]
+        else:
+            lines.append(f"usemtl {texture.material}")
+            lines += [f"f {i}/{p} {j}/{q} {k}/{r}" for (i, j, k), (p, q, r) in zip(sel, tuv[mask] + 1)]
     return "\n".join(lines) + "\n"
 
 
-def write_obj(path, positions, triangles, groups, comment: str = "") -> None:
+def format_mtl(material: str, image_name: str) -> str:
+    return (f"# mpeg4face material\nnewmtl {material}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\n"
+            f"map_Kd {image_name}\n")
+
+
+def write_obj(path, positions, triangles, groups, comment: str = "", texture: ObjTexture | None = None) -> None:
     """Write an OBJ file atomically (see :func:`format_obj`)."""
     from .atomic import atomic_output
 
-    text = format_obj(positions, triangles, groups, comment)
+    text = format_obj(positions, triangles, groups, comment, texture)
     with atomic_output(path, "w") as fh:
         fh.write(text)

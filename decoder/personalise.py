@@ -123,6 +123,7 @@ class Personalisation:
     targets: np.ndarray                     # (84, 3) feature points of the new head (generic frame)
     interpolated: list[str]                 # labels that were missing from the FDP
     seconds: dict = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)   # what the texture fit decided, for the user
 
 
 def personalise(head: HeadModel, fdp: FaceDefinition, weights: DffdWeights | None = None) -> Personalisation:
@@ -182,9 +183,25 @@ def personalise(head: HeadModel, fdp: FaceDefinition, weights: DffdWeights | Non
                        pupil_radius=iris / 3, feature_points=new_fps, _cache={})
     t3 = time.perf_counter()
     new_head.fapu                          # measured now (and checked)
+    notes = []
+    if fdp.texture_coords:
+        new_head.texture = _texture(new_head, fdp)
+        notes += list(new_head.texture.notes)
+    t4 = time.perf_counter()
     return Personalisation(new_head, sim, targets, [labels_all[i] for i in missing],
                            {"interpolation": t1 - t0, "weights": t2 - t1, "deformation": t3 - t2,
-                            "total": time.perf_counter() - t0})
+                            "texture": t4 - t3, "total": time.perf_counter() - t0}, notes)
+
+
+def _texture(head: HeadModel, fdp: FaceDefinition):
+    from .image_file import read_image
+    from .texture_fit import fit_texture
+
+    if not fdp.texture_image:
+        raise InputError("the FDP has texture coordinates but no texture image "
+                         "(an ImageTexture in faceSceneGraph, or \"texture\": {\"image\": ...})", fdp.source)
+    image = read_image(fdp.texture_image)
+    return fit_texture(head, fdp.texture_coords, image, ortho=fdp.use_ortho_texture, source=fdp.texture_image)
 
 
 def _correct_residual_smoothly(head: HeadModel, weights: DffdWeights, pos: np.ndarray, targets: np.ndarray,

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from typing import Sequence
 
@@ -337,6 +338,8 @@ def cmd_play(args) -> int:
 
 
 def cmd_export(args) -> int:
+    import numpy as np
+
     from .decoder.atomic import atomic_output, check_writable
     from .decoder.errors import InputError
     from .decoder.head import PART_NAMES, load_generic_head
@@ -356,7 +359,25 @@ def cmd_export(args) -> int:
         positions = rig.pose(_frame_values(seq, args.frame, args.fap)).positions
         note = f"mpeg4face {what}, frame {args.frame} of {args.fap}"
     note += "\nunits: " + head.units + "; axes: +y up, +z out of the face, +x the face's left"
-    write_obj(args.out, positions, head.triangles, {p: head.part_ranges[p] for p in PART_NAMES}, note)
+    groups = {p: head.part_ranges[p] for p in PART_NAMES}
+    if head.texture is not None:
+        # the texture atlas and its material next to the OBJ: <stem>.png, <stem>.mtl
+        from .decoder.obj import ObjTexture, format_mtl
+        from .render.image_io import save_png
+
+        stem = os.path.splitext(args.out)[0]
+        png, mtl = stem + ".png", stem + ".mtl"
+        check_writable(png)
+        check_writable(mtl)
+        tex = head.texture
+        uv = np.c_[tex.uv[:, 0], 1.0 - tex.uv[:, 1]]
+        save_png(png, tex.atlas)
+        with atomic_output(mtl, "w") as fh:
+            fh.write(format_mtl("face", os.path.basename(png)))
+        write_obj(args.out, positions, head.triangles, groups, note,
+                  ObjTexture(uv, tex.triangles, os.path.basename(mtl)))
+    else:
+        write_obj(args.out, positions, head.triangles, groups, note)
     if args.fp_json:
         fp = head.feature_points.as_dict(positions)
         doc = {"feature_points": {k: [round(float(c), 6) for c in v] for k, v in fp.items()},

@@ -39,24 +39,32 @@ class HeadScene:
     def __init__(self, ctx: moderngl.Context, head: HeadModel):
         self.ctx = ctx
         self.head = head
+        tex = head.texture
+        self.textured = tex is not None
         self.programs = {
-            "skin": load_program(ctx, "skin.vert", "skin.frag"),
+            "skin": load_program(ctx, "skin_tex.vert", "skin_tex.frag") if tex else
+            load_program(ctx, "skin.vert", "skin.frag"),
             "eye": load_program(ctx, "head.vert", "eye.frag"),
             "cornea": load_program(ctx, "head.vert", "cornea.frag"),
         }
         self.background = load_program(ctx, "background.vert", "background.frag")
-        n = head.n_vertices
-        static = np.empty((n, 10), dtype="f4")
-        static[:, 0:3] = head.albedo
-        static[:, 3] = head.ao
-        static[:, 4] = head.material
-        static[:, 5:9] = head.eye_dir
-        static[:, 9] = head.lip
+        # render vertices: the head's own, or (textured) copies split along texture seams
+        self._gather = np.asarray(tex.vertex, np.int64) if tex else None
+        src = self._gather if tex else slice(None)
+        n = len(self._gather) if tex else head.n_vertices
+        static = np.empty((n, 12), dtype="f4")
+        static[:, 0:3] = head.albedo[src]
+        static[:, 3] = head.ao[src]
+        static[:, 4] = head.material[src]
+        static[:, 5:9] = head.eye_dir[src]
+        static[:, 9] = head.lip[src]
+        static[:, 10:12] = tex.uv if tex else 0.0
         self._static = ctx.buffer(static.tobytes())
         self._dynamic_data = np.empty((n, 6), dtype="f4")
         self._dynamic = ctx.buffer(reserve=self._dynamic_data.nbytes, dynamic=True)
         tri = np.asarray(head.triangles, dtype="i4")
         tri_material = head.material[tri[:, 0]]
+        draw_tri = np.asarray(tex.triangles, dtype="i4") if tex else tri
         inside_mouth = np.isin(tri_material, MOUTH_SOLID_MATERIALS)
         groups = {
             "skin": ~inside_mouth & ~np.isin(tri_material, (MATERIALS["eye"], MATERIALS["cornea"])),
@@ -66,14 +74,24 @@ class HeadScene:
         }
         programs = {"skin": "skin", "mouth": "skin", "eye": "eye", "cornea": "cornea"}
         layout = [(self._dynamic, "3f 3f", "in_position", "in_normal"),
-                  (self._static, "3f 1f 1f 4f 1f", "in_albedo", "in_ao", "in_material", "in_eye", "in_lip")]
+                  (self._static, "3f 1f 1f 4f 1f 2f", "in_albedo", "in_ao", "in_material", "in_eye", "in_lip",
+                   "in_uv")]
         self._ibos = {}
         self._vaos = {}
         for name, mask in groups.items():
-            self._ibos[name] = ctx.buffer(np.ascontiguousarray(tri[mask]).tobytes())
+            self._ibos[name] = ctx.buffer(np.ascontiguousarray(draw_tri[mask]).tobytes())
             self._vaos[name] = ctx.vertex_array(self.programs[programs[name]], layout, index_buffer=self._ibos[name],
                                                 index_element_size=4, skip_errors=True)
         self._vao_background = ctx.vertex_array(self.background, [])
+        self.atlas = None
+        if tex:
+            h, w = tex.atlas.shape[:2]
+            # sRGB storage: samples (and their filtering) are linear
+            self.atlas = ctx.texture((w, h), 3, np.ascontiguousarray(tex.atlas).tobytes(), internal_format=0x8C41)
+            self.atlas.build_mipmaps()
+            self.atlas.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
+            self.atlas.repeat_x = self.atlas.repeat_y = False
+            self.atlas.anisotropy = 4.0
         self.positions = None
         self.set_positions(head.positions)
         check_gl_error(ctx, "creating the head scene")
@@ -84,8 +102,12 @@ class HeadScene:
         if positions.shape != (self.head.n_vertices, 3):
             raise ValueError(f"positions must be ({self.head.n_vertices}, 3), got {positions.shape}")
         d = self._dynamic_data
-        d[:, 0:3] = positions
-        d[:, 3:6] = self.head.normals(d[:, 0:3])
+        if self._gather is None:
+            d[:, 0:3] = positions
+            d[:, 3:6] = self.head.normals(d[:, 0:3])
+        else:
+            d[:, 0:3] = positions[self._gather]
+            d[:, 3:6] = self.head.normals(positions)[self._gather]
         self._dynamic.write(d)
         self.positions = positions
         # teeth, gums and tongue cannot show through sealed lips (the cavity walls are
@@ -108,14 +130,23 @@ class HeadScene:
             prog["u_view"].write(view)
             prog["u_proj"].write(proj)
         skin = self.programs["skin"]
-        skin["u_lip_color"].value = tuple(float(c) for c in self.head.lip_color)
         eye = self.programs["eye"]
+        tex = self.head.texture
+        if tex is None:
+            skin["u_lip_color"].value = tuple(float(c) for c in self.head.lip_color)
+        else:
+            self.atlas.use(location=0)
+            skin["u_atlas"].value = 0
+            eye["u_atlas"].value = 0
+            eye["u_eye_rect"].value = tuple(float(c) for c in tex.eye_rect)
+            eye["u_eye_angles"].value = (tex.eye_theta_max, tex.eye_iris_angle, tex.eye_pupil_angle)
+        eye["u_textured"].value = tex is not None
         r = self.head.eye_radius
         eye["u_iris_cos"].value = math.cos(math.asin(min(self.head.iris_radius / r, 1.0)))
         pupil = [min(self.head.pupil_radius * s / r, 0.999 * self.head.iris_radius / r)
                  for s in (eyes.pupil_scale_l, eyes.pupil_scale_r)]
         eye["u_pupil_cos"].value = tuple(math.cos(math.asin(max(x, 0.0))) for x in pupil)
-        eye["u_iris_color"].value = IRIS_COLOR
+        eye["u_iris_color"].value = IRIS_COLOR if tex is None else tuple(float(c) for c in tex.iris_color)
         # every part is a closed or outward-facing surface: back faces never show
         ctx.disable(moderngl.BLEND)
         ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
@@ -158,3 +189,5 @@ class HeadScene:
         for obj in (*self._vaos.values(), *self._ibos.values(), self._vao_background,
                     self._static, self._dynamic, *self.programs.values(), self.background):
             obj.release()
+        if self.atlas is not None:
+            self.atlas.release()

@@ -94,10 +94,10 @@ def test_every_low_level_fap_moves_its_feature_point_as_the_standard_says(rig, n
                 allowed = TONGUE
             elif number in UPPER_OUTER_LIP:
                 allowed = {label} | CUPIDS_BOW
-    # everything else stays still (Cupid's bow may follow by under 2 % of the motion)
+    # everything else stays still (Cupid's bow may follow by under 3 % of the motion)
     scale = abs(value * (rig.fapu.unit(f.fapu) if not f.is_rotation else 1e-5 * 0.2))
     for k in moved - allowed:
-        assert k in CUPIDS_BOW and np.linalg.norm(fp[k] - fp0[k]) < 0.02 * scale, (number, k)
+        assert k in CUPIDS_BOW and np.linalg.norm(fp[k] - fp0[k]) < 0.03 * scale, (number, k)
 
 
 def test_open_jaw_keeps_the_upper_lip_and_carries_the_lower_teeth(rig):

@@ -236,3 +236,35 @@ def test_bad_fdp_files_are_clear_errors(tmp_path):
     assert "at least 4" in _clean_error(run_cli("export", "--fdp", str(few), "--out", str(tmp_path / "x.obj")))
     assert not (tmp_path / "x.obj").exists()
     _clean_error(run_cli("render", "--fdp", str(tmp_path / "none.wrl"), "--out", str(tmp_path / "x.png")))
+
+
+def test_textured_export_writes_the_atlas_and_material(tmp_path):
+    from mpeg4face.decoder.surface import read_surface
+
+    mesh = tmp_path / "astro.obj"
+    r = run_cli("export", "--fdp", os.path.join(SAMPLES, "astronaut.wrl"), "--out", str(mesh))
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "astro.png").exists() and (tmp_path / "astro.mtl").exists()
+    assert "map_Kd astro.png" in (tmp_path / "astro.mtl").read_text()
+    s = read_surface(mesh)                       # an OBJ viewer sees a textured mesh
+    assert s.textured and s.image == str(tmp_path / "astro.png")
+    assert s.corner_uv.min() >= 0 and s.corner_uv.max() <= 1
+    png = load_png(tmp_path / "astro.png")
+    assert png.shape[0] > 256 and png.shape[1] > 512           # photo part + eye and mouth pictures
+
+
+def test_textured_render_and_bad_images(tmp_path):
+    r = run_cli("render", "--fdp", os.path.join(SAMPLES, "astronaut.json"), "--out", str(tmp_path / "a.png"),
+                "--size", "128x128")
+    assert r.returncode == 0, r.stderr
+    img = load_png(tmp_path / "a.png")
+    assert img.shape == (128, 128, 3)
+    doc = json.loads(open(os.path.join(SAMPLES, "astronaut.json")).read())
+    doc["texture"]["image"] = "nope.png"
+    (tmp_path / "f.json").write_text(json.dumps(doc))
+    err = _clean_error(run_cli("render", "--fdp", str(tmp_path / "f.json"), "--out", str(tmp_path / "b.png")))
+    assert "nope.png" in err and "not found" in err
+    (tmp_path / "nope.png").write_text("hello")
+    err = _clean_error(run_cli("export", "--fdp", str(tmp_path / "f.json"), "--out", str(tmp_path / "b.obj")))
+    assert "not an image" in err
+    assert not (tmp_path / "b.obj").exists() and not (tmp_path / "b.mtl").exists()

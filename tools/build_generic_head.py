@@ -411,6 +411,10 @@ def place_feature_points(pos, tri, ranges, mirror, info):
     fp["9.3"] = vertex(nose_tip, "most anterior midline vertex (pronasale)")
     y81 = fp["8.1"].position(pos)[1]
     between = mid[(pos[mid, 1] < pos[nose_tip, 1]) & (pos[mid, 1] > y81) & (pos[mid, 2] > pos[nose_tip, 2] - 0.4)]
+    # only the outer profile: a midline vertex that a ray from the front reaches first
+    # (the vestibule behind the upper lip is midline too, and deeper)
+    front_z = np.array([ray(skin_tri, (0.0, pos[v, 1], 10.0), (0, 0, -1), "").position(pos)[2] for v in between])
+    between = between[pos[between, 2] > front_z - 1e-3]
     sn = int(between[np.argmin(pos[between, 2])])
     fp["9.15"] = vertex(sn, "most posterior midline vertex between nose tip and upper lip (subnasale)")
     ysn, zsn = pos[sn, 1], pos[sn, 2]

@@ -22,6 +22,9 @@ FAP_REFERENCES = {"fap_smile_f40_256.png": ("smile", 40, "front"),
                   "fap_speech_f20_256.png": ("speech", 20, "three-quarter"),
                   "fap_blink_f17_256.png": ("blink", 17, "front"),
                   "fap_head_turn_f12_256.png": ("head_turn", 12, "front")}
+#: photo-textured heads: reference name -> (FDP sample, view)
+TEXTURED_REFERENCES = {"textured_astronaut_front_256.png": ("astronaut.json", "front"),
+                       "textured_astronaut_three-quarter_256.png": ("astronaut.wrl", "three-quarter")}
 
 
 def main():
@@ -34,6 +37,11 @@ def main():
         path = os.path.join(ROOT, "tests", "data", name)
         save_png(path, render_fap_frame(r, sample, frame, view))
         print("wrote", path)
+    r.release()
+    for name, (sample, view) in TEXTURED_REFERENCES.items():
+        path = os.path.join(ROOT, "tests", "data", name)
+        save_png(path, render_textured(sample, view))
+        print("wrote", path)
 
 
 def render_fap_frame(renderer, sample, frame, view):
@@ -41,6 +49,20 @@ def render_fap_frame(renderer, sample, frame, view):
     values = read_fap(os.path.join(ROOT, "samples", f"{sample}.fap")).held_values()[0][frame]
     pose = generic_rig().pose(values)
     return renderer.render(positions=pose.positions, view=view, eyes=EyeState(*pose.pupil_scale))
+
+
+def render_textured(sample, view, size=(256, 256)):
+    """The neutral head personalised and textured by samples/<sample> (shared with the tests)."""
+    from mpeg4face.decoder.fdp import read_fdp
+    from mpeg4face.decoder.head import load_generic_head
+    from mpeg4face.decoder.personalise import personalise
+
+    head = personalise(load_generic_head(), read_fdp(os.path.join(ROOT, "samples", sample))).head
+    r = OffscreenRenderer(size, samples=4, head=head)
+    try:
+        return r.render(view=view)
+    finally:
+        r.release()
 
 
 if __name__ == "__main__":

@@ -1,0 +1,43 @@
+"""Reading texture images (PNG, JPEG, ... through Pillow) into plain arrays."""
+from __future__ import annotations
+
+import os
+import warnings
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["read_image", "MAX_SIDE"]
+
+#: Larger images are refused (a face texture needs far less; this guards memory).
+MAX_SIDE = 8192
+
+
+def read_image(path: str | os.PathLike, what: str = "texture image") -> np.ndarray:
+    """``(H, W, 3)`` uint8 sRGB pixels, row 0 at the top.  Bad files raise
+    :class:`InputError` naming the file."""
+    from PIL import Image, UnidentifiedImageError
+
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise InputError(f"{what} not found", path)
+    if os.path.isdir(path):
+        raise InputError(f"{what} is a folder, not an image", path)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            with Image.open(path) as im:
+                w, h = im.size
+                if max(w, h) > MAX_SIDE:
+                    raise InputError(f"{what} is {w}x{h} pixels; at most {MAX_SIDE} per side are accepted", path)
+                if min(w, h) < 8:
+                    raise InputError(f"{what} is only {w}x{h} pixels", path)
+                rgb = np.asarray(im.convert("RGB"), dtype=np.uint8)
+    except InputError:
+        raise
+    except (UnidentifiedImageError, Image.DecompressionBombError, Image.DecompressionBombWarning):
+        raise InputError(f"{what} is not an image Pillow can read", path) from None
+    except (OSError, SyntaxError, ValueError) as exc:
+        raise InputError(f"{what} cannot be decoded ({exc})", path) from None
+    return np.ascontiguousarray(rgb)

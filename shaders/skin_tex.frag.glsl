@@ -1,0 +1,17 @@
+#version 330 core
+// Textured skin and mouth parts: albedo from the atlas (an sRGB texture, so samples
+// arrive linear), lit with the per-vertex rig lighting.
+#include "lights.glsl"
+
+uniform sampler2D u_atlas;
+
+in vec3 v_light;
+in vec3 v_spec;
+in vec2 v_uv;
+
+out vec4 f_color;
+
+void main() {
+    vec3 albedo = texture(u_atlas, v_uv).rgb;
+    f_color = vec4(to_srgb(albedo * v_light + v_spec), 1.0);
+}
