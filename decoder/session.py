@@ -18,7 +18,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from .fap_file import FapSequence
+from .stream.fap_file import FapSequence
 
 SPEEDS = (0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 3.0, 4.0)
 
@@ -201,7 +201,7 @@ class PoseSource:
     may be given instead, ``(F, 68)`` FAP units, e.g. with idle life added."""
 
     def __init__(self, seq: FapSequence, rig, interpolate: bool = True, values: np.ndarray | None = None):
-        from .high_level import resolve_sequence
+        from .stream.high_level import resolve_sequence
 
         self.values = resolve_sequence(seq, interpolate) if values is None else np.asarray(values)
         self.rig = rig

@@ -1,4 +1,4 @@
-"""WAV input and audio output for the player (the audio clock leads playback).
+"""WAV input and output, and audio output for the player (the audio clock leads playback).
 
 Reading uses scipy (PCM 8/16/24/32-bit and float WAV).  Output uses the optional
 ``sounddevice`` package (PortAudio); where it, its library or an output device is
@@ -68,6 +68,20 @@ def read_wav(path: str | os.PathLike) -> Wav:
     else:
         samples = data.astype(np.float32) / float(np.iinfo(data.dtype).max)
     return Wav(np.ascontiguousarray(samples), int(rate), path)
+
+
+def write_wav(path: str | os.PathLike, samples: np.ndarray, rate: int) -> None:
+    """Mono 16-bit PCM WAV, written atomically."""
+    import io
+
+    from scipy.io import wavfile
+
+    from .decoder.atomic import atomic_output
+
+    buf = io.BytesIO()
+    wavfile.write(buf, int(rate), np.asarray(samples, np.int16))
+    with atomic_output(path, "wb") as fh:
+        fh.write(buf.getvalue())
 
 
 class AudioOutput:

@@ -37,7 +37,7 @@ def _median_time(fn, repeat: int) -> tuple[float, list[float]]:
 def synthetic_fap_stream(frames: int, seed: int = 5) -> list[np.ndarray]:
     """``frames`` FAP vectors with all 66 low-level FAPs moving smoothly within moderate
     ranges (the lips apart, the eyes and head turning): a busy talking face."""
-    from .decoder import tables
+    from .decoder.face import tables
 
     rng = np.random.default_rng(seed)
     t = np.arange(frames) / 25.0
@@ -54,10 +54,11 @@ def synthetic_fap_stream(frames: int, seed: int = 5) -> list[np.ndarray]:
 
 
 def _personalisation_rows(head, repeat: int) -> list[dict]:
-    from .decoder.animation import FaceRig, generic_rig
-    from .decoder.dffd import dffd_weights
-    from .decoder.fdp import FaceDefinition
-    from .decoder.personalise import fit_similarity, personalise
+    from .decoder.face.rig import FaceRig, generic_rig
+    from .decoder.fdp.definition import FaceDefinition
+    from .decoder.personalise.dffd import dffd_weights
+    from .decoder.personalise.feature_points import fit_similarity
+    from .decoder.personalise.pipeline import personalise
 
     rows = []
     generic = head.feature_points.positions(head.positions)
@@ -83,8 +84,8 @@ def _personalisation_rows(head, repeat: int) -> list[dict]:
     med, s = _median_time(lambda: FaceRig(result.head, template=template), repeat)
     rows.append(_row("carry the FAP rig over to the personalised head", med * 1e3, "ms", "", s))
     if ids is not None:
-        from .decoder.head import MATERIALS
-        from .decoder.mesh import surface_distance
+        from .decoder.face.head import MATERIALS
+        from .decoder.face.mesh import surface_distance
 
         fp0 = head.feature_point_positions()
         p = head.positions
@@ -118,11 +119,11 @@ def _personalisation_rows(head, repeat: int) -> list[dict]:
 
 def _texture_and_calibration_rows(head, repeat: int) -> list[dict]:
     """Issue 6: photo texture fitting, calibration-mesh fitting and its accuracy."""
-    from .decoder.dffd import dffd_weights
-    from .decoder.fdp import read_fdp
-    from .decoder.image_file import read_image
-    from .decoder.personalise import personalise
-    from .decoder.texture_fit import fit_texture
+    from .decoder.fdp.definition import read_fdp
+    from .decoder.fdp.image_file import read_image
+    from .decoder.personalise.dffd import dffd_weights
+    from .decoder.personalise.pipeline import personalise
+    from .decoder.personalise.texture_fit import fit_texture
 
     rows = []
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -142,11 +143,12 @@ def _texture_and_calibration_rows(head, repeat: int) -> list[dict]:
         import fast_simplification  # noqa: F401  (the scans are remeshed with it)
     except ImportError:
         return rows
-    from .decoder.calibration import fit_to_surface
-    from .decoder.head import MATERIALS
-    from .decoder.mesh import surface_distance
-    from .decoder.surface import Surface
     from scipy.spatial import cKDTree
+
+    from .decoder.face.head import MATERIALS
+    from .decoder.face.mesh import surface_distance
+    from .decoder.fdp.surface import Surface
+    from .decoder.personalise.calibration import fit_to_surface
 
     p = head.positions
     fp0 = head.feature_point_positions()
@@ -216,13 +218,14 @@ def _lipsync_rows(repeat: int) -> list[dict]:
     stream, .fap and WAV writing), and high-level resolution of the stream."""
     import tempfile
 
-    from .decoder.fap_file import write_fap
-    from .decoder.high_level import resolve_sequence
-    from .decoder.lipsync import lipsync_sequence
     from .decoder.errors import Mpeg4FaceError
+    from .decoder.stream.fap_file import write_fap
+    from .decoder.stream.high_level import resolve_sequence
+    from .encoder.lipsync import lipsync_sequence
 
     try:
-        from .tts import synthesize, write_wav
+        from .audio import write_wav
+        from .encoder.espeak import synthesize
 
         speech = synthesize(SAY_TEXT, rate=160)
     except Mpeg4FaceError as exc:
@@ -260,7 +263,7 @@ def _identities():
 
 
 def _stream_file(stream, folder: str) -> str:
-    from .decoder.fap_file import FapSequence, write_fap
+    from .decoder.stream.fap_file import FapSequence, write_fap
 
     seq = FapSequence.empty(25.0, "bench", len(stream))
     seq.masks[:, 2:] = True
@@ -379,9 +382,9 @@ def _dpcm_entropy_kbps(res, fq: int, fps: float = 25.0) -> float:
     """Zero-order entropy, in kbit/s at ``fps``, of the inter-plane differences an
     encoding codes (FAPs 3..68 and the FAP 1/2 fields), each FAP on its own: what a
     perfectly adapted model of the FBA syntax would spend, intra planes not counted."""
-    from .decoder.bitstream import _defaults
+    from .decoder.stream.bitstream import default_quantisation
 
-    qp, _, _ = _defaults()
+    qp, _, _ = default_quantisation()
     rec = res.reconstructed
     bits = 0.0
     columns = [(rec.values[:, k], int(qp[k]) * fq, res.transmitted[:, k]) for k in range(2, rec.values.shape[1])]
@@ -403,10 +406,10 @@ def bitstream_rows(repeat: int = 3, extra: tuple[str, ...] = (), quants=(1, 2, 4
     ``say`` (when eSpeak NG is there) and any ``extra`` .fap files; encode/decode speed."""
     import lzma
 
-    from .decoder.animation import generic_rig
-    from .decoder.bitstream import decode_fba, encode_fba
-    from .decoder.fap_file import format_fap, read_fap
-    from .decoder.high_level import resolve_sequence
+    from .decoder.face.rig import generic_rig
+    from .decoder.stream.bitstream import decode_fba, encode_fba
+    from .decoder.stream.fap_file import format_fap, read_fap
+    from .decoder.stream.high_level import resolve_sequence
 
     rig = generic_rig()
     head = rig.head
@@ -419,8 +422,8 @@ def bitstream_rows(repeat: int = 3, extra: tuple[str, ...] = (), quants=(1, 2, 4
         if os.path.exists(path):
             seqs.append((name, read_fap(path)))
     try:
-        from .decoder.lipsync import lipsync_sequence
-        from .tts import synthesize
+        from .encoder.espeak import synthesize
+        from .encoder.lipsync import lipsync_sequence
 
         sp = synthesize(SAY_TEXT, rate=160)
         seqs.append(("say (FAP 1 + mouth FAPs)", lipsync_sequence(sp.phonemes, sp.duration, 25.0)[0]))
@@ -481,7 +484,7 @@ def bitstream_rows(repeat: int = 3, extra: tuple[str, ...] = (), quants=(1, 2, 4
 
 def run_benchmarks(size=(512, 512), repeat: int = 5, frames: int = 120,
                    bitstream_files: tuple[str, ...] = ()) -> list[dict]:
-    from .decoder.head import load_generic_head
+    from .decoder.face.head import load_generic_head
     from .render.offscreen import OffscreenRenderer
     from .render.scene import EyeState
 
@@ -547,7 +550,7 @@ def run_benchmarks(size=(512, 512), repeat: int = 5, frames: int = 120,
     rows.append(_row(f"draw only frames/s {size[0]}x{size[1]} 4x MSAA (no pose, no read-back)",
                      statistics.median(rates), "frames/s", "", rates))
     # ---- animation (issue 3) -------------------------------------------------------
-    from .decoder.animation import generic_rig
+    from .decoder.face.rig import generic_rig
 
     t0 = time.perf_counter()
     rig = generic_rig.__wrapped__()

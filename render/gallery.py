@@ -6,9 +6,9 @@ import math
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from ..decoder import tables
-from ..decoder.animation import FaceRig
-from ..decoder.high_level import expression_values, viseme_values
+from ..decoder.face import tables
+from ..decoder.face.rig import FaceRig
+from ..decoder.stream.high_level import expression_values, viseme_values
 from .camera import Camera
 from .offscreen import OffscreenRenderer
 from .scene import EyeState

@@ -5,7 +5,7 @@ import moderngl
 import numpy as np
 
 from ..decoder.errors import InputError
-from ..decoder.head import HeadModel, load_generic_head
+from ..decoder.face.head import HeadModel, load_generic_head
 from .camera import Camera, frame_head
 from .context import check_gl_error, create_headless_context
 from .scene import EyeState, HeadScene

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from ..decoder import tables
+from ..decoder.face import tables
 from .camera import Camera, frame_head
 from .offscreen import OffscreenRenderer
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import moderngl
 import numpy as np
 
-from ..decoder.head import MATERIALS, MOUTH_SOLID_MATERIALS, HeadModel
+from ..decoder.face.head import MATERIALS, MOUTH_SOLID_MATERIALS, HeadModel
 from .camera import Camera, gl_bytes
 from .context import check_gl_error
 from .shaders import load_program

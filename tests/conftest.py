@@ -15,7 +15,7 @@ DATA = os.path.join(os.path.dirname(__file__), "data")
 
 @pytest.fixture(scope="session")
 def head():
-    from mpeg4face.decoder.head import load_generic_head
+    from mpeg4face.decoder.face.head import load_generic_head
 
     return load_generic_head()
 

@@ -3,10 +3,9 @@ import math
 
 import numpy as np
 import pytest
-
-from mpeg4face.decoder import tables
-from mpeg4face.decoder.animation import LIP_SPREAD, FaceRig, fap_vector, generic_rig
-from mpeg4face.decoder.mesh import ray_hits
+from mpeg4face.decoder.face import tables
+from mpeg4face.decoder.face.mesh import ray_hits
+from mpeg4face.decoder.face.rig import LIP_SPREAD, FaceRig, fap_vector, generic_rig
 
 JAW_CARRIED = {"2.1", "2.10", "2.11", "2.12", "2.13", "2.14", "6.1", "6.2", "6.3", "6.4", "9.9", "9.11"}
 TONGUE = {"6.1", "6.2", "6.3", "6.4"}

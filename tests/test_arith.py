@@ -1,9 +1,8 @@
 """The adaptive arithmetic coder and the bit layer (start codes, emulation prevention)."""
 import numpy as np
 import pytest
-
-from mpeg4face.decoder.arith import MAX_FREQUENCY, AdaptiveModel, ArithmeticDecoder, ArithmeticEncoder
-from mpeg4face.decoder.bits import MAX_ZEROS, BitReader, BitstreamError, BitWriter
+from mpeg4face.decoder.stream.arith import MAX_FREQUENCY, AdaptiveModel, ArithmeticDecoder, ArithmeticEncoder
+from mpeg4face.decoder.stream.bits import MAX_ZEROS, BitReader, BitstreamError, BitWriter
 
 
 def _round_trip(symbol_lists, sizes, adapt=True, raw_between=True):

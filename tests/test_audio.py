@@ -1,9 +1,9 @@
 """WAV reading for the player and the video export."""
 import numpy as np
 import pytest
+from mpeg4face.decoder.errors import InputError
 
 from mpeg4face.audio import AudioOutput, read_wav
-from mpeg4face.decoder.errors import InputError
 
 
 @pytest.mark.parametrize("dtype, scale", [(np.int16, 32767), (np.int32, 2**31 - 1), (np.float32, 1.0), (np.uint8, None)])

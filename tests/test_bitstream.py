@@ -4,14 +4,20 @@ import time
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st, HealthCheck
-
 from conftest import run_cli
-from mpeg4face.decoder import tables
-from mpeg4face.decoder.bitstream import (GROUP_BOUNDS, BitstreamError, FbaStreamDecoder, decode_fba, encode_fba,
-                                         quantise)
-from mpeg4face.decoder.fap_file import FapSequence, read_fap, write_fap
-from mpeg4face.decoder.high_level import resolve_sequence
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from mpeg4face.decoder.face import tables
+from mpeg4face.decoder.stream.bitstream import (
+    GROUP_BOUNDS,
+    BitstreamError,
+    FbaStreamDecoder,
+    decode_fba,
+    encode_fba,
+    quantise,
+)
+from mpeg4face.decoder.stream.fap_file import FapSequence, read_fap, write_fap
+from mpeg4face.decoder.stream.high_level import resolve_sequence
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SAMPLES = [os.path.join(ROOT, "samples", f) for f in ("speech.fap", "smile.fap", "blink.fap", "head_turn.fap",
@@ -67,7 +73,7 @@ def test_random_sequences_round_trip_exactly(quant):
 
 
 def _spoken():
-    from mpeg4face.decoder.lipsync import Phoneme, lipsync_sequence
+    from mpeg4face.encoder.lipsync import Phoneme, lipsync_sequence
 
     names = "_ h @ l oU m aI n eI m I z b 0 b _".split()
     seq, _ = lipsync_sequence([Phoneme(n, 0.05 + 0.08 * i) for i, n in enumerate(names)], 1.6, 25.0, [(1, 30)])
@@ -171,7 +177,7 @@ def test_left_right_twins_are_left_to_the_decoder_where_they_are_equal():
     # three twins of four left out for the first second, one of two for the second
     assert twins.bits < both.bits * 0.85
     # a group whose twins are left out is sent with fap_mask_type 2 (binary 10)
-    from mpeg4face.decoder.bits import BitReader
+    from mpeg4face.decoder.stream.bits import BitReader
 
     r = BitReader(twins.data)
     r.seek_start_code((0xBA,)), r.seek_start_code((0xBB,))   # object and plane start codes
@@ -188,7 +194,7 @@ def test_unsupported_and_foreign_data_give_clear_errors():
     data = bytearray(encode_fba(seq).data)
     # set coding_type = 1 in the first intra plane by re-encoding the header bits is
     # fiddly; instead craft a minimal plane: start codes + intra header with DCT
-    from mpeg4face.decoder.bits import BitWriter
+    from mpeg4face.decoder.stream.bits import BitWriter
     w = BitWriter()
     w.start_code(0xBA)
     w.start_code(0xBB)
@@ -228,7 +234,7 @@ def test_damaged_streams_never_crash_or_hang(cut, flips, garbage, where):
         assert np.isfinite(seq.values).all()
         assert np.all(np.diff(seq.frame_numbers) > 0)
     # the streaming decoder never raises at all: damage is recorded and skipped
-    from mpeg4face.decoder.bitstream import FbaStreamDecoder
+    from mpeg4face.decoder.stream.bitstream import FbaStreamDecoder
 
     dec = FbaStreamDecoder()
     numbers = []
@@ -298,7 +304,7 @@ def test_cli_encode_decode_and_play_paths(tmp_path):
 
 
 def _stream_all(data, chunks, rng, decoder=None):
-    from mpeg4face.decoder.bitstream import FbaStreamDecoder
+    from mpeg4face.decoder.stream.bitstream import FbaStreamDecoder
 
     dec = decoder or FbaStreamDecoder()
     got, i = [], 0
@@ -465,7 +471,7 @@ def test_streaming_a_long_plane_byte_by_byte_takes_few_attempts(monkeypatch):
     """An incomplete plane is tried again only when the buffer has grown by half of it,
     so a 33 kB plane (a skip of a million frames) fed byte by byte costs a few dozen
     attempts, not one per byte."""
-    import mpeg4face.decoder.bitstream as bs
+    import mpeg4face.decoder.stream.bitstream as bs
 
     seq = FapSequence.empty(25.0, "gap", 2)
     seq.masks[:, 5] = True

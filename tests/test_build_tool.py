@@ -8,7 +8,7 @@ import sys
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-DATA = os.path.join(ROOT, "decoder", "data", "head")
+DATA = os.path.join(ROOT, "decoder", "face", "data", "head")
 
 
 def test_build_tool_reproduces_the_packaged_head(tmp_path):

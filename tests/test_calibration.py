@@ -4,14 +4,13 @@ import os
 
 import numpy as np
 import pytest
-
 from mpeg4face.decoder.errors import InputError
-from mpeg4face.decoder.fdp import format_fdp_json, read_fdp
-from mpeg4face.decoder.head import MATERIALS
-from mpeg4face.decoder.mesh import surface_distance
-from mpeg4face.decoder.obj import write_obj
-from mpeg4face.decoder.personalise import personalise
-from mpeg4face.decoder.surface import Surface
+from mpeg4face.decoder.face.head import MATERIALS
+from mpeg4face.decoder.face.mesh import surface_distance
+from mpeg4face.decoder.fdp.definition import format_fdp_json, read_fdp
+from mpeg4face.decoder.fdp.obj import write_obj
+from mpeg4face.decoder.fdp.surface import Surface
+from mpeg4face.decoder.personalise.pipeline import personalise
 
 
 def _face_mask(head):
@@ -112,7 +111,7 @@ def test_ears_are_intact(head, fitted, identities):
     """Where the scan has layers (the ear in front of the head), each ear vertex sits on
     the scan and the ear is neither torn nor crumpled: its edges keep roughly their true
     lengths (the projection slides vertices along the ear, so not exactly)."""
-    from mpeg4face.decoder.mesh import edges_of
+    from mpeg4face.decoder.face.mesh import edges_of
 
     fp = head.feature_point_positions()
     for idn, scan, res, _, seed in fitted:
@@ -202,7 +201,7 @@ def test_calibration_mesh_inside_the_fdp_node(head, identities, tmp_path):
     seed = 7
     idn = identities.make_identity(seed)
     scan = identities.make_scan(idn, seed, triangles=4000)
-    from mpeg4face.decoder.fdp import format_fdp_vrml
+    from mpeg4face.decoder.fdp.definition import format_fdp_vrml
     text = format_fdp_vrml(identities.make_fdp(idn, seed))
     pts = ", ".join(f"{a:.6f} {b:.6f} {c:.6f}" for a, b, c in scan.positions)
     idx = " ".join(f"{i} {j} {k} -1" for i, j, k in scan.triangles)

@@ -4,7 +4,6 @@ import os
 
 import numpy as np
 import pytest
-
 from conftest import load_png, run_cli
 
 
@@ -124,7 +123,7 @@ def test_render_one_fap_frame(tmp_path):
 
 
 def test_render_all_frames_numbered(tmp_path):
-    from mpeg4face.decoder.fap_file import read_fap
+    from mpeg4face.decoder.stream.fap_file import read_fap
 
     path = os.path.join(SAMPLES, "blink.fap")
     out = tmp_path / "frames"
@@ -157,9 +156,9 @@ def test_fap_input_errors(tmp_path):
 
 
 def test_export_obj_and_feature_points(tmp_path, head):
-    from mpeg4face.decoder.animation import generic_rig
-    from mpeg4face.decoder.fap_file import read_fap
-    from mpeg4face.decoder.obj import read_obj
+    from mpeg4face.decoder.face.rig import generic_rig
+    from mpeg4face.decoder.fdp.obj import read_obj
+    from mpeg4face.decoder.stream.fap_file import read_fap
 
     mesh, fpj = tmp_path / "m.obj", tmp_path / "fp.json"
     speech = os.path.join(SAMPLES, "speech.fap")
@@ -188,7 +187,7 @@ def test_export_obj_and_feature_points(tmp_path, head):
 
 
 def test_samples_are_valid_and_move():
-    from mpeg4face.decoder.fap_file import read_fap
+    from mpeg4face.decoder.stream.fap_file import read_fap
 
     names = sorted(p for p in os.listdir(SAMPLES) if p.endswith(".fap"))
     assert names == ["blink.fap", "head_turn.fap", "look_around.fap", "smile.fap", "speech.fap"]
@@ -200,7 +199,7 @@ def test_samples_are_valid_and_move():
 
 def test_fdp_on_every_command(tmp_path, head, xvfb):
     from conftest import run_cli_env
-    from mpeg4face.decoder.obj import read_obj
+    from mpeg4face.decoder.fdp.obj import read_obj
 
     fdp = os.path.join(SAMPLES, "person.wrl")
     r = run_cli("model", "--fdp", fdp, "--json")
@@ -239,7 +238,7 @@ def test_bad_fdp_files_are_clear_errors(tmp_path):
 
 
 def test_textured_export_writes_the_atlas_and_material(tmp_path):
-    from mpeg4face.decoder.surface import read_surface
+    from mpeg4face.decoder.fdp.surface import read_surface
 
     mesh = tmp_path / "astro.obj"
     r = run_cli("export", "--fdp", os.path.join(SAMPLES, "astronaut.wrl"), "--out", str(mesh))

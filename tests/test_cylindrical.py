@@ -2,8 +2,7 @@ import math
 
 import numpy as np
 import pytest
-
-from mpeg4face.decoder.cylindrical import Cylinder, head_cylinder
+from mpeg4face.decoder.personalise.cylindrical import Cylinder, head_cylinder
 
 
 def test_projection_unrolls_angles_and_keeps_height():

@@ -1,9 +1,8 @@
 """The .fap reader and writer: the format, the quirks of real files, and bad input."""
 import numpy as np
 import pytest
-
 from mpeg4face.decoder.errors import InputError
-from mpeg4face.decoder.fap_file import FapSequence, format_fap, parse_fap, read_fap, write_fap
+from mpeg4face.decoder.stream.fap_file import FapSequence, format_fap, parse_fap, read_fap, write_fap
 
 
 def mask(*faps, n=68):

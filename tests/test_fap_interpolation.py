@@ -1,13 +1,12 @@
 """FAP interpolation for partial streams."""
 import numpy as np
 import pytest
-
 from conftest import run_cli
-from mpeg4face.decoder import tables
-from mpeg4face.decoder.animation import generic_rig
-from mpeg4face.decoder.fap_file import FapSequence, write_fap
-from mpeg4face.decoder.fap_interpolation import FapInterpolator, interpolation_rules
-from mpeg4face.decoder.high_level import resolve_sequence
+from mpeg4face.decoder.face import tables
+from mpeg4face.decoder.face.rig import generic_rig
+from mpeg4face.decoder.stream.fap_file import FapSequence, write_fap
+from mpeg4face.decoder.stream.fap_interpolation import FapInterpolator, interpolation_rules
+from mpeg4face.decoder.stream.high_level import resolve_sequence
 
 
 def _n(name):

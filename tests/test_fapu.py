@@ -1,8 +1,7 @@
 import numpy as np
 import pytest
-
 from mpeg4face.decoder.errors import InputError
-from mpeg4face.decoder.fapu import Fapu, fapu_from_feature_points
+from mpeg4face.decoder.face.fapu import Fapu, fapu_from_feature_points
 
 
 def test_generic_head_fapus_are_positive_and_human(head, fp):

@@ -1,11 +1,16 @@
 """Reading FDPs: the MPEG-4 FDP node, the feature-point text form and JSON."""
 import numpy as np
 import pytest
-
-from mpeg4face.decoder import tables
 from mpeg4face.decoder.errors import InputError
-from mpeg4face.decoder.fdp import (FaceDefinition, format_fdp_json, format_fdp_text, format_fdp_vrml,
-                                   parse_fdp, read_fdp)
+from mpeg4face.decoder.face import tables
+from mpeg4face.decoder.fdp.definition import (
+    FaceDefinition,
+    format_fdp_json,
+    format_fdp_text,
+    format_fdp_vrml,
+    parse_fdp,
+    read_fdp,
+)
 
 LABELS = tables.feature_point_labels()
 

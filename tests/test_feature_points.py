@@ -1,9 +1,8 @@
 """All 84 MPEG-4 feature points on the generic head, where the standard says they are."""
 import numpy as np
 import pytest
-
-from mpeg4face.decoder import mesh as M
-from mpeg4face.decoder import tables
+from mpeg4face.decoder.face import mesh as M
+from mpeg4face.decoder.face import tables
 
 
 def y(fp, k):

@@ -2,7 +2,6 @@
 import os
 
 import numpy as np
-
 from conftest import DATA, load_png, run_cli
 
 

@@ -3,10 +3,9 @@ import json
 from importlib import resources
 
 import numpy as np
+from mpeg4face.decoder.face import mesh as M
+from mpeg4face.decoder.face.head import MATERIALS, PART_NAMES
 from scipy.spatial import cKDTree
-
-from mpeg4face.decoder import mesh as M
-from mpeg4face.decoder.head import MATERIALS, PART_NAMES
 
 
 def test_parts_are_contiguous_and_triangles_stay_in_their_part(head):
@@ -114,7 +113,7 @@ def test_materials_and_shading_data(head):
 
 
 def test_feature_point_file_matches_evaluation(head):
-    doc = json.loads(resources.files("mpeg4face.decoder").joinpath("data/head/feature_points.json").read_text())
+    doc = json.loads(resources.files("mpeg4face.decoder.face").joinpath("data/head/feature_points.json").read_text())
     fp = head.feature_point_positions()
     for label, entry in doc["points"].items():
         assert np.allclose(entry["position"], fp[label], atol=2e-6), label

@@ -2,12 +2,18 @@
 FAPs, viseme_def / expression_def / init_face, and the shapes they give the head."""
 import numpy as np
 import pytest
-
-from mpeg4face.decoder import tables
-from mpeg4face.decoder.animation import fap_vector, generic_rig
-from mpeg4face.decoder.fap_file import FapSequence, format_fap, parse_fap
-from mpeg4face.decoder.high_level import (VISEME_FAPS, HighLevelDecoder, expression_table, expression_values,
-                                          resolve_sequence, viseme_table, viseme_values)
+from mpeg4face.decoder.face import tables
+from mpeg4face.decoder.face.rig import fap_vector, generic_rig
+from mpeg4face.decoder.stream.fap_file import FapSequence, format_fap, parse_fap
+from mpeg4face.decoder.stream.high_level import (
+    VISEME_FAPS,
+    HighLevelDecoder,
+    expression_table,
+    expression_values,
+    resolve_sequence,
+    viseme_table,
+    viseme_values,
+)
 
 
 @pytest.fixture(scope="module")

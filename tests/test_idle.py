@@ -1,7 +1,6 @@
 """Idle life: blinks and gaze shifts where the stream leaves the eyes alone."""
 import numpy as np
-
-from mpeg4face.decoder.idle import BLINK_FAPS, GAZE_FAPS, apply_idle, idle_overlay
+from mpeg4face.decoder.face.idle import BLINK_FAPS, GAZE_FAPS, apply_idle, idle_overlay
 
 
 def test_blinks_come_at_natural_intervals_and_close_the_eye():

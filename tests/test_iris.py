@@ -1,8 +1,7 @@
 import numpy as np
 import pytest
-
-from mpeg4face.decoder.colour import rgb_to_hls
-from mpeg4face.decoder.iris import estimate_iris_colour
+from mpeg4face.decoder.personalise.colour import rgb_to_hls
+from mpeg4face.decoder.personalise.iris import estimate_iris_colour
 
 W, H = 400, 300
 SKIN = np.array([205, 160, 135])

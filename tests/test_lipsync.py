@@ -3,13 +3,12 @@ import os
 
 import numpy as np
 import pytest
-
 from conftest import run_cli, run_cli_env
-from mpeg4face.decoder import tables
-from mpeg4face.decoder.animation import generic_rig
-from mpeg4face.decoder.fap_file import read_fap
-from mpeg4face.decoder.high_level import resolve_sequence
-from mpeg4face.decoder.lipsync import Phoneme, lipsync_sequence, normalise_phoneme, phoneme_info
+from mpeg4face.decoder.face import tables
+from mpeg4face.decoder.face.rig import generic_rig
+from mpeg4face.decoder.stream.fap_file import read_fap
+from mpeg4face.decoder.stream.high_level import resolve_sequence
+from mpeg4face.encoder.lipsync import Phoneme, lipsync_sequence, normalise_phoneme, phoneme_info
 
 V = {v.name: v.number for v in tables.visemes()}
 
@@ -93,7 +92,7 @@ def test_vowels_open_and_closures_close():
     seq, _ = lipsync_sequence(ph, dur, 25.0)
     jaw = resolve_sequence(seq)[:, tables.fap("open_jaw").number - 1]
     aa = tables.fap("open_jaw")
-    from mpeg4face.decoder.high_level import viseme_table
+    from mpeg4face.decoder.stream.high_level import viseme_table
     full = viseme_table()[V["aa"], aa.number - 1]
     mid_vowel = int((ph[2].start + 0.075) * 25)
     assert jaw[mid_vowel] > 0.7 * full

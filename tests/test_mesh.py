@@ -1,7 +1,6 @@
 import numpy as np
 import pytest
-
-from mpeg4face.decoder import mesh as M
+from mpeg4face.decoder.face import mesh as M
 
 
 def _sphere(n=24):

@@ -1,7 +1,6 @@
 import pytest
-
 from mpeg4face.decoder.errors import InputError
-from mpeg4face.decoder.obj import read_obj
+from mpeg4face.decoder.fdp.obj import read_obj
 
 
 def test_reads_groups_uvs_and_negative_indices(tmp_path):

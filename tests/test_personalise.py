@@ -3,15 +3,15 @@ import math
 
 import numpy as np
 import pytest
-
-from mpeg4face.decoder import tables
-from mpeg4face.decoder.animation import FaceRig, fap_vector, generic_rig
-from mpeg4face.decoder.cylindrical import head_cylinder
-from mpeg4face.decoder.dffd import dffd_weights
 from mpeg4face.decoder.errors import InputError
-from mpeg4face.decoder.fdp import FaceDefinition
-from mpeg4face.decoder.head import MATERIALS
-from mpeg4face.decoder.personalise import fit_similarity, interpolate_missing, personalise
+from mpeg4face.decoder.face import tables
+from mpeg4face.decoder.face.head import MATERIALS
+from mpeg4face.decoder.face.rig import FaceRig, fap_vector, generic_rig
+from mpeg4face.decoder.fdp.definition import FaceDefinition
+from mpeg4face.decoder.personalise.cylindrical import head_cylinder
+from mpeg4face.decoder.personalise.dffd import dffd_weights
+from mpeg4face.decoder.personalise.feature_points import fit_similarity, interpolate_missing
+from mpeg4face.decoder.personalise.pipeline import personalise
 
 LABELS = tables.feature_point_labels()
 
@@ -165,7 +165,7 @@ def test_rig_carries_over_to_the_personalised_head(head, weights, identities):
 
 
 def test_similarity_inverse_undoes_it():
-    from mpeg4face.decoder.personalise import Similarity
+    from mpeg4face.decoder.personalise.feature_points import Similarity
 
     c, s = math.cos(0.7), math.sin(0.7)
     R = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]) @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]])

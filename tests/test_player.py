@@ -8,7 +8,6 @@ import time
 
 import numpy as np
 import pytest
-
 from conftest import load_png, run_cli_env
 
 SAMPLES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "samples")

@@ -4,7 +4,6 @@ import os
 
 import numpy as np
 import pytest
-
 from conftest import DATA, load_png
 from mpeg4face.render.camera import Camera, frame_head
 from mpeg4face.render.offscreen import OffscreenRenderer

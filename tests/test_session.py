@@ -1,9 +1,8 @@
 """Playback timing: never slow, drops frames when behind, holds them when ahead."""
 import numpy as np
 import pytest
-
-from mpeg4face.decoder.fap_file import FapSequence
 from mpeg4face.decoder.session import Playback, PlaybackClock
+from mpeg4face.decoder.stream.fap_file import FapSequence
 
 
 class FakeTime:

@@ -1,9 +1,8 @@
 """Sibson coordinates: exact properties and an independent Monte-Carlo check."""
 import numpy as np
 import pytest
+from mpeg4face.decoder.personalise.sibson import VoronoiCells, sibson_coordinates
 from scipy.spatial import cKDTree
-
-from mpeg4face.decoder.sibson import VoronoiCells, sibson_coordinates
 
 
 @pytest.fixture(scope="module")

@@ -1,8 +1,7 @@
 import numpy as np
 import pytest
-
 from mpeg4face.decoder.errors import InputError
-from mpeg4face.decoder.surface import Surface, check_surface, read_surface
+from mpeg4face.decoder.fdp.surface import Surface, check_surface, read_surface
 
 TETRA = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 2 3 4\nf 3 1 4\n"
 

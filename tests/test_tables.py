@@ -1,8 +1,7 @@
 import math
 
 import pytest
-
-from mpeg4face.decoder import tables
+from mpeg4face.decoder.face import tables
 
 
 def test_68_faps_in_order_with_unique_names():

@@ -4,17 +4,21 @@ import os
 
 import numpy as np
 import pytest
-
 from conftest import DATA, load_png
-from mpeg4face.decoder.colour import rgb_to_hls, srgb_to_linear
-from mpeg4face.decoder.cylindrical import head_cylinder
 from mpeg4face.decoder.errors import InputError
-from mpeg4face.decoder.fdp import FaceDefinition, parse_fdp, read_fdp
-from mpeg4face.decoder.head import MATERIALS
-from mpeg4face.decoder.image_file import read_image
-from mpeg4face.decoder.personalise import personalise
-from mpeg4face.decoder.texture_fit import (expanded_triangulation, fit_texture, load_texture_parts, recolour_eye,
-                                           texture_labels)
+from mpeg4face.decoder.face.head import MATERIALS
+from mpeg4face.decoder.fdp.definition import FaceDefinition, parse_fdp, read_fdp
+from mpeg4face.decoder.fdp.image_file import read_image
+from mpeg4face.decoder.personalise.colour import rgb_to_hls, srgb_to_linear
+from mpeg4face.decoder.personalise.cylindrical import head_cylinder
+from mpeg4face.decoder.personalise.pipeline import personalise
+from mpeg4face.decoder.personalise.texture_fit import (
+    expanded_triangulation,
+    fit_texture,
+    load_texture_parts,
+    recolour_eye,
+    texture_labels,
+)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SAMPLE = os.path.join(ROOT, "samples", "astronaut.json")

@@ -3,7 +3,6 @@ import os
 
 import numpy as np
 import pytest
-
 from conftest import run_cli
 
 SAMPLES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "samples")
@@ -17,7 +16,7 @@ def _tone(path, seconds=3.0, rate=22050):
 
 
 def test_video_has_the_streams_frames_size_and_rate(tmp_path):
-    from mpeg4face.decoder.fap_file import read_fap
+    from mpeg4face.decoder.stream.fap_file import read_fap
     from mpeg4face.render.video import probe
 
     path = os.path.join(SAMPLES, "blink.fap")

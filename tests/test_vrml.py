@@ -2,9 +2,8 @@ import math
 
 import numpy as np
 import pytest
-
-from mpeg4face.decoder import vrml
 from mpeg4face.decoder.errors import InputError
+from mpeg4face.decoder.fdp import vrml
 
 SCENE = """#VRML V2.0 utf8
 # a quad and a triangle, nested transforms, DEF/USE
@@ -103,8 +102,8 @@ def test_shared_nodes_are_walked_once_and_their_instances_are_bounded():
     nodes = vrml.parse_nodes(vrml.tokenize("\n".join(text)), "dag.wrl")
     with pytest.raises(InputError, match="instances more than"):
         vrml.triangle_meshes(nodes, "dag.wrl")
-    from mpeg4face.decoder.fdp import _first_image_url, _has_face_set
+    from mpeg4face.decoder.fdp.vrml import first_image_url, has_face_set
 
-    assert _has_face_set(nodes) and _first_image_url(nodes) is None      # returns at once
+    assert has_face_set(nodes) and first_image_url(nodes) is None      # returns at once
     small = vrml.parse_nodes(vrml.tokenize("\n".join(text[:4])), "dag.wrl")
     assert len(vrml.triangle_meshes(small, "dag.wrl")) == 1 + 2 + 4 + 8   # each use is an instance

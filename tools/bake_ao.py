@@ -16,7 +16,7 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from decoder.mesh import VertexNormals  # noqa: E402
+from decoder.face.mesh import VertexNormals  # noqa: E402
 
 VS = """#version 330 core
 uniform mat4 u_mvp; in vec3 in_position;

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Build the generic head (package data) from the CC0 MakeHuman head in assets/.
 
-    python tools/build_generic_head.py            # writes decoder/data/head/*
+    python tools/build_generic_head.py            # writes decoder/face/data/head/*
 
 What it does, in order (every step is deterministic; docs/generic_head.md explains why):
 
@@ -41,13 +41,13 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from decoder import mesh as M  # noqa: E402  (run from a checkout, not the installed package)
-from decoder.obj import read_obj  # noqa: E402
-from decoder import tables  # noqa: E402
-from decoder.head import MATERIALS, MOUTH_MATERIALS, PART_NAMES  # noqa: E402
+from decoder.face import mesh as M  # noqa: E402  (run from a checkout, not the installed package)
+from decoder.face import tables  # noqa: E402
+from decoder.face.head import MATERIALS, MOUTH_MATERIALS, PART_NAMES  # noqa: E402
+from decoder.fdp.obj import read_obj  # noqa: E402
 
 SOURCE = os.path.join(ROOT, "assets", "makehuman", "mh_head.obj")
-OUT_DIR = os.path.join(ROOT, "decoder", "data", "head")
+OUT_DIR = os.path.join(ROOT, "decoder", "face", "data", "head")
 
 # Seeds in hm08 skin numbering (checked geometrically below; see docs/generic_head.md).
 SEED_INNER_LIP_UPPER = 474     # midline vertex of the lip contact loop (upper lip)

@@ -37,7 +37,7 @@ def _read_target(path: str) -> dict[int, np.ndarray]:
 @functools.cache
 def macro_deltas(head_positions_key: int = 0):
     """Per-vertex deltas (4, N, 3) of the macro targets on the generic head."""
-    from mpeg4face.decoder.head import load_generic_head
+    from mpeg4face.decoder.face.head import load_generic_head
 
     head = load_generic_head()
     with open(os.path.join(ASSETS, "mh_head_index_map.json")) as fh:
@@ -83,7 +83,7 @@ class Identity:
 
 
 def make_identity(seed: int, strength: float = 1.0) -> Identity:
-    from mpeg4face.decoder.head import load_generic_head
+    from mpeg4face.decoder.face.head import load_generic_head
 
     head = load_generic_head()
     rng = np.random.default_rng(seed)
@@ -111,8 +111,8 @@ def random_similarity(seed: int):
 
 def make_fdp(identity: Identity, seed: int, keep: list[str] | None = None, transform=None):
     """An FDP of ``identity``: its feature points (all, or ``keep``) in a random frame."""
-    from mpeg4face.decoder import tables
-    from mpeg4face.decoder.fdp import FaceDefinition
+    from mpeg4face.decoder.face import tables
+    from mpeg4face.decoder.fdp.definition import FaceDefinition
 
     s, R, t = transform or random_similarity(seed)
     labels = tables.feature_point_labels()
@@ -127,9 +127,8 @@ def make_scan(identity: Identity, seed: int, triangles: int = 10000, transform=N
     (fast-simplification, the test extra) - with its vertices and triangles shuffled, in
     the same random frame as :func:`make_fdp` (same ``seed``)."""
     import fast_simplification
-
-    from mpeg4face.decoder.head import MATERIALS, load_generic_head
-    from mpeg4face.decoder.surface import Surface
+    from mpeg4face.decoder.face.head import MATERIALS, load_generic_head
+    from mpeg4face.decoder.fdp.surface import Surface
 
     head = load_generic_head()
     tri = head.part_triangles("skin")

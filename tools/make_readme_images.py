@@ -4,18 +4,17 @@ textured head, smiling and speaking) and the viseme/expression gallery."""
 import os
 
 import numpy as np
-from PIL import Image
-
-from mpeg4face.decoder.animation import FaceRig, generic_rig
-from mpeg4face.decoder.fap_file import read_fap
-from mpeg4face.decoder.fdp import read_fdp
-from mpeg4face.decoder.head import load_generic_head
-from mpeg4face.decoder.high_level import resolve_sequence
-from mpeg4face.decoder.personalise import personalise
+from mpeg4face.decoder.face.head import load_generic_head
+from mpeg4face.decoder.face.rig import FaceRig, generic_rig
+from mpeg4face.decoder.fdp.definition import read_fdp
+from mpeg4face.decoder.personalise.pipeline import personalise
+from mpeg4face.decoder.stream.fap_file import read_fap
+from mpeg4face.decoder.stream.high_level import resolve_sequence
 from mpeg4face.render.gallery import render_gallery
 from mpeg4face.render.image_io import save_png
 from mpeg4face.render.offscreen import OffscreenRenderer
 from mpeg4face.render.scene import EyeState
+from PIL import Image
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TILE = 320

@@ -16,8 +16,8 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from decoder import tables  # noqa: E402
-from decoder.fap_file import FapSequence, write_fap  # noqa: E402
+from decoder.face import tables  # noqa: E402
+from decoder.stream.fap_file import FapSequence, write_fap  # noqa: E402
 
 FPS = 25
 
@@ -145,7 +145,8 @@ def fdp_samples(out):
     an MPEG-4 FDP node in millimetres in another frame, and a partial set as JSON."""
     sys.path.insert(0, os.path.join(ROOT, "tools"))
     import identities
-    from decoder.fdp import FaceDefinition, format_fdp_json, format_fdp_vrml
+
+    from decoder.fdp.definition import FaceDefinition, format_fdp_json, format_fdp_vrml
 
     person = identities.make_identity(7, strength=1.4)
     c, s = np.cos(0.3), np.sin(0.3)

@@ -26,7 +26,7 @@ import numpy as np
 from PIL import Image
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-OUT = os.path.join(ROOT, "decoder", "data", "texture")
+OUT = os.path.join(ROOT, "decoder", "personalise", "data", "texture")
 
 EYE_SIZE = 256
 THETA_MAX = math.radians(70.0)
@@ -128,7 +128,7 @@ def mouth_picture() -> np.ndarray:
 
 def main() -> int:
     sys.path.insert(0, ROOT)
-    from mpeg4face.decoder.head import load_generic_head
+    from mpeg4face.decoder.face.head import load_generic_head
 
     head = load_generic_head()
     iris = math.asin(head.iris_radius / head.eye_radius)

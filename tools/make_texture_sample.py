@@ -82,8 +82,8 @@ def feature_points_3d(generic: dict) -> dict:
 
 def main() -> int:
     sys.path.insert(0, ROOT)
-    from mpeg4face.decoder import tables
-    from mpeg4face.decoder.head import load_generic_head
+    from mpeg4face.decoder.face import tables
+    from mpeg4face.decoder.face.head import load_generic_head
 
     generic = load_generic_head().feature_point_positions()
     pts = feature_points_3d(generic)

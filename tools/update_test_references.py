@@ -10,9 +10,9 @@ import sys
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "tests"))
 
+from mpeg4face.decoder.face.rig import generic_rig  # noqa: E402
+from mpeg4face.decoder.stream.fap_file import read_fap  # noqa: E402
 from mpeg4face.render.image_io import save_png  # noqa: E402
-from mpeg4face.decoder.animation import generic_rig  # noqa: E402
-from mpeg4face.decoder.fap_file import read_fap  # noqa: E402
 from mpeg4face.render.offscreen import OffscreenRenderer  # noqa: E402
 from mpeg4face.render.scene import EyeState  # noqa: E402
 
@@ -61,9 +61,9 @@ def render_fap_frame(renderer, sample, frame, view):
 
 def render_textured(sample, view, size=(256, 256)):
     """The neutral head personalised and textured by samples/<sample> (shared with the tests)."""
-    from mpeg4face.decoder.fdp import read_fdp
-    from mpeg4face.decoder.head import load_generic_head
-    from mpeg4face.decoder.personalise import personalise
+    from mpeg4face.decoder.face.head import load_generic_head
+    from mpeg4face.decoder.fdp.definition import read_fdp
+    from mpeg4face.decoder.personalise.pipeline import personalise
 
     head = personalise(load_generic_head(), read_fdp(os.path.join(ROOT, "samples", sample))).head
     r = OffscreenRenderer(size, samples=4, head=head)

@@ -1,7 +1,7 @@
 """Fitting the head to a calibration mesh (Escher, Pandzic & Magnenat-Thalmann, 3.3).
 
 An FDP may carry a calibration mesh: a scanned or modelled face surface in the sender's
-frame, in any topology.  After the feature-point deformation (:mod:`.personalise`):
+frame, in any topology.  After the feature-point deformation (:mod:`.pipeline`):
 
 1. **Both heads are projected on the head's cylinder** (:mod:`.cylindrical`): the
    personalised head's vertices and the calibration mesh's triangles.
@@ -35,10 +35,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import InputError
+from ..face.head import MATERIALS, HeadModel
+from ..fdp.surface import Surface
 from .cylindrical import Cylinder, head_cylinder
-from .errors import InputError
-from .head import MATERIALS, HeadModel
-from .surface import Surface
+from .repair import (
+    correct_residual_smoothly,
+    keep_lids_off_the_eyes,
+    neighbour_mean_operator,
+    snap_feature_points,
+    unfold,
+)
 
 __all__ = ["CalibrationFit", "fit_to_surface", "project_onto_cylinder_triangles"]
 
@@ -166,8 +173,8 @@ def fit_to_surface(head: HeadModel, surface: Surface, targets: np.ndarray, weigh
     """Fit ``head`` (personalised: its feature points on ``targets``) to ``surface``
     (already in the head's frame and units).  ``weights``: the head's DFFD weights, for
     the exact feature-point correction."""
-    from .fap_fields import cotangent_laplacian, geodesic_distance
-    from .mesh import closest_surface_points
+    from ..face.fap_fields import cotangent_laplacian, geodesic_distance
+    from ..face.mesh import closest_surface_points
     from .texture_fit import expanded_triangulation
 
     t0 = time.perf_counter()
@@ -206,8 +213,7 @@ def fit_to_surface(head: HeadModel, surface: Surface, targets: np.ndarray, weigh
     ps = pos[skin]
     ns = skin.stop - skin.start
     L, _ = cotangent_laplacian(ps, sl_tri, ns)
-    from .personalise import _neighbour_mean_operator
-    mean_op = _neighbour_mean_operator(tri_outer, n)
+    mean_op = neighbour_mean_operator(tri_outer, n)
     ref = pos.copy()
     for _ in range(ROUNDS):
         new, placed, resolved, triangle, barycentric = _place(pt, surface, q, idx, ref, n, outer, tri_outer, n0, size,
@@ -233,13 +239,11 @@ def fit_to_surface(head: HeadModel, surface: Surface, targets: np.ndarray, weigh
                         placed, resolved, filled, triangle, barycentric)
     t2 = time.perf_counter()
     # 5. feature points exact, parts in place, lids off the eyes
-    from .personalise import _correct_residual_smoothly, _keep_lids_off_the_eyes, _snap_feature_points, _unfold
-
     if weights is not None:
-        _correct_residual_smoothly(head, weights, new, np.asarray(targets, float))
-    _keep_lids_off_the_eyes(head, new, np.asarray(head.eye_centres, float))
-    _snap_feature_points(fps, new, np.asarray(targets, float))
-    _unfold(head, new, fps)
+        correct_residual_smoothly(head, weights, new, np.asarray(targets, float))
+    keep_lids_off_the_eyes(head, new, np.asarray(head.eye_centres, float))
+    snap_feature_points(fps, new, np.asarray(targets, float))
+    unfold(head, new, fps)
     repaired = _repair_folds(head, new, pos, L, fps, mean_op)            # what smoothing did not untangle
     if len(repaired):
         placed[repaired] = False
@@ -248,7 +252,7 @@ def fit_to_surface(head: HeadModel, surface: Surface, targets: np.ndarray, weigh
         anchors[fps.vertices[fps.weights != 0]] = True
         again = repaired[outer[repaired] & ~anchors[repaired]]
         _snap_without_folds(new, again, surface, n0, tri_outer, size, placed, resolved, filled, triangle, barycentric)
-    _unfold(head, new, fps)
+    unfold(head, new, fps)
     t3 = time.perf_counter()
     return CalibrationFit(new, placed, resolved, filled, triangle, barycentric,
                           {"projection": t1 - t0, "placement": t2 - t1, "finish": t3 - t2, "total": t3 - t0})
@@ -272,7 +276,7 @@ def _place(pt, surface, q, idx, ref, n, outer, tri_outer, n0, size, mean_op):
     """One round: each outer vertex on the layer nearest to ``ref``; outliers and
     vertices of flipped triangles on the closest surface point instead; what still
     flips is left unplaced."""
-    from .mesh import closest_surface_points
+    from ..face.mesh import closest_surface_points
 
     vn = _vertex_normals(ref, tri_outer, n)
     hit, tri, bary = pt.lookup(q, ref[idx], vn[idx])
@@ -324,7 +328,7 @@ def _place(pt, surface, q, idx, ref, n, outer, tri_outer, n0, size, mean_op):
 def _snap_without_folds(new, verts, surface, n0, tri_outer, size, placed, resolved, filled, triangle, barycentric):
     """Move ``verts`` to their closest points on the surface, except those whose move
     would leave a triangle facing the other way (in place, on the arrays given)."""
-    from .mesh import closest_surface_points
+    from ..face.mesh import closest_surface_points
 
     if len(verts) == 0:
         return
@@ -436,10 +440,10 @@ def transfer_texture(head: HeadModel, fit: CalibrationFit, surface: Surface, ima
     one of the scan's texture seams takes all three corners from the texture map of one
     scan triangle (extended affinely), so it never spans the texture; triangles the
     scan does not reach are skin-coloured."""
+    from ..face.mesh import closest_surface_points
     from .colour import srgb_to_linear
     from .iris import EYES, estimate_iris_colour
-    from .mesh import closest_surface_points
-    from .texture_fit import MAX_CANVAS, SOCKET, PHOTO, assemble_texture, triangle_charts
+    from .texture_fit import MAX_CANVAS, PHOTO, SOCKET, assemble_texture, triangle_charts
 
     img = np.asarray(image)
     ih, iw = img.shape[:2]

@@ -153,7 +153,9 @@ class Fap12Field:
 
 # --------------------------------------------------------------------------- loading
 
-def _read_csv(name: str) -> list[dict[str, str]]:
+def read_table(name: str) -> list[dict[str, str]]:
+    """The rows of one table file of ``data/tables/`` (the MPEG-4 tables and the
+    project's viseme, expression and FAP interpolation tables), as dicts of strings."""
     text = resources.files(__package__).joinpath("data", "tables", name).read_text("utf-8")
     return list(csv.DictReader(io.StringIO(text)))
 
@@ -169,7 +171,7 @@ def _int_or_none(text: str) -> int | None:
 def faps() -> tuple[Fap, ...]:
     """All 68 FAPs, index ``k - 1`` holds FAP ``k``."""
     out = []
-    for row in _read_csv("faps.csv"):
+    for row in read_table("faps.csv"):
         number = int(row["fap"])
         fapu = row["fapu"].strip()
         points = tuple(p.strip().rstrip("*") for p in row["fdp_feature_point"].split(";") if p.strip())
@@ -202,7 +204,7 @@ def _norm(name: str) -> str:
 def _fap_name_index() -> tuple[dict[str, int], dict[str, int]]:
     standard = {_norm(f.name): f.number for f in faps()}
     bifs = dict(standard)
-    for row in _read_csv("aliases.csv"):
+    for row in read_table("aliases.csv"):
         key, number = _norm(row["alias"]), int(row["fap"])
         if row["context"] == "bifs":
             bifs[key] = number
@@ -237,7 +239,7 @@ def fap(key: int | str, *, bifs: bool = False) -> Fap:
 def feature_points() -> tuple[FeaturePoint, ...]:
     """The 84 feature points in the standard's order (group, then index)."""
     out = []
-    for row in _read_csv("feature_points.csv"):
+    for row in read_table("feature_points.csv"):
         label = row["fp"].strip()
         group, index = (int(x) for x in label.split("."))
         moved = tuple(int(m.split(":")[0].rstrip("*")) for m in row["moved_by_faps"].split(";") if m.strip())
@@ -306,7 +308,7 @@ def _side_of(label: str) -> str:
 def visemes() -> tuple[Viseme, ...]:
     """Visemes 0 (none) .. 14."""
     out = []
-    for row in _read_csv("visemes.csv"):
+    for row in read_table("visemes.csv"):
         name = row["visage_name"].strip()
         name = name[len("viseme_"):] if name.startswith("viseme_") else name
         out.append(Viseme(int(row["viseme"]), name, row["phonemes"].strip(), row["example_words"].strip()))
@@ -333,7 +335,7 @@ def viseme(key: int | str) -> Viseme:
 def expressions() -> tuple[Expression, ...]:
     """Expressions 0 (neutral) .. 6."""
     out = [Expression(int(r["expression"]), r["name"].strip(), r["description"].strip())
-           for r in _read_csv("expressions.csv")]
+           for r in read_table("expressions.csv")]
     out.sort(key=lambda e: e.number)
     return tuple(out)
 
@@ -356,7 +358,7 @@ def fap12_fields() -> tuple[Fap12Field, ...]:
     out = [Fap12Field(int(r["fap"]), r["field"].strip(), int(r["order_in_fap_file"]),
                       r["intra_range"].strip(), r["inter_delta_range"].strip(),
                       r["quantised_by_fap_quant"].strip().startswith("yes"), r["meaning"].strip())
-           for r in _read_csv("fap12_fields.csv")]
+           for r in read_table("fap12_fields.csv")]
     out.sort(key=lambda f: (f.fap, f.order))
     return tuple(out)
 

@@ -41,10 +41,10 @@ from importlib import resources
 import numpy as np
 from scipy.spatial import ConvexHull, Delaunay, QhullError
 
+from ..errors import InputError
+from ..face.head import MATERIALS, HeadModel, HeadTexture
 from .colour import hls_to_rgb, linear_to_srgb, rgb_to_hls, srgb_to_linear
 from .cylindrical import head_cylinder
-from .errors import InputError
-from .head import MATERIALS, HeadModel, HeadTexture
 from .iris import estimate_iris_colour
 
 __all__ = ["ExpandedTriangulation", "expanded_triangulation", "fit_texture", "load_texture_parts",
@@ -62,7 +62,7 @@ CHARTS = ("photo", "cavity", "socket", "teeth_upper", "teeth_lower", "tongue", "
 
 @functools.cache
 def load_texture_parts() -> dict:
-    """The eye and mouth pictures (``decoder/data/texture``) and their layout."""
+    """The eye and mouth pictures (``decoder/personalise/data/texture``) and their layout."""
     from PIL import Image
 
     folder = resources.files(__package__).joinpath("data", "texture")
@@ -489,7 +489,7 @@ def _lip_opening(head: HeadModel, project, tex: dict, L: np.ndarray) -> np.ndarr
     gaps += [np.zeros(2)] * len(corners)
     order = np.argsort(us)
     us, gaps = np.asarray(us)[order], np.asarray(gaps)[order]
-    from .fap_fields import geodesic_distance
+    from ..face.fap_fields import geodesic_distance
     sl = head.part("skin")
     pos = head.positions[sl]
     tri = head.part_triangles("skin") - sl.start

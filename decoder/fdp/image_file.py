@@ -6,7 +6,7 @@ import warnings
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 __all__ = ["read_image", "MAX_SIDE"]
 

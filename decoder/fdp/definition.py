@@ -41,8 +41,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import tables, vrml
-from .errors import InputError
+from ..errors import InputError
+from ..face import tables
+from . import vrml
 
 __all__ = ["FaceDefinition", "read_fdp", "parse_fdp", "ABSENT_BELOW", "MIN_POINTS"]
 
@@ -69,7 +70,7 @@ class FaceDefinition:
     warnings: list[str] = field(default_factory=list)
 
     def has_calibration_mesh(self) -> bool:
-        return bool(self.calibration_mesh) or _has_face_set(self.scene_nodes)
+        return bool(self.calibration_mesh) or vrml.has_face_set(self.scene_nodes)
 
     def calibration_surface(self):
         """The calibration mesh (a :class:`~.surface.Surface` in the FDP's frame), read
@@ -78,7 +79,7 @@ class FaceDefinition:
 
         if self.calibration_mesh:
             return read_surface(self.calibration_mesh)
-        if _has_face_set(self.scene_nodes):
+        if vrml.has_face_set(self.scene_nodes):
             return surface_from_vrml(self.scene_nodes, self.source, self.base_dir)
         return None
 
@@ -397,7 +398,7 @@ def _parse_vrml(text: str, source: str) -> FaceDefinition:
             tk.skip_value()
             fdp.scene_graph = " ".join(t for t, _ in tk.toks[start:tk.i])
             fdp.scene_nodes = vrml.parse_nodes(tk.toks[start:tk.i], source)
-            fdp.texture_image = _first_image_url(fdp.scene_nodes)
+            fdp.texture_image = vrml.first_image_url(fdp.scene_nodes)
         elif re.match(r"^[A-Za-z_][A-Za-z0-9_]*$", name):
             tk.skip_value()                      # other fields (featurePointsList, ...)
         else:
@@ -413,42 +414,6 @@ def _parse_vrml(text: str, source: str) -> FaceDefinition:
             if np.all(uv >= ABSENT_BELOW):
                 fdp.texture_coords[labels[k]] = uv
     return fdp
-
-
-def _has_face_set(nodes) -> bool:
-    stack = list(nodes)
-    seen = set()                       # USE shares nodes: visit each once
-    while stack:
-        n = stack.pop()
-        if isinstance(n, list):
-            stack.extend(n)
-        elif isinstance(n, vrml.Node) and id(n) not in seen:
-            seen.add(id(n))
-            if n.type == "IndexedFaceSet":
-                return True
-            stack.extend(v for v in n.fields.values() if isinstance(v, (vrml.Node, list)))
-    return False
-
-
-def _first_image_url(nodes) -> str | None:
-    """The first ``ImageTexture`` url in a node tree (depth first)."""
-    stack = list(reversed(nodes))
-    seen = set()                       # USE shares nodes: visit each once
-    while stack:
-        n = stack.pop()
-        if isinstance(n, list):
-            stack.extend(reversed(n))
-            continue
-        if not isinstance(n, vrml.Node) or id(n) in seen:
-            continue
-        seen.add(id(n))
-        if n.type == "ImageTexture":
-            url = n.get("url")
-            url = url[0] if isinstance(url, list) and url else url
-            if isinstance(url, str):
-                return url
-        stack.extend(reversed([v for v in n.fields.values() if isinstance(v, (vrml.Node, list))]))
-    return None
 
 
 def format_fdp_json(fdp: FaceDefinition) -> str:

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import tables
+from ..face import tables
 from .fap_file import FapSequence
 
 __all__ = ["viseme_table", "expression_table", "viseme_values", "expression_values",
@@ -51,7 +51,7 @@ BLEND_MAX = 63.0          # viseme_blend and expression intensities run 0..63
 
 def _load(csv_name: str, key: str, count: int) -> np.ndarray:
     out = np.zeros((count, tables.FAP_COUNT))
-    for row in tables._read_csv(csv_name):
+    for row in tables.read_table(csv_name):
         k = int(row[key])
         if not 0 <= k < count:
             raise ValueError(f"{csv_name}: {key} {k} out of range")

@@ -32,9 +32,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .atomic import atomic_output
-from .errors import InputError
-from .tables import FAP_COUNT
+from ..atomic import atomic_output
+from ..errors import InputError
+from ..face.tables import FAP_COUNT
 
 __all__ = ["FapSequence", "read_fap", "parse_fap", "write_fap", "VISEME_FIELDS", "EXPRESSION_FIELDS"]
 

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InputError
 from . import vrml
-from .errors import InputError
 from .obj import read_obj
 
 __all__ = ["Surface", "read_surface", "surface_from_vrml", "check_surface"]

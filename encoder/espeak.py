@@ -4,7 +4,7 @@ The library (``libespeak-ng.so.1``, Debian package ``espeak-ng``) is driven thro
 ctypes in synchronous mode with phoneme events on, so every phoneme comes with the exact
 sample at which it starts in the synthesised audio (no alignment guesswork).  Phoneme
 names are eSpeak's ASCII mnemonics (``h @ l oU``, ``tS``, ``_:`` for pauses); their
-interpretation lives in :mod:`mpeg4face.decoder.lipsync`.
+interpretation lives in :mod:`.lipsync`.
 
 ``MPEG4FACE_ESPEAK_LIBRARY`` may name another library file (used by the tests to
 simulate a machine without eSpeak NG).
@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .decoder.errors import InputError, Mpeg4FaceError
-from .decoder.lipsync import Phoneme
+from ..decoder.errors import InputError, Mpeg4FaceError
+from .lipsync import Phoneme
 
 INSTALL_HINT = "install it with: apt-get install espeak-ng (Debian/Ubuntu), dnf install espeak-ng (Fedora), " \
                "brew install espeak-ng (macOS)"
@@ -146,17 +146,3 @@ def synthesize(text: str, voice: str = "en", rate: int = 175) -> Speech:
         sr = _engine.rate
     phonemes = [Phoneme(name, sample / sr) for sample, name in events if name]
     return Speech(samples, sr, phonemes, voice, {"espeak": time.perf_counter() - started})
-
-
-def write_wav(path: str | os.PathLike, samples: np.ndarray, rate: int) -> None:
-    """Mono 16-bit PCM WAV, written atomically."""
-    import io
-
-    from scipy.io import wavfile
-
-    from .decoder.atomic import atomic_output
-
-    buf = io.BytesIO()
-    wavfile.write(buf, int(rate), np.asarray(samples, np.int16))
-    with atomic_output(path, "wb") as fh:
-        fh.write(buf.getvalue())

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 
 @dataclass
@@ -149,7 +149,7 @@ def format_mtl(material: str, image_name: str) -> str:
 
 def write_obj(path, positions, triangles, groups, comment: str = "", texture: ObjTexture | None = None) -> None:
     """Write an OBJ file atomically (see :func:`format_obj`)."""
-    from .atomic import atomic_output
+    from ..atomic import atomic_output
 
     text = format_obj(positions, triangles, groups, comment, texture)
     with atomic_output(path, "w") as fh:

@@ -24,7 +24,7 @@ from typing import Mapping
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 from .tables import AU as _AU
 
 __all__ = ["Fapu", "fapu_from_feature_points"]

@@ -23,17 +23,17 @@ two heaviest, with the third's weight subtracted from both (``blend = 63 (W1-W3)
 """
 from __future__ import annotations
 
+import csv
 import functools
 import io
-import csv
 import re
 from dataclasses import dataclass
 from importlib import resources
 
 import numpy as np
 
-from . import tables
-from .fap_file import EXPRESSION_FIELDS, FAP_COUNT, VISEME_FIELDS, FapSequence
+from ..decoder.face import tables
+from ..decoder.stream.fap_file import EXPRESSION_FIELDS, FAP_COUNT, VISEME_FIELDS, FapSequence
 
 __all__ = ["Phoneme", "PhonemeInfo", "phoneme_info", "normalise_phoneme", "lipsync_sequence",
            "viseme_weights", "CLOSURE_PHONEMES"]
@@ -63,7 +63,7 @@ class PhonemeInfo:
 
 @functools.cache
 def _table() -> dict[str, PhonemeInfo]:
-    text = resources.files(__package__).joinpath("data", "lipsync", "espeak_phonemes.csv").read_text("utf-8")
+    text = resources.files(__package__).joinpath("data", "espeak_phonemes.csv").read_text("utf-8")
     out = {}
     for row in csv.DictReader(io.StringIO(text)):
         vis = tuple(tables.viseme(v).number for v in row["visemes"].split())
@@ -190,7 +190,7 @@ def lipsync_sequence(phonemes: list[Phoneme], duration: float, fps: float = 25.0
     approximation (FAP 1 stays for decoders that use visemes only).  FAP 2 is sent in
     the first frame when ``expressions`` ``[(number, intensity 0..63), ...]`` (at most
     two) are given."""
-    from .high_level import VISEME_FAPS, viseme_table
+    from ..decoder.stream.high_level import VISEME_FAPS, viseme_table
 
     if not np.isfinite(duration) or duration <= 0:
         raise ValueError("the speech has no duration")

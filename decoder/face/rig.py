@@ -48,8 +48,8 @@ import numpy as np
 
 from . import tables
 from .fap_fields import BiharmonicSystem, geodesic_distance
-from .mesh import edges_of
 from .head import MATERIALS, HeadModel, load_generic_head
+from .mesh import edges_of
 
 __all__ = ["FaceRig", "Pose", "generic_rig", "fap_vector", "JAW_FAPS", "EYELID_FAPS"]
 

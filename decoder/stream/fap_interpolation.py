@@ -24,7 +24,7 @@ import functools
 
 import numpy as np
 
-from . import tables
+from ..face import tables
 
 __all__ = ["FapInterpolator", "interpolation_rules", "RULE_KINDS"]
 
@@ -36,7 +36,7 @@ MAX_PASSES = 4
 def interpolation_rules() -> tuple[tuple[int, int, float, str], ...]:
     """``(target, source, factor, rule)`` with FAP numbers, in priority order."""
     out = []
-    for row in tables._read_csv("fap_interpolation.csv"):
+    for row in tables.read_table("fap_interpolation.csv"):
         kind = row["rule"].strip()
         if kind not in RULE_KINDS:
             raise ValueError(f"fap_interpolation.csv: unknown rule {kind!r}")

@@ -18,9 +18,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
-__all__ = ["Node", "tokenize", "parse_nodes", "TriangleMesh", "triangle_meshes"]
+__all__ = ["Node", "tokenize", "parse_nodes", "has_face_set", "first_image_url", "TriangleMesh", "triangle_meshes"]
 
 _TOKEN = re.compile(r'"(?:[^"\\]|\\.)*"|[{}\[\]]|[^\s,{}\[\]"]+')
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
@@ -199,6 +199,43 @@ def parse_nodes(tokens: list[tuple[str, int]], source: str) -> list[Node]:
 
 
 # --------------------------------------------------------------------------- meshes
+
+def has_face_set(nodes: list[Node]) -> bool:
+    """Whether a node tree holds an ``IndexedFaceSet`` (a calibration mesh)."""
+    stack = list(nodes)
+    seen = set()                       # USE shares nodes: visit each once
+    while stack:
+        n = stack.pop()
+        if isinstance(n, list):
+            stack.extend(n)
+        elif isinstance(n, Node) and id(n) not in seen:
+            seen.add(id(n))
+            if n.type == "IndexedFaceSet":
+                return True
+            stack.extend(v for v in n.fields.values() if isinstance(v, (Node, list)))
+    return False
+
+
+def first_image_url(nodes: list[Node]) -> str | None:
+    """The first ``ImageTexture`` url in a node tree (depth first)."""
+    stack = list(reversed(nodes))
+    seen = set()                       # USE shares nodes: visit each once
+    while stack:
+        n = stack.pop()
+        if isinstance(n, list):
+            stack.extend(reversed(n))
+            continue
+        if not isinstance(n, Node) or id(n) in seen:
+            continue
+        seen.add(id(n))
+        if n.type == "ImageTexture":
+            url = n.get("url")
+            url = url[0] if isinstance(url, list) and url else url
+            if isinstance(url, str):
+                return url
+        stack.extend(reversed([v for v in n.fields.values() if isinstance(v, (Node, list))]))
+    return None
+
 
 @dataclass
 class TriangleMesh:

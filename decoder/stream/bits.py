@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 __all__ = ["BitWriter", "BitReader", "BitstreamError", "NeedMoreData", "START_CODE_PREFIX", "MAX_ZEROS"]
 

@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import tables
+from ..face import tables
 from .arith import AdaptiveModel, ArithmeticDecoder, ArithmeticEncoder
 from .bits import BitReader, BitstreamError, BitWriter, NeedMoreData
 from .fap_file import EXPRESSION_FIELDS, FAP_COUNT, VISEME_FIELDS, FapSequence
@@ -103,7 +103,9 @@ def _lr_fill(group_types, mask: np.ndarray) -> tuple[tuple[int, int], ...]:
 
 
 @functools.cache
-def _defaults():
+def default_quantisation() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per FAP (68 entries, in FAP order): the quantisation step at ``fap_quant`` 1 and
+    the largest intra and inter magnitudes, in quantised steps, from the FAP table."""
     faps = tables.faps()
     qp = np.array([f.quant_step for f in faps], np.int64)
     imax = np.array([f.intra_range_q[1] if f.intra_range_q else 0 for f in faps], np.int64)
@@ -173,7 +175,7 @@ class _Models:
 
 
 def _default_ranges(fq: int):
-    qp, imax, pmax = _defaults()
+    qp, imax, pmax = default_quantisation()
     i = _ceil_div(imax, fq)
     p = _ceil_div(pmax, fq)
     return [-i.copy(), i.copy(), -p.copy(), p.copy(), fq]
@@ -232,7 +234,7 @@ def encode_fba(seq: FapSequence, quant: int = 1, intra_every: int | None = None,
     fq = int(quant)
     n = len(seq)
     every = max(1, int(intra_every if intra_every is not None else round(seq.fps)))
-    qp, _, _ = _defaults()
+    qp, _, _ = default_quantisation()
     qstep = qp * fq
     whole, frac, offset = _frame_rate_fields(seq.fps)
     w = BitWriter()
@@ -668,7 +670,7 @@ def _decode_plane(r: BitReader, st: _PlaneState, need_intra: bool, renumber: boo
                 before = [f for f in st.recent if f <= last]
                 st.frame = max(first, max(before) + 1 if before else first) - 1 - skip
     mask, fq, models = st.mask, st.fq, st.models
-    qp, _, _ = _defaults()
+    qp, _, _ = default_quantisation()
     qstep = qp * fq
     imin, imax, pmin, pmax, _ = models.ranges
     dec = ArithmeticDecoder(r)
@@ -763,7 +765,7 @@ def read_fba(path, resync: bool = False) -> tuple[FapSequence, DecodeReport]:
     :class:`InputError`\\ s naming the file."""
     import os
 
-    from .errors import InputError
+    from ..errors import InputError
 
     path = os.fspath(path)
     try:
@@ -782,7 +784,7 @@ def read_fba(path, resync: bool = False) -> tuple[FapSequence, DecodeReport]:
 
 def write_fba(path, data: bytes) -> None:
     """Write an encoded stream atomically."""
-    from .atomic import atomic_output
+    from ..atomic import atomic_output
 
     with atomic_output(path, "wb") as fh:
         fh.write(data)

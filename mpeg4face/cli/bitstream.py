@@ -1,0 +1,91 @@
+"""``encode`` and ``decode``: the binary MPEG-4 FBA bitstream to and from ``.fap``."""
+from __future__ import annotations
+
+import sys
+
+from .common import EXIT_OK, load_fap
+
+
+def add_commands(sub) -> None:
+    """Add this group's subcommands to the ``mpeg4face`` parser's subparsers."""
+    p = sub.add_parser("encode", help="encode a .fap stream as a binary MPEG-4 FBA bitstream",
+                       description="Encode a .fap stream as an MPEG-4 FBA object bitstream (predictive coding, "
+                       "adaptive arithmetic coder); prints the bitrate and the largest reconstruction error "
+                       "per FAP.")
+    p.add_argument("input", metavar="IN.fap")
+    p.add_argument("output", metavar="OUT.fba")
+    p.add_argument("--quant", type=int, default=1, metavar="Q", help="fap_quant 1..31 (default 1, the finest)")
+    p.add_argument("--intra-every", type=int, metavar="N", help="frames between intra planes (default: one "
+                   "second of frames); an intra plane also starts at every change of the transmitted FAPs")
+    p.add_argument("--no-lr-interpolation", action="store_true",
+                   help="send right-side FAPs even where they equal their left twins for a whole intra period "
+                   "(by default they are left to the decoder's left/right interpolation, fap_mask_type 2)")
+    p.set_defaults(func=cmd_encode)
+
+    p = sub.add_parser("decode", help="decode a binary MPEG-4 FBA bitstream to a .fap stream",
+                       description="Decode an MPEG-4 FBA object bitstream to an ASCII .fap stream. Damage stops "
+                       "with an error naming the position, unless --resync: then damaged planes are reported "
+                       "and skipped up to the next intra plane.")
+    p.add_argument("input", metavar="IN.fba")
+    p.add_argument("output", metavar="OUT.fap")
+    p.add_argument("--resync", action="store_true", help="skip damaged parts instead of stopping")
+    p.set_defaults(func=cmd_decode)
+
+
+def cmd_encode(args) -> int:
+    import numpy as np
+
+    from ..decoder.atomic import check_writable
+    from ..decoder.errors import InputError
+    from ..decoder.face import tables
+    from ..decoder.stream.bitstream import encode_fba, write_fba
+
+    if not 1 <= args.quant <= 31:
+        raise InputError(f"--quant {args.quant} is out of range 1..31", "--quant")
+    if args.intra_every is not None and not 1 <= args.intra_every <= 100000:
+        raise InputError(f"--intra-every {args.intra_every} is out of range 1..100000", "--intra-every")
+    check_writable(args.output)
+    seq = load_fap(args.input)
+    if len(seq) == 0:
+        raise InputError("the FAP stream has no frames", args.input)
+    try:
+        res = encode_fba(seq, quant=args.quant, intra_every=args.intra_every,
+                         lr_interpolation=not args.no_lr_interpolation)
+    except ValueError as exc:          # a frame rate or a frame gap the syntax cannot carry
+        raise InputError(f"cannot be encoded: {exc}", args.input) from None
+    write_fba(args.output, res.data)
+    seconds = seq.duration
+    kbps = res.bits / max(seconds, 1e-9) / 1000.0
+    print(f"mpeg4face: wrote {args.output}: {len(res.data)} bytes, {len(seq)} frames, {seconds:.2f} s at "
+          f"{seq.fps:g} fps: {kbps:.3f} kbit/s ({res.bits / len(seq):.1f} bits/frame), {res.intra_planes} intra "
+          f"planes, fap_quant {args.quant}", file=sys.stderr)
+    rec = res.reconstructed
+    err = np.where(seq.masks, np.abs(rec.values.astype(np.int64) - seq.values.astype(np.int64)), 0).max(axis=0)
+    sent = seq.masks.any(axis=0)
+    lines = [f"  {tables.faps()[k].name} ({k + 1}): {int(err[k])} FAPU" for k in np.flatnonzero(sent) if k >= 2]
+    for k, field in ((0, "viseme_blend"), (1, "expression_intensity1")):
+        if sent[k]:
+            e = np.abs(rec.visemes[:, 2].astype(int) - seq.visemes[:, 2]) if k == 0 else \
+                np.abs(rec.expressions[:, 1].astype(int) - seq.expressions[:, 1])
+            lines.insert(0, f"  {field} ({k + 1}): {int(e[seq.masks[:, k]].max())}")
+    print("mpeg4face: largest reconstruction error per FAP:\n" + "\n".join(lines), file=sys.stderr)
+    if res.clipped:
+        print("mpeg4face: warning: values beyond the codable range were clipped: "
+              + ", ".join(f"FAP {k} x{n}" for k, n in sorted(res.clipped.items())), file=sys.stderr)
+    return EXIT_OK
+
+
+def cmd_decode(args) -> int:
+    from ..decoder.atomic import check_writable
+    from ..decoder.stream.bitstream import read_fba
+    from ..decoder.stream.fap_file import write_fap
+
+    check_writable(args.output)
+    seq, report = read_fba(args.input, resync=args.resync)
+    for d in report.damaged:
+        print(f"mpeg4face: warning: damaged: {d}", file=sys.stderr)
+    write_fap(args.output, seq)
+    print(f"mpeg4face: wrote {args.output}: {len(seq)} frames at {seq.fps:g} fps ({report.planes} planes, "
+          f"{report.intra_planes} intra" + (f", {len(report.damaged)} damaged parts skipped" if report.damaged else "")
+          + ")", file=sys.stderr)
+    return EXIT_OK

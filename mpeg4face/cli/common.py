@@ -1,0 +1,120 @@
+"""What the commands share: the exit statuses, the common options (``--fdp``,
+``--size``, the stream options) and loading the head and the FAP stream they name."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+EXIT_OK = 0
+EXIT_INTERNAL = 1
+EXIT_USAGE = 2
+
+VIEW_NAMES = ("front", "left", "right", "three-quarter")
+
+#: id(stream) -> (stream, options, values): each stream is resolved once per process
+_RESOLVED: dict[int, tuple] = {}
+
+
+def add_fdp(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--fdp", metavar="FILE", help="facial definition parameters (FDP node .wrl/.txt, "
+                   "feature-point text, or .json) that personalise the head first")
+
+
+def head_and_rig(args, need_rig: bool = True):
+    """The head for this command: the generic one, or personalised by ``--fdp``; and its
+    FAP rig when ``need_rig``."""
+    from ..decoder.face.head import load_generic_head
+    from ..decoder.face.rig import FaceRig, generic_rig
+
+    head = load_generic_head()
+    if not getattr(args, "fdp", None):
+        return head, (generic_rig() if need_rig else None)
+    from ..decoder.fdp.definition import read_fdp
+    from ..decoder.personalise.pipeline import personalise
+
+    fdp = read_fdp(args.fdp)
+    for w in fdp.warnings:
+        print(f"mpeg4face: warning: {args.fdp}: {w}", file=sys.stderr)
+    result = personalise(head, fdp)
+    if result.interpolated:
+        print(f"mpeg4face: {args.fdp}: {len(result.interpolated)} feature points were missing and "
+              f"interpolated", file=sys.stderr)
+    for note in result.notes:
+        print(f"mpeg4face: {args.fdp}: {note}", file=sys.stderr)
+    rig = FaceRig(result.head, template=generic_rig()) if need_rig else None
+    return result.head, rig
+
+
+def add_stream_options(p: argparse.ArgumentParser, idle: bool | None = False) -> None:
+    p.add_argument("--no-interpolation", action="store_true",
+                   help="do not derive the FAPs a partial stream never sets (left/right symmetry, inner/outer "
+                   "lips, lip midpoints, jaw and lower lip) from those it sets")
+    if idle is True:
+        p.add_argument("--no-idle", dest="idle", action="store_false",
+                       help="no idle life (by default the player adds natural blinks and small gaze shifts when "
+                       "the stream does not drive the eyelids or the eyeballs)")
+    elif idle is False:
+        p.add_argument("--idle", action="store_true",
+                       help="add idle life: natural blinks and small gaze shifts when the stream does not drive "
+                       "the eyelids or the eyeballs")
+
+
+def add_size(p: argparse.ArgumentParser, default: str) -> None:
+    p.add_argument("--size", default=default, metavar="WxH",
+                   help=f"image size in pixels (default {default})")
+
+
+def check_png_name(path: str, option: str) -> None:
+    from ..decoder.errors import InputError
+
+    if not path.lower().endswith(".png"):
+        raise InputError(f"{path!r}: only PNG output is supported here (use a .png name)", option)
+
+
+def load_fap(path: str):
+    """A FAP stream from an ASCII .fap file or a binary FBA stream (recognised by its
+    fba_object_start_code)."""
+    from ..decoder.stream.bitstream import is_fba, read_fba
+    from ..decoder.stream.fap_file import read_fap
+
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4)
+    except OSError:
+        head = b""
+    if is_fba(head):
+        seq, report = read_fba(path, resync=False)
+        return seq
+    seq = read_fap(path)
+    for w in seq.warnings:
+        print(f"mpeg4face: warning: {path}: {w}", file=sys.stderr)
+    return seq
+
+
+def stream_values(seq, args):
+    """The stream's frames as low-level FAP values (held, visemes/expressions applied,
+    interpolated unless --no-interpolation), computed once per stream."""
+    from ..decoder.stream.high_level import resolve_sequence
+
+    options = (not getattr(args, "no_interpolation", False), bool(getattr(args, "idle", False)))
+    hit = _RESOLVED.get(id(seq))
+    if hit is not None and hit[0] is seq and hit[1] == options:
+        return hit[2]
+    values = resolve_sequence(seq, interpolate=options[0])
+    if options[1]:
+        from ..decoder.face.idle import apply_idle
+
+        values, _ = apply_idle(values, seq.fps)
+        values = values.astype("float32")
+    _RESOLVED[id(seq)] = (seq, options, values)
+    return values
+
+
+def frame_values(seq, frame: int, source: str, args=None):
+    from ..decoder.errors import InputError
+
+    if len(seq) == 0:
+        raise InputError("the FAP stream has no frames", source)
+    if not 0 <= frame < len(seq):
+        raise InputError(f"frame {frame} is out of range: the stream has frames 0..{len(seq) - 1}", "--frame")
+    return stream_values(seq, args)[frame]

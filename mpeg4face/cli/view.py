@@ -1,0 +1,382 @@
+"""The commands that show the head: ``render`` (PNG, all frames, MP4), ``play`` (a window),
+``export`` (OBJ + JSON), ``model`` (facts and the feature-point sheet) and ``gallery``
+(every viseme and expression)."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+from .common import (
+    EXIT_OK,
+    VIEW_NAMES,
+    add_fdp,
+    add_size,
+    add_stream_options,
+    check_png_name,
+    frame_values,
+    head_and_rig,
+    load_fap,
+    stream_values,
+)
+
+
+def add_commands(sub) -> None:
+    """Add this group's subcommands to the ``mpeg4face`` parser's subparsers."""
+    p = sub.add_parser("render", help="render the head (neutral or a FAP frame) to PNG (headless, EGL)",
+                       description="Render the head headless (EGL) and write PNGs atomically: the neutral "
+                       "face, one frame of a .fap stream (--fap F --frame N), or every frame "
+                       "(--fap F --all-frames --out-dir DIR, numbered frame_00000.png ...).")
+    p.add_argument("--out", metavar="FILE.png", help="output PNG file (one frame)")
+    p.add_argument("--fap", metavar="FILE.fap", help="FAP stream to animate the head with")
+    p.add_argument("--fba", dest="fap", metavar="FILE.fba", help="the same from a binary FBA bitstream "
+                   "(mpeg4face encode); --fap also recognises one by its start code")
+    add_stream_options(p)
+    add_fdp(p)
+    p.add_argument("--frame", type=int, default=0, metavar="N",
+                   help="frame of the FAP stream to render (0 = the first frame of the file; default 0)")
+    p.add_argument("--all-frames", action="store_true", help="render every frame of --fap into --out-dir")
+    p.add_argument("--out-dir", metavar="DIR", help="folder for --all-frames (created if missing)")
+    p.add_argument("--video", metavar="OUT.mp4", help="render every frame of --fap into an H.264 MP4 "
+                   "at the stream's frame rate")
+    p.add_argument("--audio", metavar="A.wav", help="WAV to mux into --video")
+    add_size(p, "512x512")
+    p.add_argument("--view", default="front", choices=VIEW_NAMES,
+                   help="camera preset: front, left (the face's own left side), right, three-quarter (default front)")
+    p.add_argument("--samples", type=int, default=4, choices=(0, 2, 4, 8),
+                   help="multisampling samples per pixel (default 4; 0 = off, the fastest video export)")
+    p.set_defaults(func=cmd_render)
+
+    from ..render.controls import KEYS_HELP
+
+    p = sub.add_parser("play", help="play a FAP session in a window, in real time",
+                       description="Play a FAP stream on the head in a window (glfw, OpenGL 3.3 core, 4x "
+                       "multisampled) at the stream's frame rate, on the wall clock or on the audio clock "
+                       "when --audio plays. Frames are dropped or held to keep time, never played slow.",
+                       epilog=KEYS_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--fap", metavar="FILE.fap", help="FAP stream to play")
+    p.add_argument("--fba", dest="fap", metavar="FILE.fba", help="the same from a binary FBA bitstream "
+                   "(mpeg4face encode); --fap also recognises one by its start code")
+    add_stream_options(p, idle=True)
+    add_fdp(p)
+    p.add_argument("--audio", metavar="A.wav", help="WAV to play in sync (the FAP clock follows it)")
+    p.add_argument("--loop", action="store_true", help="start again at the end")
+    p.add_argument("--speed", type=float, default=1.0, metavar="X", help="playback speed (0.25..4; default 1)")
+    add_size(p, "800x800")
+    p.add_argument("--samples", type=int, default=4, choices=(0, 2, 4, 8), help="multisampling (default 4)")
+    p.add_argument("--view", default="front", choices=VIEW_NAMES, help="initial camera (default front)")
+    p.add_argument("--no-overlay", action="store_true", help="start with the overlay hidden (f toggles it)")
+    p.add_argument("--turntable", type=float, default=0.0, metavar="DEG_PER_S",
+                   help="orbit the camera around the head continuously (degrees per second)")
+    p.add_argument("--exit-after", type=float, metavar="SECONDS", help="quit after this many seconds")
+    p.add_argument("--screenshot", metavar="FILE.png", help="write the last frame as PNG at exit")
+    p.add_argument("--status-file", metavar="FILE.json", help="write the player's final state as JSON at exit")
+    p.set_defaults(func=cmd_play, _needs_fap=True)
+
+    p = sub.add_parser("export", help="write the (deformed) head as OBJ, and its feature points as JSON",
+                       description="Write the head mesh, neutral or deformed by one FAP frame, as a Wavefront "
+                       "OBJ with one group per part (skin, eye_l, eye_r, teeth_upper, teeth_lower, tongue), "
+                       "and optionally the feature points after deformation and the FAPUs as JSON.")
+    p.add_argument("--fap", metavar="FILE.fap", help="FAP stream to deform the head with")
+    p.add_argument("--fba", dest="fap", metavar="FILE.fba", help="the same from a binary FBA bitstream "
+                   "(mpeg4face encode); --fap also recognises one by its start code")
+    add_stream_options(p, idle=None)
+    add_fdp(p)
+    p.add_argument("--frame", type=int, default=0, metavar="N", help="frame of --fap (0 = the first; default 0)")
+    p.add_argument("--out", required=True, metavar="MESH.obj", help="output OBJ file")
+    p.add_argument("--fp-json", metavar="FP.json", help='also write {"feature_points": {...}, "fapu": {...}}')
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("model", help="describe the generic head; draw its feature points",
+                       description="Print facts about the generic head, as text or JSON (--json), "
+                       "and/or render a labelled feature-point sheet (--overlay).")
+    p.add_argument("--json", action="store_true", help="print one JSON object (vertices, triangles, parts, "
+                   "feature_points, fapu0, fapu, units)")
+    add_fdp(p)
+    p.add_argument("--overlay", metavar="FILE.png", help="write a PNG with every feature point drawn and "
+                   "labelled: front, left profile, mouth and eye close-ups")
+    add_size(p, "900x900")
+    p.set_defaults(func=cmd_model)
+
+    p = sub.add_parser("gallery", help="render every viseme and expression as a labelled contact sheet",
+                       description="Render the 15 visemes (0 = none) and 7 expressions (0 = neutral, the "
+                       "others at full intensity) of the head into one labelled PNG.")
+    p.add_argument("--out", required=True, metavar="SHEET.png", help="output PNG")
+    add_fdp(p)
+    p.add_argument("--tile", type=int, default=192, metavar="PX", help="tile size in pixels (default 192)")
+    p.set_defaults(func=cmd_gallery)
+
+
+def cmd_render(args) -> int:
+    import os
+
+    from ..decoder.atomic import check_writable
+    from ..decoder.errors import InputError, OutputError
+    from ..render.image_io import save_png
+    from ..render.offscreen import OffscreenRenderer, parse_size
+    from ..render.scene import EyeState
+
+    size = parse_size(args.size)
+    if args.video:
+        return _render_video(args, size)
+    if args.audio:
+        raise InputError("--audio goes with --video (or with play)", "render")
+    if args.all_frames:
+        if not args.fap:
+            raise InputError("--all-frames needs --fap", "render")
+        if not args.out_dir or args.out:
+            raise InputError("--all-frames writes into --out-dir (and takes no --out)", "render")
+        parent = os.path.dirname(os.path.abspath(args.out_dir))
+        if not os.path.isdir(parent):
+            raise OutputError(f"{args.out_dir}: folder {parent} does not exist")
+        if os.path.exists(args.out_dir) and not os.path.isdir(args.out_dir):
+            raise OutputError(f"{args.out_dir}: exists and is not a folder")
+    else:
+        if not args.out:
+            raise InputError("give --out FILE.png (or --all-frames --out-dir DIR)", "render")
+        if args.out_dir:
+            raise InputError("--out-dir goes with --all-frames", "render")
+        check_png_name(args.out, "--out")
+        check_writable(args.out)
+    rig = None
+    head, _ = head_and_rig(args, need_rig=False)
+    if args.fap:
+        seq = load_fap(args.fap)
+        if args.all_frames:
+            if len(seq) == 0:
+                raise InputError("the FAP stream has no frames", args.fap)
+            values = stream_values(seq, args)
+        else:
+            values = frame_values(seq, args.frame, args.fap, args)[None]
+        head, rig = head_and_rig(args)
+    renderer = OffscreenRenderer(size, samples=args.samples, head=head)
+    camera = renderer.camera(args.view)
+    if rig is None:
+        save_png(args.out, renderer.render(camera=camera))
+        return EXIT_OK
+    if args.all_frames:
+        os.makedirs(args.out_dir, exist_ok=True)
+    for i, v in enumerate(values):
+        pose = rig.pose(v)
+        img = renderer.render(positions=pose.positions, camera=camera, eyes=EyeState(*pose.pupil_scale))
+        save_png(os.path.join(args.out_dir, f"frame_{i:05d}.png") if args.all_frames else args.out, img)
+    if args.all_frames:
+        print(f"mpeg4face: wrote {len(values)} frames to {args.out_dir}", file=sys.stderr)
+    return EXIT_OK
+
+
+def _progress(done: int, total: int, started: float) -> None:
+    """A progress bar on a terminal (stderr); nothing when stderr is not a TTY."""
+    import time
+
+    if not sys.stderr.isatty():
+        return
+    width = 30
+    filled = int(width * done / max(total, 1))
+    rate = done / max(time.perf_counter() - started, 1e-9)
+    sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} frames  {rate:5.1f} frames/s")
+    if done == total:
+        sys.stderr.write("\n")
+    sys.stderr.flush()
+
+
+def _render_video(args, size) -> int:
+    import time
+
+    from ..audio import read_wav
+    from ..decoder.atomic import check_writable
+    from ..decoder.errors import InputError
+    from ..decoder.session import Playback, PlaybackClock, PoseSource
+    from ..render.offscreen import OffscreenRenderer
+    from ..render.scene import EyeState
+    from ..render.video import VideoWriter, ffmpeg_executable
+
+    if not args.fap:
+        raise InputError("--video needs --fap", "render")
+    if args.out or args.all_frames or args.out_dir:
+        raise InputError("--video writes one file: no --out, --all-frames or --out-dir with it", "render")
+    if not args.video.lower().endswith(".mp4"):
+        raise InputError(f"{args.video!r}: the video is written as MP4 (use a .mp4 name)", "--video")
+    check_writable(args.video)
+    if size[0] % 2 or size[1] % 2:
+        raise InputError(f"video size {size[0]}x{size[1]} must be even in both directions", "--size")
+    ffmpeg_executable()
+    if args.audio:
+        read_wav(args.audio)                 # validate before the long work
+    seq = load_fap(args.fap)
+    if len(seq) == 0:
+        raise InputError("the FAP stream has no frames", args.fap)
+    head, rig = head_and_rig(args)
+    poses = PoseSource(seq, rig, values=stream_values(seq, args))
+    playback = Playback.for_sequence(seq, PlaybackClock())
+    n = int(seq.frame_numbers[-1] - seq.frame_numbers[0]) + 1      # one video frame per stream tick
+    renderer = OffscreenRenderer(size, samples=args.samples, head=head)
+    camera = renderer.camera(args.view)
+    started = time.perf_counter()
+    with VideoWriter(args.video, size, seq.fps, audio=args.audio) as video:
+        for i in range(n):
+            pose = poses.pose(playback.due(i / seq.fps))
+            video.write(renderer.render(positions=pose.positions, camera=camera, eyes=EyeState(*pose.pupil_scale)))
+            _progress(i + 1, n, started)
+    seconds = time.perf_counter() - started
+    print(f"mpeg4face: wrote {args.video}: {n} frames at {seq.fps:g} fps in {seconds:.1f} s "
+          f"({n / seq.fps / max(seconds, 1e-9):.1f}x real time)", file=sys.stderr)
+    return EXIT_OK
+
+
+def cmd_play(args) -> int:
+    from ..audio import open_output, read_wav
+    from ..decoder.atomic import check_writable
+    from ..decoder.errors import InputError
+    from ..decoder.session import Playback, PlaybackClock, PoseSource
+    from ..render.offscreen import parse_size
+
+    size = parse_size(args.size)
+    if not 0.25 <= args.speed <= 4.0:
+        raise InputError(f"speed {args.speed:g} is out of range (0.25..4)", "--speed")
+    if args.exit_after is not None and not args.exit_after > 0:
+        raise InputError("--exit-after must be a positive number of seconds", "--exit-after")
+    for path in (args.screenshot, args.status_file):
+        if path:
+            check_writable(path)
+    if args.screenshot:
+        check_png_name(args.screenshot, "--screenshot")
+    wav = read_wav(args.audio) if args.audio else None
+    seq = load_fap(args.fap)
+    if len(seq) == 0:
+        raise InputError("the FAP stream has no frames", args.fap)
+    head, rig = head_and_rig(args)
+    clock = PlaybackClock(speed=args.speed)
+    output = None
+    if wav is not None:
+        output, why = open_output(wav)
+        if output is None:
+            print(f"mpeg4face: {why}: playing silently on the wall clock", file=sys.stderr)
+        else:
+            clock.external = output
+    from ..render.window import PlayerWindow
+
+    window = PlayerWindow(head, size, samples=args.samples, view=args.view,
+                          title=f"mpeg4face - {args.fap}")
+    window.hud_visible = not args.no_overlay
+    try:
+        window.run(Playback.for_sequence(seq, clock, loop=args.loop),
+                   PoseSource(seq, rig, values=stream_values(seq, args)),
+                   exit_after=args.exit_after, screenshot=args.screenshot, status_file=args.status_file,
+                   turntable=args.turntable)
+    finally:
+        window.close()
+        if output is not None:
+            output.close()
+    return EXIT_OK
+
+
+def cmd_export(args) -> int:
+    import numpy as np
+
+    from ..decoder.atomic import atomic_output, check_writable
+    from ..decoder.errors import InputError
+    from ..decoder.face.head import PART_NAMES
+    from ..decoder.fdp.obj import write_obj
+
+    if not args.out.lower().endswith(".obj"):
+        raise InputError(f"{args.out!r}: the mesh is written as OBJ (use a .obj name)", "--out")
+    check_writable(args.out)
+    if args.fp_json:
+        check_writable(args.fp_json)
+    head, rig = head_and_rig(args, need_rig=bool(args.fap))
+    positions = head.positions
+    what = f"head personalised by {args.fdp}" if args.fdp else "generic head (CC0 MakeHuman)"
+    note = f"mpeg4face {what}, neutral"
+    if args.fap:
+        seq = load_fap(args.fap)
+        positions = rig.pose(frame_values(seq, args.frame, args.fap, args)).positions
+        note = f"mpeg4face {what}, frame {args.frame} of {args.fap}"
+    note += "\nunits: " + head.units + "; axes: +y up, +z out of the face, +x the face's left"
+    groups = {p: head.part_ranges[p] for p in PART_NAMES}
+    if head.texture is not None:
+        # the texture atlas and its material next to the OBJ: <stem>.png, <stem>.mtl
+        from ..decoder.fdp.obj import ObjTexture, format_mtl
+        from ..render.image_io import save_png
+
+        stem = os.path.splitext(args.out)[0]
+        png, mtl = stem + ".png", stem + ".mtl"
+        check_writable(png)
+        check_writable(mtl)
+        tex = head.texture
+        uv = np.c_[tex.uv[:, 0], 1.0 - tex.uv[:, 1]]
+        save_png(png, tex.atlas)
+        with atomic_output(mtl, "w") as fh:
+            fh.write(format_mtl("face", os.path.basename(png)))
+        write_obj(args.out, positions, head.triangles, groups, note,
+                  ObjTexture(uv, tex.triangles, os.path.basename(mtl)))
+    else:
+        write_obj(args.out, positions, head.triangles, groups, note)
+    if args.fp_json:
+        fp = head.feature_points.as_dict(positions)
+        doc = {"feature_points": {k: [round(float(c), 6) for c in v] for k, v in fp.items()},
+               "fapu": {k: (v if k == "AU" else round(v, 9)) for k, v in head.fapu.units().items()}}
+        with atomic_output(args.fp_json, "w") as fh:
+            json.dump(doc, fh, indent=1)
+            fh.write("\n")
+    return EXIT_OK
+
+
+def model_summary(head=None) -> dict:
+    """The ``model --json`` object (of the generic head, or of ``head``)."""
+    from ..decoder.face.head import PART_NAMES, load_generic_head
+
+    head = head or load_generic_head()
+    fapu = head.fapu
+    return {
+        "vertices": int(head.n_vertices),
+        "triangles": int(len(head.triangles)),
+        "parts": {p: int(head.part_ranges[p][1] - head.part_ranges[p][0]) for p in PART_NAMES},
+        "feature_points": {k: [round(float(c), 6) for c in v] for k, v in head.feature_point_positions().items()},
+        "fapu0": {k: round(v, 6) for k, v in fapu.reference().items()},
+        "fapu": {k: (v if k == "AU" else round(v, 9)) for k, v in fapu.units().items()},
+        "units": head.units,
+    }
+
+
+def cmd_model(args) -> int:
+    head, _ = head_and_rig(args, need_rig=False)
+    if args.overlay:
+        from ..decoder.atomic import check_writable
+        from ..render.image_io import save_png
+        from ..render.offscreen import OffscreenRenderer, parse_size
+        from ..render.overlay import feature_point_sheet
+
+        size = parse_size(args.size)
+        check_png_name(args.overlay, "--overlay")
+        check_writable(args.overlay)
+        save_png(args.overlay, feature_point_sheet(OffscreenRenderer(size, head=head)))
+    summary = model_summary(head)
+    if args.json:
+        json.dump(summary, sys.stdout)
+        sys.stdout.write("\n")
+    elif not args.overlay:
+        print(f"{'personalised' if args.fdp else 'generic'} head: {summary['vertices']} vertices, {summary['triangles']} triangles; units: {summary['units']}")
+        for name, count in summary["parts"].items():
+            print(f"  {name:12s} {count:6d} vertices")
+        print("FAPU reference distances (model units): " +
+              ", ".join(f"{k}={v:.4f}" for k, v in summary["fapu0"].items()))
+        print(f"{len(summary['feature_points'])} feature points; --json prints them, --overlay FILE.png draws them")
+    return EXIT_OK
+
+
+def cmd_gallery(args) -> int:
+    from ..decoder.errors import InputError
+    from ..render.gallery import render_gallery
+    from ..render.image_io import save_png
+
+    check_png_name(args.out, "--out")
+    if not 64 <= args.tile <= 1024:
+        raise InputError(f"tile size {args.tile} is out of range 64..1024", "--tile")
+    from ..decoder.atomic import check_writable
+
+    check_writable(args.out)
+    _, rig = head_and_rig(args)
+    save_png(args.out, render_gallery(rig, tile=args.tile))
+    return EXIT_OK
