@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..decoder.errors import InputError, Mpeg4FaceError
+from ..decoder.limits import MAX_SPEECH_CHARS
 from .lipsync import Phoneme
 
 INSTALL_HINT = "install it with: apt-get install espeak-ng (Debian/Ubuntu), dnf install espeak-ng (Fedora), " \
@@ -38,7 +39,7 @@ _EVENT_MSG_TERMINATED = 6
 _PARAM_RATE = 1
 _PARAM_PITCH = 3
 RATE_RANGE = (80, 450)          # words per minute, eSpeak's limits
-MAX_TEXT = 20000                # characters
+MAX_TEXT = MAX_SPEECH_CHARS      # characters
 
 
 class _Event(ctypes.Structure):
@@ -133,7 +134,8 @@ def synthesize(text: str, voice: str = "en", rate: int = 175) -> Speech:
     if not isinstance(text, str) or not text.strip():
         raise InputError("there is no text to say", "say")
     if len(text) > MAX_TEXT:
-        raise InputError(f"the text is {len(text)} characters long; at most {MAX_TEXT} are spoken at once", "say")
+        raise InputError(f"the text has more than {MAX_TEXT} characters; at most {MAX_TEXT} are spoken at once",
+                         "say")
     if "\0" in text:
         raise InputError("the text holds a NUL character", "say")
     if not RATE_RANGE[0] <= rate <= RATE_RANGE[1]:

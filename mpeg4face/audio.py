@@ -6,6 +6,7 @@ missing, :func:`open_output` says why and the player stays silent on the wall cl
 """
 from __future__ import annotations
 
+import io
 import os
 import struct
 import threading
@@ -15,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .decoder.errors import InputError
+from .decoder.limits import MAX_WAV_FILE_BYTES
+from .decoder.reading import read_input_file
 
 
 @dataclass
@@ -33,15 +36,8 @@ def read_wav(path: str | os.PathLike) -> Wav:
     from scipy.io import wavfile
 
     path = os.fspath(path)
-    if not os.path.exists(path):
-        raise InputError("file not found", path)
-    if os.path.isdir(path):
-        raise InputError("is a folder, not a WAV file", path)
-    try:
-        with open(path, "rb") as fh:
-            head = fh.read(12)
-    except OSError as exc:
-        raise InputError(f"cannot read ({exc.strerror})", path) from None
+    data = read_input_file(path, "WAV file", MAX_WAV_FILE_BYTES)
+    head = data[:12]
     if len(head) < 12 or head[:4] not in (b"RIFF", b"RIFX") or head[8:12] != b"WAVE":
         raise InputError("not a WAV file (no RIFF/WAVE header)", path)
     try:
@@ -49,7 +45,7 @@ def read_wav(path: str | os.PathLike) -> Wav:
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            rate, data = wavfile.read(path)
+            rate, data = wavfile.read(io.BytesIO(data))
     except (ValueError, EOFError, OSError, struct.error, IndexError) as exc:
         raise InputError(f"unreadable WAV file ({exc or exc.__class__.__name__})", path) from None
     if not 1000 <= rate <= 384000:

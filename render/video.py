@@ -9,6 +9,7 @@ import tempfile
 
 import numpy as np
 
+from ..decoder.atomic import output_target
 from ..decoder.errors import InputError, Mpeg4FaceError, OutputError
 
 
@@ -33,10 +34,16 @@ class VideoWriter:
         w, h = size
         if w % 2 or h % 2:
             raise InputError(f"video size {w}x{h} must be even in both directions (H.264, 4:2:0)", "--size")
-        folder = os.path.dirname(os.path.abspath(self.path))
+        self._target, special = output_target(self.path)
+        if special:
+            raise OutputError(f"{self.path}: is a device, FIFO or socket; a video is written to a regular file")
+        folder = os.path.dirname(os.path.abspath(self._target))
         if not os.path.isdir(folder):
             raise OutputError(f"{self.path}: folder {folder} does not exist")
-        fd, self._tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".mp4", dir=folder)
+        try:
+            fd, self._tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".mp4", dir=folder)
+        except OSError as exc:
+            raise OutputError(f"{self.path}: cannot write here ({exc.strerror})") from None
         os.close(fd)
         self.size = (w, h)
         self.frames = 0
@@ -80,7 +87,7 @@ class VideoWriter:
             self.abort()
             raise OutputError(f"{self.path}: ffmpeg failed ({err or f'exit status {code}'})")
         os.chmod(self._tmp, 0o644)
-        os.replace(self._tmp, self.path)
+        os.replace(self._tmp, self._target)
 
     def abort(self) -> None:
         if self._proc.poll() is None:

@@ -16,13 +16,17 @@ import pytest
 #: and which third-party packages.  The order is the pipeline's: a stage imports only
 #: stages before it.
 D = "mpeg4face.decoder"
+#: errors, limits, safe reading and atomic writing: every stage may use them
+BASE = (f"{D}.errors", f"{D}.limits", f"{D}.reading", f"{D}.atomic")
 STAGES = {
     f"{D}.errors": ((), ()),
+    f"{D}.limits": ((), ()),
+    f"{D}.reading": ((f"{D}.errors",), ("numpy",)),
     f"{D}.atomic": ((f"{D}.errors",), ()),
-    f"{D}.face": ((f"{D}.errors", f"{D}.atomic"), ("numpy", "scipy")),
-    f"{D}.stream": ((f"{D}.errors", f"{D}.atomic", f"{D}.face"), ("numpy",)),
-    f"{D}.fdp": ((f"{D}.errors", f"{D}.atomic", f"{D}.face"), ("numpy", "PIL")),
-    f"{D}.personalise": ((f"{D}.errors", f"{D}.face", f"{D}.fdp"), ("numpy", "scipy", "PIL")),
+    f"{D}.face": (BASE, ("numpy", "scipy")),
+    f"{D}.stream": (BASE + (f"{D}.face",), ("numpy",)),
+    f"{D}.fdp": (BASE + (f"{D}.face",), ("numpy", "PIL")),
+    f"{D}.personalise": (BASE + (f"{D}.face", f"{D}.fdp"), ("numpy", "scipy", "PIL")),
     f"{D}.session": ((D,), ("numpy",)),
     D: ((), ()),                                   # decoder/__init__.py
     "mpeg4face.encoder": ((D,), ("numpy", "scipy")),

@@ -233,7 +233,8 @@ def test_damaged_streams_never_crash_or_hang(cut, flips, garbage, where):
             continue
         assert np.isfinite(seq.values).all()
         assert np.all(np.diff(seq.frame_numbers) > 0)
-    # the streaming decoder never raises at all: damage is recorded and skipped
+    # the streaming decoder never raises at all: damage is recorded and skipped; its
+    # frames only ever increase
     from mpeg4face.decoder.stream.bitstream import FbaStreamDecoder
 
     dec = FbaStreamDecoder()
@@ -241,10 +242,101 @@ def test_damaged_streams_never_crash_or_hang(cut, flips, garbage, where):
     for i in range(0, len(data), 13):
         numbers += dec.feed(data[i:i + 13]).frame_numbers.tolist()
     numbers += dec.close().frame_numbers.tolist()
-    # increasing, except where a resynchronisation to a time code corrected numbers that
-    # damaged data had miscounted: at most once per damage recorded
-    assert int((np.diff(numbers) <= 0).sum()) <= len(dec.damaged)
+    assert np.all(np.diff(numbers) > 0)
     assert time.perf_counter() - started < 5.0
+
+
+def _frames_streamed(data, sizes):
+    """Concatenated numbers, masks and values of a stream fed in chunks of ``sizes``
+    (cycled), and the decoder."""
+    dec = FbaStreamDecoder()
+    parts, i, k = [], 0, 0
+    while i < len(data):
+        n = sizes[k % len(sizes)]
+        parts.append(dec.feed(data[i:i + n]))
+        i, k = i + n, k + 1
+    parts.append(dec.close())
+    return (np.concatenate([p.frame_numbers for p in parts]), np.concatenate([p.masks for p in parts]),
+            np.concatenate([p.values for p in parts])), dec
+
+
+def _same_frames(a, b):
+    return all(np.array_equal(x, y) for x, y in zip(a, b))
+
+
+def test_a_damaged_stream_gives_the_same_frames_fed_whole_or_byte_by_byte():
+    """Regression (fuzzing campaign): flipped bits damaged a time code, so the
+    resynchronised numbering jumped to frame 425; the file decoder dropped those frames
+    afterwards, the streaming one had given them out already (and the two disagreed).
+    Now a jump is held back until the next intra plane's time code confirms it."""
+    data = bytearray(encode_fba(read_fap(SAMPLES[1]), quant=4, intra_every=25).data)
+    for b in (1719, 713, 2268):
+        data[b // 8] ^= 1 << (7 - b % 8)
+    data = bytes(data)
+    seq, report = decode_fba(data, resync=True)
+    assert seq.frame_numbers.tolist()[:7] == [0, 1, 2, 3, 4, 50, 51]
+    assert any("frame 425" in d for d in report.damaged)
+    want = (seq.frame_numbers, seq.masks, seq.values)
+    for sizes in ([1], [len(data)], [3, 50, 1, 7]):
+        got, dec = _frames_streamed(data, sizes)
+        assert _same_frames(got, want), sizes
+        assert [d.replace("<stream>", "<bytes>") for d in dec.damaged[:len(report.damaged)]] == report.damaged
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(which=st.integers(0, 3), flips=st.lists(st.integers(0, 10**6), min_size=1, max_size=5),
+       garbage=st.binary(max_size=30), where=st.integers(0, 10**6),
+       sizes=st.lists(st.integers(1, 300), min_size=1, max_size=6))
+def test_damaged_streams_give_the_same_frames_for_any_chunking(which, flips, garbage, where, sizes):
+    """The streaming decoder at any chunking gives exactly what the file decoder with
+    resync gives, damaged or not, and frame numbers only increase."""
+    data = bytearray(_STREAMS[which])
+    for b in flips:
+        b %= len(data) * 8
+        data[b // 8] ^= 1 << (7 - b % 8)
+    where %= len(data) + 1
+    data = bytes(data[:where]) + garbage + bytes(data[where:])
+    try:
+        seq, _ = decode_fba(data, resync=True)
+    except BitstreamError:
+        return                                         # no start code survived
+    want = (seq.frame_numbers, seq.masks, seq.values)
+    assert np.all(np.diff(seq.frame_numbers) > 0)
+    for chunks in (sizes, [1]):
+        got, _ = _frames_streamed(data, chunks)
+        assert _same_frames(got, want), chunks
+
+
+_STREAMS = [encode_fba(read_fap(SAMPLES[k]), quant=q, intra_every=ie).data
+            for k, q, ie in ((0, 2, 25), (1, 4, 5), (2, 1, 25), (0, 4, 10))]
+
+
+def test_streaming_costs_linear_time_whatever_the_chunk_size(monkeypatch):
+    """Every byte is unpacked once and decoded bytes are dropped: feeding a long stream
+    in 1 MB chunks or 4 kB chunks unpacks the same bytes, and the buffer stays small."""
+    import mpeg4face.decoder.stream.bits as bits
+
+    seq = read_fap(SAMPLES[0])
+    reps = 40
+    long = FapSequence(seq.version, seq.name, seq.fps, np.tile(seq.masks, (reps, 1)), np.tile(seq.values, (reps, 1)),
+                       np.tile(seq.visemes, (reps, 1)), np.tile(seq.expressions, (reps, 1)),
+                       np.arange(len(seq) * reps))
+    data = encode_fba(long, quant=2).data
+    unpacked = []
+    real = bits.np.unpackbits
+    monkeypatch.setattr(bits.np, "unpackbits", lambda a, *k, **kw: unpacked.append(len(a)) or real(a, *k, **kw))
+    for chunk in (4096, 1 << 20):
+        unpacked.clear()
+        dec = FbaStreamDecoder()
+        biggest = 0
+        n = 0
+        for i in range(0, len(data), chunk):
+            n += len(dec.feed(data[i:i + chunk]))
+            biggest = max(biggest, len(dec._r.data))
+        n += len(dec.close())
+        assert n == len(long) and not dec.damaged
+        assert sum(unpacked) == len(data), chunk
+        assert biggest <= chunk + 8192, (chunk, biggest)
 
 
 def test_decoder_recovers_at_the_next_intra_plane():

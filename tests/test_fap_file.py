@@ -115,6 +115,8 @@ def test_write_then_read_round_trip(tmp_path):
     s.values[:] = np.where(s.masks, rng.integers(-2000, 2000, s.values.shape), 0)
     s.visemes[:] = rng.integers(0, 15, s.visemes.shape)
     s.expressions[:] = rng.integers(0, 7, s.expressions.shape)
+    s.visemes[:, 3] = rng.integers(0, 2, len(s))                # the def and init_face flags are 0 or 1
+    s.expressions[:, 4:] = rng.integers(0, 2, (len(s), 2))
     s.values[:, 0] = np.where(s.masks[:, 0], s.visemes[:, 2], 0)
     s.values[:, 1] = np.where(s.masks[:, 1], s.expressions[:, 1], 0)
     s.visemes[~s.masks[:, 0]] = 0

@@ -104,5 +104,12 @@ def test_read_fdp_files(tmp_path):
     f = tmp_path / "face.json"
     f.write_text('{"feature_points": {"2.1": [0, 0, 0], "2.2": [1, 0, 0], "9.3": [0, 1, 0], "11.4": [0, 0, 1]},'
                  ' "calibration_mesh": "scan.obj"}')
+    # the files an FDP names are read with it (relative to the FDP file): personalisation
+    # then opens none
+    with pytest.raises(InputError, match="not found") as e:
+        read_fdp(f)
+    assert e.value.source == str(tmp_path / "scan.obj")
+    (tmp_path / "scan.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 2 3 4\nf 1 4 3\n")
     d = read_fdp(f)
-    assert d.calibration_mesh == str(tmp_path / "scan.obj")     # relative to the FDP file
+    assert d.calibration_mesh == str(tmp_path / "scan.obj")
+    assert d.calibration is not None and len(d.calibration.triangles) == 4

@@ -7,7 +7,7 @@ import pytest
 from conftest import DATA, load_png
 from mpeg4face.decoder.errors import InputError
 from mpeg4face.decoder.face.head import MATERIALS
-from mpeg4face.decoder.fdp.definition import FaceDefinition, parse_fdp, read_fdp
+from mpeg4face.decoder.fdp.definition import load_references, FaceDefinition, parse_fdp, read_fdp
 from mpeg4face.decoder.fdp.image_file import read_image
 from mpeg4face.decoder.personalise.colour import rgb_to_hls, srgb_to_linear
 from mpeg4face.decoder.personalise.cylindrical import head_cylinder
@@ -269,7 +269,7 @@ def test_bad_texture_input(head, tmp_path, case, words):
         (tmp_path / "face.png").write_text("not a PNG")
     fdp = FaceDefinition(dict(pts), "face.json", texture_coords=tex, texture_image=image)
     with pytest.raises(InputError, match=words):
-        personalise(head, fdp)
+        personalise(head, load_references(fdp))       # the image is read first, then fitted
 
 
 def test_texture_coordinates_outside_the_unit_square_are_rejected():

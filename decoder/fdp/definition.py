@@ -43,9 +43,11 @@ import numpy as np
 
 from ..errors import InputError
 from ..face import tables
+from ..limits import MAX_FDP_FILE_BYTES, MAX_LINE_CHARS, MAX_NESTING
+from ..reading import read_input_file
 from . import vrml
 
-__all__ = ["FaceDefinition", "read_fdp", "parse_fdp", "ABSENT_BELOW", "MIN_POINTS"]
+__all__ = ["FaceDefinition", "read_fdp", "parse_fdp", "load_references", "ABSENT_BELOW", "MIN_POINTS"]
 
 #: A coordinate below this marks an absent point (the Visage convention).
 ABSENT_BELOW = -9999.0
@@ -56,32 +58,66 @@ MIN_POINTS = 4
 @dataclass
 class FaceDefinition:
     """The sender's face: feature points (label -> xyz, sender's units), optionally
-    texture coordinates (label -> uv) and a texture / calibration mesh reference."""
+    texture coordinates (label -> uv), and what the FDP names, read by
+    :func:`read_fdp` (or :func:`load_references`): the texture image's pixels and the
+    calibration mesh (with its own texture's pixels when it is textured).  Labels are
+    kept in the standard's spelling (``" 2.1"`` becomes ``"2.1"``)."""
 
     points: dict[str, np.ndarray]
     source: str = "<memory>"
     texture_coords: dict[str, np.ndarray] = field(default_factory=dict)
-    texture_image: str | None = None
-    calibration_mesh: str | None = None
+    texture_image: str | None = None         # the texture image's name (a path once read)
+    calibration_mesh: str | None = None      # the calibration mesh's file name (JSON form)
     use_ortho_texture: bool = False
     scene_graph: str | None = None           # the faceSceneGraph text of an FDP node
     scene_nodes: list = field(default_factory=list)   # ... and its parsed nodes (vrml.Node)
     base_dir: str | None = None              # folder that relative file names refer to
     warnings: list[str] = field(default_factory=list)
+    texture: np.ndarray | None = None        # (H, W, 3) uint8 pixels of texture_image, once read
+    calibration: object = None               # the calibration Surface, once read
+    calibration_texture: np.ndarray | None = None   # (H, W, 3) uint8 pixels of its texture, once read
+
+    def __post_init__(self):
+        for name in ("points", "texture_coords"):
+            canonical: dict[str, np.ndarray] = {}
+            for label, value in getattr(self, name).items():
+                try:
+                    key = tables.feature_point(str(label)).label
+                except KeyError:
+                    raise InputError(f"unknown feature point {str(label)[:40]!r}", self.source) from None
+                if key in canonical:
+                    raise InputError(f"feature point {key} is given twice", self.source)
+                canonical[key] = value
+            setattr(self, name, canonical)
 
     def has_calibration_mesh(self) -> bool:
         return bool(self.calibration_mesh) or vrml.has_face_set(self.scene_nodes)
 
     def calibration_surface(self):
-        """The calibration mesh (a :class:`~.surface.Surface` in the FDP's frame), read
-        from the file it names or from the ``faceSceneGraph``; None without one."""
-        from .surface import read_surface, surface_from_vrml
+        """The calibration mesh (a :class:`~.surface.Surface` in the FDP's frame): the one
+        read from the file it names, or the ``faceSceneGraph``'s; None without one.  No
+        file is opened here: :func:`read_fdp` has read it."""
+        from .surface import surface_from_vrml
 
+        if self.calibration is not None:
+            return self.calibration
         if self.calibration_mesh:
-            return read_surface(self.calibration_mesh)
+            raise InputError(f"the calibration mesh {self.calibration_mesh} has not been read "
+                             "(read_fdp or load_references reads it)", self.source)
         if vrml.has_face_set(self.scene_nodes):
-            return surface_from_vrml(self.scene_nodes, self.source, self.base_dir)
+            self.calibration = surface_from_vrml(self.scene_nodes, self.source, self.base_dir)
+            return self.calibration
         return None
+
+    def texture_pixels(self) -> np.ndarray:
+        """The texture image's pixels (read with the FDP)."""
+        if self.texture is None:
+            if not self.texture_image:
+                raise InputError("the FDP has texture coordinates but no texture image "
+                                 "(an ImageTexture in faceSceneGraph, or \"texture\": {\"image\": ...})", self.source)
+            raise InputError(f"the texture image {self.texture_image} has not been read "
+                             "(read_fdp or load_references reads it)", self.source)
+        return self.texture
 
     def labels(self) -> list[str]:
         order = tables.feature_point_labels()
@@ -93,16 +129,10 @@ class FaceDefinition:
 
 
 def read_fdp(path: str | os.PathLike) -> FaceDefinition:
+    """Read an FDP file and everything it names (texture image, calibration mesh), so
+    that the result is complete: personalisation opens no file."""
     path = os.fspath(path)
-    try:
-        with open(path, "rb") as fh:
-            data = fh.read()
-    except FileNotFoundError:
-        raise InputError("file not found", path) from None
-    except IsADirectoryError:
-        raise InputError("is a folder, not an FDP file", path) from None
-    except OSError as exc:
-        raise InputError(f"cannot read ({exc.strerror})", path) from None
+    data = read_input_file(path, "FDP file", MAX_FDP_FILE_BYTES)
     if b"\x00" in data:
         raise InputError("not a text FDP file (binary data)", path)
     text = data.decode("utf-8", errors="replace")
@@ -113,14 +143,46 @@ def read_fdp(path: str | os.PathLike) -> FaceDefinition:
         ref = getattr(fdp, attr)
         if ref and not os.path.isabs(ref):
             setattr(fdp, attr, os.path.join(base, ref))
+    load_references(fdp)
+    return fdp
+
+
+def load_references(fdp: FaceDefinition) -> FaceDefinition:
+    """Read the files ``fdp`` names (relative names are relative to ``fdp.base_dir``, or
+    the working folder): its calibration mesh, and the texture that will be used (the
+    calibration mesh's own when it is textured, else the texture image, when there are
+    texture coordinates).  Returns ``fdp``."""
+    from .image_file import read_image
+    from .surface import read_surface
+
+    def where(name: str) -> str:
+        return name if os.path.isabs(name) or not fdp.base_dir else os.path.join(fdp.base_dir, name)
+
+    if fdp.calibration is None and fdp.calibration_mesh:
+        fdp.calibration = read_surface(where(fdp.calibration_mesh))
+    surface = fdp.calibration_surface()
+    if surface is not None and surface.textured:
+        if fdp.calibration_texture is None:
+            fdp.calibration_texture = read_image(surface.image, "calibration mesh texture")
+    elif fdp.texture_coords and fdp.texture_image and fdp.texture is None:
+        fdp.texture = read_image(where(fdp.texture_image))
     return fdp
 
 
 def parse_fdp(text: str, source: str = "<string>") -> FaceDefinition:
+    """An FDP in any of the three forms, from its text (no file is read: the texture
+    image and calibration mesh it names are left to :func:`load_references`)."""
     stripped = text.lstrip()
+    if stripped.startswith("<"):
+        if "<xfdp" in stripped[:65536]:
+            raise InputError("this is Xface's XML FDP (<xfdp>), whose feature points are vertex indices into "
+                             "Xface's own mesh: not supported; give the points as an MPEG-4 FDP node, as "
+                             "feature-point text (label x y z) or as JSON", source, 1)
+        raise InputError("an XML file is not one of the FDP forms (the MPEG-4 FDP node, feature-point text, "
+                         "JSON)", source, 1)
     if stripped.startswith("{"):
         fdp = _parse_json(text, source)
-    elif re.search(r"\bFDP\s*\{", _strip_vrml_comments(text)):
+    elif re.search(r"\bFDP\s*\{", vrml.strip_comments(text)):
         fdp = _parse_vrml(text, source)
     else:
         fdp = _parse_text(text, source)
@@ -140,14 +202,18 @@ def _number(tok: str, what: str) -> float:
     return v
 
 
-def _check_label(label: str, seen: dict, source: str, line: int | None):
+def _check_label(label: str, seen: dict, source: str, line: int | None) -> str:
+    """The standard spelling of ``label`` (``" 2.1"`` is ``"2.1"``); unknown and
+    repeated labels are errors (a repeat in another spelling too)."""
     try:
-        tables.feature_point(label)
+        label = tables.feature_point(str(label)).label
     except KeyError:
-        raise InputError(f"unknown feature point {label!r}", source, line) from None
+        raise InputError(f"unknown feature point {str(label)[:40]!r}", source, line) from None
     if label in seen:
-        raise InputError(f"feature point {label} is given twice (first at line {seen[label]})", source, line)
+        first = f" (first at line {seen[label]})" if seen[label] is not None else ""
+        raise InputError(f"feature point {label} is given twice{first}", source, line)
     seen[label] = line
+    return label
 
 
 def _validate(fdp: FaceDefinition) -> None:
@@ -165,17 +231,56 @@ def _validate(fdp: FaceDefinition) -> None:
 
 # --------------------------------------------------------------------------- JSON
 
+def _json_depth(text: str) -> tuple[int, int]:
+    """The deepest nesting of arrays and objects outside strings, and the line where it
+    is first reached (vectorised: linear in the text)."""
+    data = np.frombuffer(text.encode("utf-8", "surrogatepass"), np.uint8)
+    if len(data) == 0:
+        return 0, 1
+    # characters inside strings do not count: a quote that is not escaped toggles
+    quote = data == ord('"')
+    backslash = data == ord("\\")
+    if backslash.any():
+        # a quote is escaped by an odd run of backslashes right before it
+        idx = np.flatnonzero(backslash)
+        run_start = np.r_[True, np.diff(idx) > 1]
+        starts = idx[run_start]
+        lengths = np.diff(np.r_[np.flatnonzero(run_start), len(idx)])
+        escaped = np.zeros(len(data), bool)
+        odd = lengths % 2 == 1
+        after = starts[odd] + lengths[odd]
+        escaped[after[after < len(data)]] = True
+        quote &= ~escaped
+    inside = (np.cumsum(quote) - quote) % 2 == 1
+    step = np.where(~inside & ((data == ord("[")) | (data == ord("{"))), 1, 0) - \
+        np.where(~inside & ((data == ord("]")) | (data == ord("}"))), 1, 0)
+    depth = np.cumsum(step)
+    k = int(np.argmax(depth))
+    return int(depth[k]), int(np.count_nonzero(data[:k] == 10)) + 1
+
+
+def _reject_constant(name: str):
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
 def _parse_json(text: str, source: str) -> FaceDefinition:
+    depth, line = _json_depth(text)
+    if depth > MAX_NESTING:
+        raise InputError(f"arrays and objects are nested more than {MAX_NESTING} deep", source, line)
     try:
-        doc = json.loads(text)
+        # integers as floats: a number of thousands of digits is "not finite", not a
+        # Python integer-conversion error
+        doc = json.loads(text, parse_int=float, parse_constant=_reject_constant)
     except json.JSONDecodeError as exc:
         raise InputError(f"invalid JSON ({exc.msg})", source, exc.lineno, exc.colno) from None
+    except (ValueError, RecursionError) as exc:
+        raise InputError(f"invalid JSON ({exc})", source) from None
     if not isinstance(doc, dict) or not isinstance(doc.get("feature_points"), dict):
         raise InputError('JSON FDP must be an object with "feature_points": {"2.1": [x, y, z], ...}', source)
     points: dict[str, np.ndarray] = {}
     seen: dict = {}
     for label, value in doc["feature_points"].items():
-        _check_label(label, seen, source, None)
+        label = _check_label(label, seen, source, None)
         if value is None:
             continue
         if not (isinstance(value, (list, tuple)) and len(value) == 3):
@@ -199,8 +304,9 @@ def _parse_json(text: str, source: str) -> FaceDefinition:
         coords = tex.get("coords") or {}
         if not isinstance(coords, dict):
             raise InputError('"texture"."coords" must be {"2.1": [u, v], ...}', source)
+        seen_uv: dict = {}
         for label, uv in coords.items():
-            _check_label(label, {}, source, None)
+            label = _check_label(label, seen_uv, source, None)
             if uv is not None and not (isinstance(uv, (list, tuple)) and len(uv) == 2):
                 raise InputError(f"texture coordinate of {label} must be [u, v]", source)
             if uv is None:
@@ -234,6 +340,9 @@ def _parse_text(text: str, source: str) -> FaceDefinition:
     skip = 0
     first = True
     for lineno, raw in enumerate(text.splitlines(), 1):
+        if len(raw) > MAX_LINE_CHARS:
+            raise InputError(f"line of {len(raw):,} characters; at most {MAX_LINE_CHARS:,} are accepted", source,
+                             lineno)
         line = raw.split("#", 1)[0].strip()
         if not line:
             continue
@@ -242,10 +351,9 @@ def _parse_text(text: str, source: str) -> FaceDefinition:
             skip -= 1
             continue
         if toks[0] in ("NUL", "NLL"):           # Visage lip-contour sections: skip them
-            try:
-                skip = int(toks[1])
-            except (IndexError, ValueError):
-                raise InputError(f"{toks[0]} needs a count", source, lineno) from None
+            if len(toks) < 2 or not toks[1].isdigit() or len(toks[1]) > 9:
+                raise InputError(f"{toks[0]} needs a count of lines", source, lineno)
+            skip = int(toks[1])
             continue
         is_point = bool(_LABEL.match(toks[0])) and len(toks) >= 4
         if first and not (is_point and toks[0] in tables.feature_point_labels()):
@@ -260,33 +368,22 @@ def _parse_text(text: str, source: str) -> FaceDefinition:
             continue
         if len(toks) < 4:
             raise InputError(f"feature point {toks[0]} needs x y z", source, lineno)
-        _check_label(toks[0], seen, source, lineno)
+        label = _check_label(toks[0], seen, source, lineno)
         try:
-            xyz = np.array([_number(t, f"feature point {toks[0]} coordinate") for t in toks[1:4]])
+            xyz = np.array([_number(t, f"feature point {label} coordinate") for t in toks[1:4]])
         except ValueError as exc:
             raise InputError(str(exc), source, lineno) from None
         if np.any(xyz < ABSENT_BELOW):
             continue
-        points[toks[0]] = xyz
+        points[label] = xyz
     return FaceDefinition(points, source, warnings=warnings)
 
 
 # --------------------------------------------------------------------------- VRML / BIFS-text
 
-def _strip_vrml_comments(text: str) -> str:
-    # '#' to end of line, outside strings
-    return re.sub(r'"(?:[^"\\]|\\.)*"|#[^\n]*', lambda m: m.group(0) if m.group(0).startswith('"') else "", text)
-
-
-_TOKEN = re.compile(r'"(?:[^"\\]|\\.)*"|[{}\[\]]|[^\s,{}\[\]"]+')
-
-
 class _Tokens:
     def __init__(self, text: str, source: str):
-        clean = _strip_vrml_comments(text)
-        self.toks = []
-        for m in _TOKEN.finditer(clean):
-            self.toks.append((m.group(0), clean.count("\n", 0, m.start()) + 1))
+        self.toks = vrml.tokenize(text, source)
         self.i = 0
         self.source = source
 
@@ -371,6 +468,9 @@ def _parse_vrml(text: str, source: str) -> FaceDefinition:
                     except ValueError as exc:
                         raise InputError(str(exc), source, tk.toks[tk.i - 1][1]) from None
                     value_lines.append(tk.toks[tk.i - 1][1])
+                    if len(values) > 84 * 3:
+                        raise InputError(f"{name} lists more than 84 points; the FDP has 84 feature points",
+                                         source, line)
                 tk.next()
             n = 3 if name == "featurePointsCoord" else 2
             if values is None:

@@ -1,33 +1,40 @@
 """Reading texture images (PNG, JPEG, ... through Pillow) into plain arrays."""
 from __future__ import annotations
 
+import io
 import os
 import warnings
 
 import numpy as np
 
 from ..errors import InputError
+from ..limits import MAX_IMAGE_FILE_BYTES, MAX_IMAGE_SIDE
+from ..reading import read_input_file
 
-__all__ = ["read_image", "MAX_SIDE"]
+__all__ = ["read_image", "decode_image", "MAX_SIDE"]
 
 #: Larger images are refused (a face texture needs far less; this guards memory).
-MAX_SIDE = 8192
+MAX_SIDE = MAX_IMAGE_SIDE
 
 
 def read_image(path: str | os.PathLike, what: str = "texture image") -> np.ndarray:
     """``(H, W, 3)`` uint8 sRGB pixels, row 0 at the top.  Bad files raise
     :class:`InputError` naming the file."""
-    from PIL import Image, UnidentifiedImageError
-
     path = os.fspath(path)
-    if not os.path.exists(path):
-        raise InputError(f"{what} not found", path)
     if os.path.isdir(path):
         raise InputError(f"{what} is a folder, not an image", path)
+    return decode_image(read_input_file(path, what, MAX_IMAGE_FILE_BYTES), path, what)
+
+
+def decode_image(data: bytes, source: str, what: str = "texture image") -> np.ndarray:
+    """The same from an image file's bytes (read from a file or a network message)."""
+    from PIL import Image, UnidentifiedImageError
+
+    path = source
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error", Image.DecompressionBombWarning)
-            with Image.open(path) as im:
+            with Image.open(io.BytesIO(data)) as im:
                 w, h = im.size
                 if max(w, h) > MAX_SIDE:
                     raise InputError(f"{what} is {w}x{h} pixels; at most {MAX_SIDE} per side are accepted", path)

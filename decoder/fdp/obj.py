@@ -1,8 +1,9 @@
 """Wavefront OBJ reading (positions, texture coordinates, polygons, groups).
 
 Only what meshes for faces need: ``v``, ``vt``, ``vn``, ``f`` (with ``v``, ``v/vt``,
-``v//vn``, ``v/vt/vn`` and negative indices), ``g``/``o`` groups.  Other statements
-(``usemtl``, ``mtllib``, ``s``, ``l``, ...) are ignored.  Errors name the file and line.
+``v//vn``, ``v/vt/vn`` and negative indices), ``g``/``o`` groups, and the ``mtllib``
+names.  Other statements (``usemtl``, ``s``, ``l``, ...) are ignored.  Errors name the
+file and line; files, lines, vertices and faces are bounded (:mod:`..limits`).
 """
 from __future__ import annotations
 
@@ -13,6 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
+from ..limits import MAX_LINE_CHARS, MAX_MESH_FILE_BYTES, MAX_MESH_TRIANGLES, MAX_MESH_VERTICES
+from ..reading import read_input_file
 
 
 @dataclass
@@ -23,25 +26,31 @@ class ObjMesh:
     groups: dict[str, list[list[int]]] = field(default_factory=dict)
     #: group name -> list of polygons of texture-coordinate indices (or None per corner)
     group_texcoords: dict[str, list[list[int | None]]] = field(default_factory=dict)
+    #: the material libraries named by ``mtllib``, as written
+    mtllibs: list[str] = field(default_factory=list)
 
 
 def read_obj(path: str | os.PathLike) -> ObjMesh:
     path = os.fspath(path)
+    return parse_obj(read_input_file(path, "OBJ file", MAX_MESH_FILE_BYTES), path)
+
+
+def parse_obj(data: bytes, path: str = "<bytes>") -> ObjMesh:
+    """An OBJ from its bytes (UTF-8 text); ``path`` names it in errors."""
     try:
-        with open(path, "r", encoding="utf-8", errors="strict") as fh:
-            lines = fh.read().splitlines()
-    except FileNotFoundError:
-        raise InputError("file not found", path) from None
+        lines = data.decode("utf-8", errors="strict").splitlines()
     except UnicodeDecodeError as exc:
         raise InputError(f"not a text OBJ file ({exc.reason} at byte {exc.start})", path) from None
-    except OSError as exc:
-        raise InputError(f"cannot read ({exc.strerror})", path) from None
     pos: list[tuple[float, float, float]] = []
     uv: list[tuple[float, float]] = []
     groups: dict[str, list[list[int]]] = {}
     guv: dict[str, list[list[int | None]]] = {}
     current = "default"
+    libs: list[str] = []
+    faces = 0
     for lineno, raw in enumerate(lines, 1):
+        if len(raw) > MAX_LINE_CHARS:
+            raise InputError(f"line of {len(raw):,} characters; at most {MAX_LINE_CHARS:,} are accepted", path, lineno)
         line = raw.split("#", 1)[0].strip()
         if not line:
             continue
@@ -55,6 +64,8 @@ def read_obj(path: str | os.PathLike) -> ObjMesh:
                 if not all(math.isfinite(c) for c in xyz):
                     raise ValueError("vertex coordinate is not finite")
                 pos.append(xyz)  # type: ignore[arg-type]
+                if len(pos) > MAX_MESH_VERTICES:
+                    raise ValueError(f"more than {MAX_MESH_VERTICES:,} vertices")
             elif tag == "vt":
                 if len(parts) < 2:
                     raise ValueError("a texture coordinate needs u [v]")
@@ -65,6 +76,8 @@ def read_obj(path: str | os.PathLike) -> ObjMesh:
                 uv.append((u, v))
             elif tag in ("g", "o"):
                 current = parts[1] if len(parts) > 1 else "default"
+            elif tag == "mtllib" and len(parts) > 1:
+                libs.append(line.split(None, 1)[1].strip())
             elif tag == "f":
                 if len(parts) < 4:
                     raise ValueError("a face needs at least 3 corners")
@@ -79,6 +92,9 @@ def read_obj(path: str | os.PathLike) -> ObjMesh:
                     raise ValueError("degenerate face (fewer than 3 distinct vertices)")
                 groups.setdefault(current, []).append(poly)
                 guv.setdefault(current, []).append(tpoly)
+                faces += len(poly) - 2
+                if faces > MAX_MESH_TRIANGLES:
+                    raise ValueError(f"more than {MAX_MESH_TRIANGLES:,} triangles")
         except ValueError as exc:
             raise InputError(str(exc), path, lineno) from None
     if not pos:
@@ -86,7 +102,7 @@ def read_obj(path: str | os.PathLike) -> ObjMesh:
     if not groups:
         raise InputError("no faces", path)
     return ObjMesh(np.asarray(pos, dtype=np.float64), np.asarray(uv, dtype=np.float64).reshape(-1, 2),
-                   groups, guv)
+                   groups, guv, libs)
 
 
 def _index(text: str, count: int, what: str) -> int:

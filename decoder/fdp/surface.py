@@ -15,10 +15,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
+from ..limits import MAX_LINE_CHARS, MAX_MESH_FILE_BYTES, MAX_MTL_FILE_BYTES
+from ..reading import read_input_file
 from . import vrml
-from .obj import read_obj
+from .obj import parse_obj
 
-__all__ = ["Surface", "read_surface", "surface_from_vrml", "check_surface"]
+__all__ = ["Surface", "read_surface", "parse_surface", "surface_from_vrml", "check_surface"]
 
 
 @dataclass
@@ -38,22 +40,24 @@ def read_surface(path: str | os.PathLike) -> Surface:
     """An OBJ (``v``/``vt``/``f``; ``mtllib`` + ``map_Kd`` give the image) or a VRML97
     file whose ``IndexedFaceSet`` nodes make one surface."""
     path = os.fspath(path)
-    if not os.path.exists(path):
-        raise InputError("file not found", path)
-    ext = os.path.splitext(path)[1].lower()
+    data = read_input_file(path, "mesh file", MAX_MESH_FILE_BYTES)
+    return parse_surface(data, path, os.path.splitext(path)[1], os.path.dirname(os.path.abspath(path)))
+
+
+def parse_surface(data: bytes, source: str, kind: str, base_dir: str | None = None) -> Surface:
+    """A surface from a mesh file's bytes; ``kind`` is its extension (``.obj``,
+    ``.wrl``); texture names are relative to ``base_dir``."""
+    ext = kind.lower()
     if ext == ".obj":
-        return _from_obj(path)
+        return _from_obj(parse_obj(data, source), source, base_dir)
     if ext in (".wrl", ".vrml", ".bt", ".txt"):
         try:
-            with open(path, encoding="utf-8", errors="strict") as fh:
-                text = fh.read()
+            text = data.decode("utf-8", errors="strict")
         except UnicodeDecodeError:
-            raise InputError("not a text VRML file", path) from None
-        except OSError as exc:
-            raise InputError(f"cannot read ({exc.strerror})", path) from None
-        nodes = vrml.parse_nodes(vrml.tokenize(text), path)
-        return surface_from_vrml(nodes, path, os.path.dirname(os.path.abspath(path)))
-    raise InputError("unknown mesh format (expected .obj or .wrl)", path)
+            raise InputError("not a text VRML file", source) from None
+        nodes = vrml.parse_nodes(vrml.tokenize(text, source), source)
+        return surface_from_vrml(nodes, source, base_dir)
+    raise InputError("unknown mesh format (expected .obj or .wrl)", source)
 
 
 def surface_from_vrml(nodes: list, source: str, base_dir: str | None = None) -> Surface:
@@ -80,8 +84,7 @@ def surface_from_vrml(nodes: list, source: str, base_dir: str | None = None) -> 
     return check_surface(s)
 
 
-def _from_obj(path: str) -> Surface:
-    obj = read_obj(path)
+def _from_obj(obj, path: str, base_dir: str | None) -> Surface:
     tris, tuv = [], []
     have_uv = len(obj.texcoords) > 0
     for name, polys in obj.groups.items():
@@ -93,28 +96,27 @@ def _from_obj(path: str) -> Surface:
                 tuv.append((tpoly[0], tpoly[j], tpoly[j + 1]))
     tri = np.asarray(tris, np.int64).reshape(-1, 3)
     corner_uv = obj.texcoords[np.asarray(tuv, np.int64)] if have_uv and tuv else None
-    image = _mtl_image(path) if corner_uv is not None else None
+    image = _mtl_image(base_dir, obj.mtllibs) if corner_uv is not None and base_dir else None
     return check_surface(Surface(obj.positions, tri, corner_uv, image, path))
 
 
-def _mtl_image(obj_path: str) -> str | None:
-    """The first ``map_Kd`` of the OBJ's ``mtllib`` files."""
-    base = os.path.dirname(os.path.abspath(obj_path))
-    try:
-        with open(obj_path, encoding="utf-8") as fh:
-            libs = [ln.split(None, 1)[1].strip() for ln in fh if ln.startswith("mtllib") and len(ln.split()) > 1]
-    except OSError:
-        return None
+def _mtl_image(base: str, libs: list[str]) -> str | None:
+    """The first ``map_Kd`` of the OBJ's ``mtllib`` files (a library that is not there
+    leaves the mesh untextured; one that is not a small regular text file is an error)."""
     for lib in libs:
-        try:
-            with open(os.path.join(base, lib), encoding="utf-8") as fh:
-                for ln in fh:
-                    parts = ln.split(None, 1)
-                    if parts and parts[0] == "map_Kd" and len(parts) > 1:
-                        name = parts[1].strip().split()[-1]
-                        return name if os.path.isabs(name) else os.path.join(base, os.path.dirname(lib), name)
-        except OSError:
+        path = os.path.join(base, lib)
+        if not os.path.lexists(path):
             continue
+        data = read_input_file(path, "material library", MAX_MTL_FILE_BYTES)
+        text = data.decode("utf-8", errors="replace")
+        for lineno, ln in enumerate(text.splitlines(), 1):
+            if len(ln) > MAX_LINE_CHARS:
+                raise InputError(f"line of {len(ln):,} characters; at most {MAX_LINE_CHARS:,} are accepted", path,
+                                 lineno)
+            parts = ln.split(None, 1)
+            if parts and parts[0] == "map_Kd" and len(parts) > 1 and parts[1].split():
+                name = parts[1].strip().split()[-1]
+                return name if os.path.isabs(name) else os.path.join(base, os.path.dirname(lib), name)
     return None
 
 

@@ -12,6 +12,7 @@ Errors are :class:`InputError` with the file and line.
 """
 from __future__ import annotations
 
+import itertools
 import math
 import re
 from dataclasses import dataclass, field
@@ -19,12 +20,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
+from ..limits import MAX_MESH_TRIANGLES, MAX_NESTING, MAX_VRML_INSTANCES, MAX_VRML_TOKENS
 
 __all__ = ["Node", "tokenize", "parse_nodes", "has_face_set", "first_image_url", "TriangleMesh", "triangle_meshes"]
 
 _TOKEN = re.compile(r'"(?:[^"\\]|\\.)*"|[{}\[\]]|[^\s,{}\[\]"]+')
+# the same, with line ends as tokens of their own (for the line numbers)
+_TOKEN_OR_LINE = re.compile(r'"(?:[^"\\]|\\.)*"|[{}\[\]]|\n|[^\s,{}\[\]"]+')
+_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
-_NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$|^0[xX][0-9a-fA-F]+$")
+# unambiguous (one way to match a run of digits): linear time on any token
+_NUMBER = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?|0[xX][0-9a-fA-F]+")
 
 
 def strip_comments(text: str) -> str:
@@ -32,16 +38,68 @@ def strip_comments(text: str) -> str:
     return re.sub(r'"(?:[^"\\]|\\.)*"|#[^\n]*', lambda m: m.group(0) if m.group(0).startswith('"') else "", text)
 
 
-def tokenize(text: str) -> list[tuple[str, int]]:
-    """``(token, line)`` pairs of VRML text (comments and commas dropped)."""
+def tokenize(text: str, source: str = "<string>") -> list[tuple[str, int]]:
+    """``(token, line)`` pairs of VRML text (comments and commas dropped); linear time.
+    More than :data:`~..limits.MAX_VRML_TOKENS` tokens is an error."""
     clean = strip_comments(text)
-    out = []
-    line, pos = 1, 0
-    for m in _TOKEN.finditer(clean):
-        line += clean.count("\n", pos, m.start())
-        pos = m.start()
-        out.append((m.group(0), line))
+    out: list[tuple[str, int]] = []
+    if '"' not in clean or not any("\n" in m for m in _STRING.findall(clean)):
+        # no string spans a line: each line on its own (in C, however long the lines)
+        for lineno, text_line in enumerate(clean.split("\n"), 1):
+            toks = _TOKEN.findall(text_line)
+            if toks:
+                out.extend(zip(toks, itertools.repeat(lineno, len(toks))))
+                if len(out) > MAX_VRML_TOKENS:
+                    raise InputError(f"more than {MAX_VRML_TOKENS:,} tokens", source, lineno)
+        return out
+    found = _TOKEN_OR_LINE.findall(clean)
+    if len(found) > MAX_VRML_TOKENS + found.count("\n"):
+        raise InputError(f"more than {MAX_VRML_TOKENS:,} tokens", source)
+    line = 1
+    for tok in found:
+        if tok == "\n":
+            line += 1
+            continue
+        out.append((tok, line))
+        if tok[0] == '"':
+            line += tok.count("\n")
     return out
+
+
+def is_number(tok: str) -> bool:
+    """A VRML number (decimal, exponent, hexadecimal)."""
+    return _NUMBER.fullmatch(tok) is not None
+
+
+#: a character that no decimal number has
+_NOT_DECIMAL_CHAR = re.compile(r"[^0-9+\-.eE ]")
+
+
+def decimal_run(tokens: list, i: int, n: int | None = None) -> tuple[int, np.ndarray]:
+    """The run of decimal numbers at ``tokens[i:]`` (up to ``n``): the index after it
+    and its values.  Found in C on growing chunks: a character no number has ends a
+    run, numpy converts the rest (a token such as ``e5`` or ``1.2.3`` falls back to
+    checking one token at a time), so a run of a million numbers costs a few passes."""
+    n = len(tokens) if n is None else n
+    parts: list[np.ndarray] = []
+    j, step = i, 64
+    while j < n:
+        k = min(n, j + step)
+        chunk = tokens[j:k]
+        bad = _NOT_DECIMAL_CHAR.search(" ".join(chunk))
+        stop = k if bad is None else j + " ".join(chunk)[:bad.start()].count(" ")
+        try:
+            values = np.array(tokens[j:stop], dtype=np.float64)
+        except ValueError:                 # not numbers after all ("e5", "+", "1.2.3")
+            stop = j
+            while stop < k and _NUMBER.fullmatch(tokens[stop]) and not tokens[stop][:2].lower() == "0x":
+                stop += 1
+            values = np.array(tokens[j:stop], dtype=np.float64)
+        parts.append(values)
+        if stop < k:
+            return stop, np.concatenate(parts)
+        j, step = k, 2 * step
+    return max(j, i), (np.concatenate(parts) if parts else np.zeros(0))
 
 
 @dataclass
@@ -56,40 +114,55 @@ class Node:
 
 
 class _Parser:
+    """Recursive descent over the tokens, with the nesting bounded (MAX_NESTING) and long
+    runs of numbers read in bulk."""
+
+    #: numbers read one by one before a run is read in bulk
+    BULK_AFTER = 16
+
     def __init__(self, tokens, source):
         self.t = tokens
+        self.s = [t for t, _ in tokens]        # the token strings
+        self.n = len(self.s)
+        self.s.append(None)                    # peek() past the end gives None
         self.i = 0
         self.source = source
         self.defs: dict[str, Node] = {}
         self._open: set[str] = set()          # DEFs whose node is still being read
+        self.depth = 0                        # nodes and lists open around the position
+
+    def enter(self, line):
+        self.depth += 1
+        if self.depth > MAX_NESTING:
+            self.error(f"nodes and lists are nested more than {MAX_NESTING} deep", line)
 
     def peek(self, k=0):
         j = self.i + k
-        return self.t[j][0] if j < len(self.t) else None
+        return self.s[j] if j < self.n else None
 
     def line(self):
         if not self.t:
             return 1
-        return self.t[min(self.i, len(self.t) - 1)][1]
+        return self.t[min(self.i, self.n - 1)][1]
 
     def next(self):
-        if self.i >= len(self.t):
+        if self.i >= self.n:
             raise InputError("unexpected end of the scene text", self.source, self.line())
-        tok = self.t[self.i][0]
         self.i += 1
-        return tok
+        return self.s[self.i - 1]
 
     def error(self, msg, line=None):
         raise InputError(msg, self.source, self.line() if line is None else line)
 
     def node(self) -> Node | None:
-        tok = self.peek()
+        s = self.s
+        tok = s[self.i]
         line = self.line()
         if tok == "NULL":
-            self.next()
+            self.i += 1
             return None
         if tok == "USE":
-            self.next()
+            self.i += 1
             name = self.next()
             if name not in self.defs:
                 self.error(f"USE {name!r} before its DEF", line)
@@ -98,68 +171,107 @@ class _Parser:
             return self.defs[name]
         name = None
         if tok == "DEF":
-            self.next()
+            self.i += 1
             name = self.next()
             tok = self.peek()
         if tok is None or not _NAME.match(tok):
             self.error(f"expected a node, got {tok!r}")
-        self.next()
+        self.i += 1
         if self.peek() != "{":
             self.error(f"expected '{{' after {tok}, got {self.peek()!r}")
-        self.next()
+        self.i += 1
+        self.enter(line)
         node = Node(tok, {}, line, name)
+        fields = node.fields
         if name:
             self.defs[name] = node
             self._open.add(name)
         while True:
-            f = self.peek()
+            f = s[self.i]
+            if f == "}":
+                self.i += 1
+                break
             if f is None:
                 self.error(f"the {tok} node that starts at line {line} is not closed")
-            if f == "}":
-                self.next()
-                break
             if f in ("ROUTE", "PROTO", "EXTERNPROTO"):
                 self.error(f"{f} is not supported in a face scene graph")
             if not _NAME.match(f):
                 self.error(f"expected a field name in {tok}, got {f!r}")
-            self.next()
-            node.fields[f] = self.value()
+            self.i += 1
+            fields[f] = self.value()
         self._open.discard(name)
+        self.depth -= 1
         return node
 
     def value(self):
-        tok = self.peek()
+        s = self.s
+        tok = s[self.i]
         if tok is None:
             self.error("a field has no value")
         if tok == "[":
-            self.next()
+            self.enter(self.line())
+            self.i += 1
             items = []
-            while self.peek() != "]":
-                if self.peek() is None:
+            run = 0                            # numbers in a row so far
+            while True:
+                tok = s[self.i]
+                if tok == "]":
+                    break
+                if tok is None:
                     self.error("a [ list is not closed")
-                items.append(self.item())
-            self.next()
+                if run >= self.BULK_AFTER and self._numbers(items):
+                    run = 0
+                    continue
+                if _NUMBER.fullmatch(tok):
+                    self.i += 1
+                    items.append(self._number(tok))
+                    run += 1
+                else:
+                    items.append(self.item())
+                    run = 0
+            self.i += 1
+            self.depth -= 1
             return items
-        if tok in ("DEF", "USE", "NULL") or (_NAME.match(tok) and self.peek(1) == "{"):
+        if tok in ("DEF", "USE", "NULL") or (_NAME.match(tok) and s[self.i + 1] == "{"):
             return self.node()
-        if _NUMBER.match(tok):
+        if _NUMBER.fullmatch(tok):
             nums = []
-            while self.peek() is not None and _NUMBER.match(self.peek()):
-                nums.append(self._number(self.next()))
+            while True:
+                tok = s[self.i]
+                if tok is None or not _NUMBER.fullmatch(tok):
+                    break
+                if len(nums) >= self.BULK_AFTER and self._numbers(nums):
+                    continue
+                self.i += 1
+                nums.append(self._number(tok))
             return nums[0] if len(nums) == 1 else nums
-        self.next()
+        self.i += 1
         return _scalar(tok)
 
     def item(self):
-        tok = self.peek()
-        if tok in ("DEF", "USE", "NULL") or (_NAME.match(tok) and self.peek(1) == "{"):
+        tok = self.s[self.i]
+        if tok in ("DEF", "USE", "NULL") or (_NAME.match(tok) and self.s[self.i + 1] == "{"):
             return self.node()
-        self.next()
-        if _NUMBER.match(tok):
+        self.i += 1
+        if _NUMBER.fullmatch(tok):
             return self._number(tok)
         if tok in ("{", "}", "["):
             self.error(f"unexpected {tok!r} in a list")
         return _scalar(tok)
+
+    def _numbers(self, out: list) -> bool:
+        """Take a run of at least two decimal numbers from here into ``out`` at once
+        (point and index lists are most of a mesh); False if there is none."""
+        j, values = decimal_run(self.s, self.i, self.n)
+        if j - self.i < 2:
+            return False
+        bad = ~np.isfinite(values)
+        if bad.any():
+            k = self.i + int(np.argmax(bad))
+            self.error(f"number {self.s[k][:40]!r} is not finite", self.t[k][1])
+        out.extend(values.tolist())
+        self.i = j
+        return True
 
     def _number(self, tok):
         v = float(int(tok, 16)) if tok[:2].lower() == "0x" else float(tok)
@@ -251,10 +363,6 @@ class TriangleMesh:
 _GROUPS = ("Group", "Transform", "Anchor", "Collision", "Billboard", "Switch", "LOD", "Inline")
 
 
-#: the most triangles a scene graph may instance (USE can multiply a shape)
-MAX_INSTANCED_TRIANGLES = 5_000_000
-
-
 def triangle_meshes(nodes: list[Node], source: str) -> list[TriangleMesh]:
     out: list[TriangleMesh] = []
 
@@ -292,30 +400,54 @@ def triangle_meshes(nodes: list[Node], source: str) -> list[TriangleMesh]:
             walk(k, M, image)
 
     # count first, once per node however often it is used: a graph of shared nodes can
-    # instance exponentially many shapes
-    memo: dict[int, int] = {}
+    # instance exponentially many nodes and shapes
+    memo: dict[int, tuple[int, int, int]] = {}
 
-    def triangles(node) -> int:
-        if not isinstance(node, Node):
-            return 0
-        if id(node) not in memo:
+    def children(node: Node) -> list:
+        if node.type == "IndexedFaceSet":
+            return []
+        if node.type == "Shape":
+            return [node.get("geometry")]
+        return [k for key in ("children", "choice", "level")
+                for k in (node.get(key) if isinstance(node.get(key), list) else [node.get(key)])]
+
+    def count(root) -> tuple[int, int, int]:
+        """(node instances, triangles, depth) that walking ``root`` visits and makes;
+        iterative, memoised per node."""
+        if not isinstance(root, Node):
+            return 0, 0, 0
+        stack = [(root, False)]
+        while stack:
+            node, ready = stack.pop()
+            if id(node) in memo:
+                continue
+            kids = [k for k in children(node) if isinstance(k, Node)]
+            if not ready:
+                stack.append((node, True))
+                stack.extend((k, False) for k in kids if id(k) not in memo)
+                continue
             if node.type == "IndexedFaceSet":
                 v = node.get("coordIndex")
                 v = v if isinstance(v, list) else []
                 polygons = v.count(-1.0) + (1 if v and v[-1] != -1.0 else 0)
-                n = max(0, len(v) - v.count(-1.0) - 2 * polygons)     # a fan per polygon
-            elif node.type == "Shape":
-                n = triangles(node.get("geometry"))
+                memo[id(node)] = 1, max(0, len(v) - v.count(-1.0) - 2 * polygons), 1      # a fan per polygon
             else:
-                n = sum(triangles(k) for key in ("children", "choice", "level")
-                        for k in (node.get(key) if isinstance(node.get(key), list) else [node.get(key)]))
-            memo[id(node)] = n
-        return memo[id(node)]
+                sub = [memo[id(k)] for k in kids]
+                memo[id(node)] = (1 + sum(k[0] for k in sub), sum(k[1] for k in sub),
+                                  1 + max((k[2] for k in sub), default=0))
+        return memo[id(root)]
 
-    if sum(triangles(n) for n in nodes) > MAX_INSTANCED_TRIANGLES:
-        first = next((n for n in nodes if isinstance(n, Node)), None)
-        raise InputError(f"the scene graph instances more than {MAX_INSTANCED_TRIANGLES:,} triangles "
-                         "(shared USE nodes)", source, first.line if first is not None else None)
+    totals = [count(n) for n in nodes]
+    first = next((n for n in nodes if isinstance(n, Node)), None)
+    where = first.line if first is not None else None
+    if max((t[2] for t in totals), default=0) > MAX_NESTING:
+        raise InputError(f"the scene graph is nested more than {MAX_NESTING} deep (through USE)", source, where)
+    if sum(t[0] for t in totals) > MAX_VRML_INSTANCES:
+        raise InputError(f"the scene graph instances more than {MAX_VRML_INSTANCES:,} nodes "
+                         "(shared USE nodes)", source, where)
+    if sum(t[1] for t in totals) > MAX_MESH_TRIANGLES:
+        raise InputError(f"the scene graph instances more than {MAX_MESH_TRIANGLES:,} triangles "
+                         "(shared USE nodes)", source, where)
     for n in nodes:
         walk(n, np.eye(4), None)
     return out
@@ -376,56 +508,71 @@ def _points(node, key, n, owner, source) -> np.ndarray:
     return np.asarray(pts, float).reshape(-1, n)
 
 
-def _index_list(owner, key, source) -> list[int] | None:
+def _index_list(owner, key, source) -> np.ndarray | None:
     v = owner.get(key)
     if v is None:
         return None
     v = [v] if isinstance(v, float) else v
-    if not isinstance(v, list) or not all(isinstance(i, float) and i == int(i) for i in v):
+    if not isinstance(v, list) or not all(isinstance(i, float) for i in v):
         raise InputError(f"IndexedFaceSet.{key} must hold integers", source, owner.line)
-    return [int(i) for i in v]
+    a = np.asarray(v, np.float64)
+    if not np.all(a == np.round(a)) or (len(a) and np.abs(a).max() > 2**53):
+        raise InputError(f"IndexedFaceSet.{key} must hold integers", source, owner.line)
+    return a.astype(np.int64)
 
 
-def _polygons(index: list[int]) -> list[list[int]]:
-    polys, cur = [], []
-    for i in index:
-        if i < 0:
-            if cur:
-                polys.append(cur)
-            cur = []
-        else:
-            cur.append(i)
-    if cur:
-        polys.append(cur)
-    return polys
+def _polygon_runs(index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start and length of each polygon of an index list (``-1`` ends a polygon; empty
+    polygons are dropped)."""
+    ends = np.flatnonzero(index < 0)
+    bounds = np.r_[-1, ends, len(index)]
+    starts, lengths = bounds[:-1] + 1, np.diff(bounds) - 1
+    keep = lengths > 0
+    return starts[keep], lengths[keep]
+
+
+def _fans(index: np.ndarray, starts: np.ndarray, lengths: np.ndarray, reverse: bool) -> np.ndarray:
+    """``(T, 3)`` triangles fanning out of each polygon's first corner (of the reversed
+    polygon when ``reverse``), polygon by polygon (vectorised)."""
+    if len(starts) == 0:
+        return np.zeros((0, 3), np.int64)
+    first = np.repeat(np.cumsum(lengths) - lengths, lengths)     # where each corner's polygon begins
+    each = np.repeat(lengths, lengths)
+    offset = np.arange(int(lengths.sum())) - first                # the corner's place in its polygon
+    corners = index[np.repeat(starts, lengths) + (each - 1 - offset if reverse else offset)]
+    at = np.flatnonzero((offset >= 1) & (offset <= each - 2))
+    return np.stack([corners[first[at]], corners[at], corners[at + 1]], axis=1)
 
 
 def _face_set(node: Node, M: np.ndarray, image, source) -> TriangleMesh:
     pos = _points(node, "coord", 3, node, source)
     uv = _points(node, "texCoord", 2, node, source)
-    ci = _index_list(node, "coordIndex", source) or []
+    ci = _index_list(node, "coordIndex", source)
+    ci = np.zeros(0, np.int64) if ci is None else ci
     ti = _index_list(node, "texCoordIndex", source)
-    for key, index in (("coordIndex", ci), ("texCoordIndex", ti or [])):
-        if any(i < -1 for i in index):
-            raise InputError(f"{key} holds {min(index)}: an index is 0 or more, and -1 ends a polygon",
+    for key, index in (("coordIndex", ci), ("texCoordIndex", ti)):
+        if index is not None and len(index) and index.min() < -1:
+            raise InputError(f"{key} holds {int(index.min())}: an index is 0 or more, and -1 ends a polygon",
                              source, node.line)
-    polys = _polygons(ci)
-    tpolys = _polygons(ti) if ti is not None else None
-    if tpolys is not None and (len(tpolys) != len(polys) or any(len(a) != len(b) for a, b in zip(polys, tpolys))):
-        raise InputError("texCoordIndex does not match coordIndex polygon by polygon", source, node.line)
-    tris, tuv = [], []
-    for k, poly in enumerate(polys):
-        if any(i >= len(pos) for i in poly):
-            raise InputError(f"coordIndex refers to point {max(poly)} of {len(pos)}", source, node.line)
-        tpoly = tpolys[k] if tpolys is not None else poly
-        if len(uv) and any(i >= len(uv) for i in tpoly):
-            raise InputError(f"texture index {max(tpoly)} is out of range ({len(uv)} coordinates)", source, node.line)
-        if not node.get("ccw", True):
-            poly, tpoly = poly[::-1], tpoly[::-1]
-        for j in range(1, len(poly) - 1):                 # a fan
-            tris.append((poly[0], poly[j], poly[j + 1]))
-            tuv.append((tpoly[0], tpoly[j], tpoly[j + 1]))
-    tri = np.asarray(tris, np.int64).reshape(-1, 3)
+    starts, lengths = _polygon_runs(ci)
+    if ti is not None:
+        tstarts, tlengths = _polygon_runs(ti)
+        if not np.array_equal(lengths, tlengths):
+            raise InputError("texCoordIndex does not match coordIndex polygon by polygon", source, node.line)
+    over = np.flatnonzero(ci >= len(pos))
+    if len(over):
+        k = int(np.searchsorted(starts, over[0], side="right")) - 1
+        raise InputError(f"coordIndex refers to point {int(ci[starts[k]:starts[k] + lengths[k]].max())} of "
+                         f"{len(pos)}", source, node.line)
+    tindex = ti if ti is not None else ci
+    if len(uv):
+        tover = np.flatnonzero(tindex >= len(uv))
+        if len(tover):
+            raise InputError(f"texture index {int(tindex.max())} is out of range ({len(uv)} coordinates)", source,
+                             node.line)
+    reverse = not node.get("ccw", True)
+    tri = _fans(ci, starts, lengths, reverse)
+    tuv = _fans(tindex, tstarts if ti is not None else starts, lengths, reverse)
     p = pos @ M[:3, :3].T + M[:3, 3] if len(pos) else pos
-    corner_uv = uv[np.asarray(tuv, np.int64).reshape(-1, 3)] if len(uv) and len(tri) else None
+    corner_uv = uv[tuv] if len(uv) and len(tri) else None
     return TriangleMesh(p, tri, corner_uv, image, node.line)

@@ -125,11 +125,13 @@ def personalise(head: HeadModel, fdp: FaceDefinition, weights: DffdWeights | Non
                      f"{int(calibration.fit.filled.sum())} interpolated")
     t4 = time.perf_counter()
     if calibration is not None and calibration.surface.textured:
-        from ..fdp.image_file import read_image
         from .calibration import transfer_texture
 
+        if fdp.calibration_texture is None:
+            raise InputError(f"the calibration mesh's texture {calibration.surface.image} has not been read "
+                             "(read_fdp or load_references reads it)", fdp.source)
         new_head.texture = transfer_texture(new_head, calibration.fit, calibration.surface,
-                                            read_image(calibration.surface.image), calibration.surface.image)
+                                            fdp.calibration_texture, calibration.surface.image)
         notes += list(new_head.texture.notes)
     elif fdp.texture_coords:
         new_head.texture = _texture(new_head, fdp)
@@ -165,12 +167,8 @@ def _calibrate(new_head: HeadModel, generic: HeadModel, fdp: FaceDefinition, sim
 
 
 def _texture(head: HeadModel, fdp: FaceDefinition):
-    from ..fdp.image_file import read_image
     from .texture_fit import fit_texture
 
-    if not fdp.texture_image:
-        raise InputError("the FDP has texture coordinates but no texture image "
-                         "(an ImageTexture in faceSceneGraph, or \"texture\": {\"image\": ...})", fdp.source)
-    image = read_image(fdp.texture_image)
+    image = fdp.texture_pixels()
     return fit_texture(head, fdp.texture_coords, image, ortho=fdp.use_ortho_texture, source=fdp.texture_image,
                        coords_source=fdp.source)

@@ -20,6 +20,8 @@ __all__ = ["BitWriter", "BitReader", "BitstreamError", "NeedMoreData", "START_CO
 START_CODE_PREFIX = b"\x00\x00\x01"
 MAX_ZEROS = 22
 LOOKAHEAD_PAD = 16          # bits of zeros an arithmetic decoder may read past the end
+#: each byte value as 8 bytes of 0/1, most significant bit first
+_BYTE_BITS = tuple(bytes((v >> k) & 1 for k in range(7, -1, -1)) for v in range(256))
 
 
 class BitstreamError(InputError):
@@ -83,16 +85,18 @@ class BitWriter:
 class BitReader:
     """Reads payload bits (dropping emulation-prevention bits) and finds start codes.
 
-    ``mark()``/``rewind(k)`` let the arithmetic decoder give back the bits it read ahead."""
+    ``record()``/``rewind(k)`` let the arithmetic decoder give back the bits it read ahead."""
 
-    def __init__(self, data: bytes, source: str | None = None, complete: bool = True):
+    def __init__(self, data: bytes = b"", source: str | None = None, complete: bool = True):
         """``complete=False``: more bytes may follow (a live stream); reading past the
-        end raises :class:`NeedMoreData` instead of padding or reporting truncation."""
-        self.data = bytes(data)
+        end raises :class:`NeedMoreData` instead of padding or reporting truncation.
+        :meth:`extend` adds bytes, :meth:`discard` forgets decoded ones."""
+        self.data = bytearray(data)
         self.source = source
         self.complete = complete
-        # one byte per bit: indexing a bytes object is much faster than a numpy array
-        self._bits = np.unpackbits(np.frombuffer(self.data, np.uint8)).tobytes() if self.data else b""
+        # one byte per bit: indexing a bytes-like object is much faster than a numpy array
+        self._bits = bytearray(np.unpackbits(np.frombuffer(self.data, np.uint8)).tobytes()) if self.data \
+            else bytearray()
         self.n = len(self._bits)
         self.pos = 0
         self._zeros = 0
@@ -101,6 +105,42 @@ class BitReader:
         self._padded = 0
         self._start_code_at: int | None = None   # where a read-ahead met 23 zeros (a start code)
         self.origin = 0                   # bits before data[0] in the whole stream (for messages)
+
+    def extend(self, data: bytes) -> None:
+        """More bytes of the stream (unpacked once: the cost is linear in the bytes)."""
+        if data:
+            self.data += data
+            if len(data) < 64:          # a few bytes of a live stream: a table beats numpy's overhead
+                self._bits += b"".join(map(_BYTE_BITS.__getitem__, data))
+            else:
+                self._bits += np.unpackbits(np.frombuffer(bytes(data), np.uint8)).tobytes()
+            self.n = len(self._bits)
+
+    def discard(self, n_bytes: int) -> None:
+        """Forget the first ``n_bytes`` (decoded already); positions stay the same in
+        messages (:attr:`origin` grows)."""
+        if n_bytes <= 0:
+            return
+        del self.data[:n_bytes]
+        del self._bits[:8 * n_bytes]
+        self.n = len(self._bits)
+        self.pos -= 8 * n_bytes
+        self.origin += 8 * n_bytes
+
+    def state(self) -> tuple[int, int]:
+        """Where the reader is (to go back to after an incomplete plane)."""
+        return self.pos, self._zeros
+
+    def restore(self, state: tuple[int, int]) -> None:
+        self.pos, self._zeros = state
+        self._recording = False
+        self._history = []
+        self._padded = 0
+        self._start_code_at = None
+
+    def only_padding_left(self) -> bool:
+        """Less than a byte is left and it is all ones (the stuffing of a last byte)."""
+        return self.n - self.pos < 8 and all(self._bits[self.pos:])
 
     # ---------------------------------------------------------------- payload bits
     def bit(self, lookahead: bool = False) -> int:

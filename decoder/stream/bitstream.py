@@ -46,7 +46,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..face import tables
-from .arith import AdaptiveModel, ArithmeticDecoder, ArithmeticEncoder
+from ..limits import MAX_FBA_FILE_BYTES, MAX_PLANE_FRAMES_SKIP
+from ..reading import read_input_file
+from .arith import MAX_FREQUENCY, AdaptiveModel, ArithmeticDecoder, ArithmeticEncoder
 from .bits import BitReader, BitstreamError, BitWriter, NeedMoreData
 from .fap_file import EXPRESSION_FIELDS, FAP_COUNT, VISEME_FIELDS, FapSequence
 
@@ -61,7 +63,6 @@ GROUP_BOUNDS = (0, 2, 18, 30, 38, 42, 47, 50, 60, 64, 68)
 RANGE_DELTA = 60
 #: FAP 1 / FAP 2 field ranges: select (max), and the blend/intensity maximum
 VISEME_SELECT_MAX, EXPRESSION_SELECT_MAX, BLEND_MAX = 14, 6, 63
-MAX_PLANE_FRAMES_SKIP = 1 << 20
 #: the new-range flags come as i_max, i_min, p_max, p_min; the range lists are kept as
 #: [i_min, i_max, p_min, p_max]
 NEW_RANGE_SLOT = (1, 0, 3, 2)
@@ -496,26 +497,26 @@ class _PlaneState:
         self.frame = -1
         self.fill: tuple[tuple[int, int], ...] = ()
         self.recent: collections.deque = collections.deque(maxlen=4096)   # frame numbers decoded
+        self.journal: list | None = None           # inter model updates of the plane being decoded
 
     def snapshot(self):
-        """What decoding one plane may change (for a streaming decoder to undo a plane
-        that turned out incomplete): an intra plane replaces the models, an inter plane
-        updates the inter models in place."""
-        inter = {} if self.models is None else \
-            {key: (m.neg.copy(), m.total) for key, (m, _) in self.models.inter.items()}
-        return (self.mask, self.fq, self.models, self.vals.copy(), self.fields.copy(), self.fps, self.frame, inter,
+        """What decoding one plane may change, to undo a plane that turned out damaged or
+        (live) incomplete: an intra plane replaces the models; an inter plane updates the
+        inter models in place, and those updates are journalled from here on (undone one
+        by one: far cheaper than copying every model for every plane)."""
+        self.journal = []
+        return (self.mask, self.fq, self.models, self.vals.copy(), self.fields.copy(), self.fps, self.frame,
                 self.fill)
 
     def restore(self, snap) -> None:
-        mask, fq, models, vals, fields, fps, frame, inter, self.fill = snap
-        if models is not None:
-            for key, (m, _) in models.inter.items():
-                if key in inter:
-                    m.neg, m.total = inter[key]
-                else:                              # made during the undone plane: fresh again
-                    m.neg, m.total = np.arange(-m.n, 1, dtype=np.int64), m.n
-        self.mask, self.fq, self.models, self.vals, self.fields = mask, fq, models, vals, fields
-        self.fps, self.frame = fps, frame
+        for m, sym, saved in reversed(self.journal or ()):
+            if saved is not None:                  # that update rescaled the model
+                m.neg, m.total = saved
+            else:
+                m.neg[: sym + 1] += 1
+                m.total -= 1
+        self.journal = None
+        self.mask, self.fq, self.models, self.vals, self.fields, self.fps, self.frame, self.fill = snap
 
 
 def decode_fba(data: bytes, source: str = "<bytes>", resync: bool = False) -> tuple[FapSequence, DecodeReport]:
@@ -524,73 +525,27 @@ def decode_fba(data: bytes, source: str = "<bytes>", resync: bool = False) -> tu
     Damage (truncation, flipped bits, garbage, unsupported planes) raises
     :class:`BitstreamError` naming the bit position, unless ``resync``: then it is
     reported, the decoder skips to the next plane start code, waits for an intra plane
-    and carries on."""
-    r = BitReader(data, source)
-    report = DecodeReport()
-    if data[:4] == b"\x00\x00\x01" + bytes([FBA_OBJECT_START_CODE]):
-        r.pos = 32
-    elif not resync:
-        raise BitstreamError("not an FBA object stream (it does not begin with fba_object_start_code "
-                             "0x000001BA)", source, 0)
-    elif r.seek_start_code((FBA_OBJECT_START_CODE,), 0) is None:
-        raise BitstreamError("no fba_object_start_code (0x000001BA) in the data", source, 0)
-    else:
-        report.damaged.append(f"{source}: garbage before the fba_object_start_code skipped")
-    st = _PlaneState()
-    frames: list[tuple] = []
-    need_intra = False
-    ended = False
-    while not r.exhausted:
-        sc = r.at_start_code()
-        if sc is not None:
-            r.take_start_code()
-            if sc == END_CODE:
-                ended = True
-                break
-            if sc in (FBA_OBJECT_START_CODE, FBA_PLANE_START_CODE):
-                continue
-            err = r.error(f"unexpected start code 0x000001{sc:02X}")
-            if not resync:
-                raise err
-            report.damaged.append(str(err))
-            need_intra = True
-            continue
-        start = r.pos
-        if r.n - r.pos < 8 and all(r._bits[r.pos:]):
-            break                            # only the final byte's padding is left: no end code
-        try:
-            frames.append(_decode_plane(r, st, need_intra))
-            st.recent.append(frames[-1][0])
-            need_intra = False
-            report.planes += 1
-        except BitstreamError as err:
-            if not resync:
-                raise
-            report.damaged.append(str(err))
-            st.mask = None
-            need_intra = True
-            # from a few bytes back: undetected damage in the plane before may have run
-            # into this plane's start code
-            code = r.seek_start_code((FBA_PLANE_START_CODE, END_CODE), max(0, start - 24), end_after=start)
-            if code is None or code == END_CODE:
-                ended = code == END_CODE
-                break
-    if not ended and not resync:
-        raise BitstreamError("the stream ends without visual_object_sequence_end_code (truncated)", source, r.n)
-    if not ended and resync:
-        report.damaged.append(f"{source}: the stream ends without an end code (truncated)")
-    report.intra_planes = sum(1 for f in frames if f[5])
-    report.fps = st.fps
-    return _to_sequence(frames, st.fps, source), report
+    and carries on.  With ``resync`` this is exactly :class:`FbaStreamDecoder` fed the
+    whole stream at once: the same frames whatever the chunks a live stream came in."""
+    dec = FbaStreamDecoder(source, resync=resync)
+    frames = dec._decode(bytes(data), final=True)
+    if not dec.started:
+        raise BitstreamError("no fba_object_start_code (0x000001BA) or plane start code in the data", source, 0)
+    if not dec.ended:
+        if not resync:
+            raise BitstreamError("the stream ends without visual_object_sequence_end_code (truncated)", source,
+                                 dec._r.origin + dec._r.n)
+        dec._note(f"{source}: the stream ends without an end code (truncated)")
+    report = DecodeReport(dec.planes, dec.intra_planes, list(dec.damaged), dec.fps)
+    return _to_sequence(frames, dec.fps, source), report
 
 
-def _decode_plane(r: BitReader, st: _PlaneState, need_intra: bool, renumber: bool | None = None):
+def _decode_plane(r: BitReader, st: _PlaneState, need_intra: bool):
     """One plane.  ``need_intra``: only an intra plane will do (after damage or a late
-    join); ``renumber`` (default ``need_intra``): take the frame number from the time
-    code's second where the count disagrees with it."""
-    if renumber is None:
-        renumber = need_intra
-    plane_bit = r.pos
+    join).  Returns ``(frame number, mask shown, values, viseme fields, expression
+    fields, intra, bit position, time code in seconds or None)``; the frame number is
+    the count (previous frame + 1 + skipped frames)."""
+    plane_bit = r.origin + r.pos
     intra = r.bit()
     pmask = r.bits(2)
     if pmask & 2:
@@ -657,18 +612,6 @@ def _decode_plane(r: BitReader, st: _PlaneState, need_intra: bool, renumber: boo
         st.mask, st.fq = mask, fq
         st.fill = _lr_fill(types, mask)
         st.models = _Models(_ranges_tuple(ranges))
-        # a fresh intra period after a resync or a late join: the frame number must lie
-        # in the time code's second (frames may have been lost, or undetected damage may
-        # have miscounted them)
-        if renumber and timecode is not None:
-            first = int(round(timecode * st.fps))
-            last = max(first, int(round((timecode + 1) * st.fps)) - 1)
-            if not first - 1 <= st.frame + 1 + skip <= last + 1:        # a frame of slack for rounding
-                # the count is off: continue after the latest frame decoded that the time
-                # code allows (frames after it came from damaged data), at least at the
-                # start of the second
-                before = [f for f in st.recent if f <= last]
-                st.frame = max(first, max(before) + 1 if before else first) - 1 - skip
     mask, fq, models = st.mask, st.fq, st.models
     qp, _, _ = default_quantisation()
     qstep = qp * fq
@@ -703,8 +646,11 @@ def _decode_plane(r: BitReader, st: _PlaneState, need_intra: bool, renumber: boo
             for k, m, lo, step in plan:
                 vals[k] = (decode(m) + lo) * step
         else:
+            journal = st.journal
             for k, m, lo, step in plan:
                 s = decode(m)
+                if journal is not None:
+                    journal.append((m, s, (m.neg.copy(), m.total) if m.total + 1 >= MAX_FREQUENCY else None))
                 m.update(s)
                 vals[k] += (s + lo) * step
         dec.finish()
@@ -719,7 +665,7 @@ def _decode_plane(r: BitReader, st: _PlaneState, need_intra: bool, renumber: boo
     for dst, src in st.fill:                 # fap_mask_type 2: a twin not sent copies the other
         out[dst] = out[src]
         shown[dst] = True
-    return (st.frame, shown, out, vis, exp, bool(intra), plane_bit)
+    return (st.frame, shown, out, vis, exp, bool(intra), plane_bit, timecode)
 
 
 def _decode_fields(dec, models, intra, st, names, idx, r):
@@ -729,6 +675,8 @@ def _decode_fields(dec, models, intra, st, names, idx, r):
         if intra:
             v = s + lo
         else:
+            if st.journal is not None:
+                st.journal.append((m, s, (m.neg.copy(), m.total) if m.total + 1 >= MAX_FREQUENCY else None))
             m.update(s)
             v = int(st.fields[j]) + s + lo
         top = (VISEME_SELECT_MAX if name[0] == "v" else EXPRESSION_SELECT_MAX) if name in ("vs1", "vs2", "es1", "es2") \
@@ -738,25 +686,25 @@ def _decode_fields(dec, models, intra, st, names, idx, r):
         st.fields[j] = v
 
 
+_NO_FRAMES = (np.zeros((0, FAP_COUNT), bool), np.zeros((0, FAP_COUNT), np.int32), np.zeros((0, VISEME_FIELDS), np.int16),
+              np.zeros((0, EXPRESSION_FIELDS), np.int16), np.zeros(0, np.int64))
+
+
 def _to_sequence(frames, fps: float, source: str) -> FapSequence:
     n = len(frames)
+    if n == 0:             # the common answer of a live decoder fed a few bytes: no new arrays
+        return FapSequence("2.1", "fba", float(fps), *_NO_FRAMES, source=source)
     masks = np.zeros((n, FAP_COUNT), bool)
     values = np.zeros((n, FAP_COUNT), np.int32)
     vis = np.zeros((n, VISEME_FIELDS), np.int16)
     exp = np.zeros((n, EXPRESSION_FIELDS), np.int16)
     numbers = np.zeros(n, np.int64)
-    for i, (frame, mask, out, v, e, _, _) in enumerate(frames):
+    for i, (frame, mask, out, v, e, *_) in enumerate(frames):
         numbers[i] = frame
         masks[i] = mask
         values[i] = np.clip(out, -2**31 + 1, 2**31 - 1)
         vis[i] = v
         exp[i] = e
-    if n and np.any(np.diff(numbers) <= 0):
-        # numbering restarted earlier (a resynchronisation to a time code): the frames
-        # decoded before it with the same or later numbers came from damaged data
-        later_min = np.minimum.accumulate(numbers[::-1])[::-1]
-        keep = np.r_[numbers[:-1] < later_min[1:], True]
-        masks, values, vis, exp, numbers = masks[keep], values[keep], vis[keep], exp[keep], numbers[keep]
     return FapSequence("2.1", "fba", float(fps), masks, values, vis, exp, numbers, source=source)
 
 
@@ -768,18 +716,28 @@ def read_fba(path, resync: bool = False) -> tuple[FapSequence, DecodeReport]:
     from ..errors import InputError
 
     path = os.fspath(path)
-    try:
-        with open(path, "rb") as fh:
-            data = fh.read()
-    except FileNotFoundError:
-        raise InputError("file not found", path) from None
-    except IsADirectoryError:
-        raise InputError("is a folder, not an .fba file", path) from None
-    except OSError as exc:
-        raise InputError(f"cannot read ({exc.strerror})", path) from None
+    data = read_input_file(path, ".fba file", MAX_FBA_FILE_BYTES)
     if not data:
         raise InputError("the file is empty", path)
     return decode_fba(data, path, resync)
+
+
+def read_stream(path) -> FapSequence:
+    """A FAP stream from a file: an ASCII ``.fap`` file or a binary FBA stream, told
+    apart by the ``fba_object_start_code`` (the file is read once)."""
+    import os
+
+    from ..errors import InputError
+    from ..limits import MAX_FAP_FILE_BYTES
+    from .fap_file import parse_fap_bytes
+
+    path = os.fspath(path)
+    data = read_input_file(path, "FAP stream", max(MAX_FAP_FILE_BYTES, MAX_FBA_FILE_BYTES))
+    if is_fba(data):
+        if len(data) > MAX_FBA_FILE_BYTES:
+            raise InputError(f"the .fba file is {len(data):,} bytes; at most {MAX_FBA_FILE_BYTES:,} are accepted", path)
+        return decode_fba(data, path)[0]
+    return parse_fap_bytes(data, path)
 
 
 def write_fba(path, data: bytes) -> None:
@@ -798,29 +756,53 @@ class FbaStreamDecoder:
     """Incremental decoder for a live FBA stream: feed bytes as they arrive (any chunk
     sizes), get the frames completed so far.
 
-    A plane is decoded only once all its bits (and the bits the arithmetic decoder
-    reads ahead) have arrived; the state is restored if a plane turns out to be
-    incomplete.  Damage never stops the stream: it is recorded in :attr:`damaged`, the
-    decoder skips to the next plane start code and carries on from the next intra plane
-    (a receiver joining late does the same)."""
+    The frames given out are the same whatever the chunks, damaged stream or not, and
+    the same as :func:`decode_fba` with ``resync`` gives for the whole stream; decoding
+    costs time linear in the bytes (each byte is unpacked once, decoded bytes are
+    dropped).  A plane is decoded only once all its bits (and the bits the arithmetic
+    decoder reads ahead) have arrived; the state is restored if a plane turns out to be
+    incomplete, and it is tried again when the buffer has grown by half of it.  Damage
+    never stops the stream: it is recorded in :attr:`damaged`, the decoder skips to the
+    next plane start code and carries on from the next intra plane (a receiver joining
+    late does the same).
 
-    def __init__(self, source: str = "<stream>"):
+    Frame numbers only increase.  Undetected damage can miscount them (a flipped bit in
+    a skip field); a decoder giving frames out as they come cannot take a frame back, so:
+
+    * after a resynchronisation the frame number follows the intra plane's time code
+      where the count disagrees with it;
+    * a frame more than a second ahead of the one before, unless an intra plane's time
+      code agrees with its count, is held back (with the frames after it) until the
+      next intra plane: if that plane's time code puts the held frames in the future,
+      they were miscounted (or the time code that numbered them was damaged) and are
+      dropped; otherwise they go out (at the end of the stream too);
+    * a frame numbered at or before a frame already given out is dropped.
+    """
+
+    def __init__(self, source: str = "<stream>", resync: bool = True):
+        """``resync=False`` (what :func:`decode_fba` does by default) raises the first
+        :class:`BitstreamError` instead of skipping the damage."""
         self.source = source
-        self._buf = b""
-        self._pos = 0                 # bit position of the next undecoded element in _buf
-        self._zeros = 0
-        self._dropped = 0             # bytes of the stream before _buf (for error positions)
+        self._resync = resync
+        self._r = BitReader(b"", source, complete=False)
+        self._received = 0            # bytes fed so far
         self._st = _PlaneState()
         self._need_intra = True
-        self._started = False
+        self.started = False
         self._seeking = False         # after damage: looking for the next plane start code
+        self._seek_from = 0           # ... from this bit of the stream
+        self._seek_end_after = 0      # ... for one that ends after this bit
         self._renumber = False        # after damage or a late join: trust the next time code
-        self._retry_at = 0            # buffer length at which an incomplete plane is tried again
-        self._seek_end_after = 0      # ... one that ends after this bit of _buf
+        self._retry_at = 0            # bytes received at which an incomplete plane is tried again
+        self._held: list[tuple] = []  # frames after a jump of more than a second, until confirmed
+        self._last_out: int | None = None    # the number of the last frame given out
+        self._last_decoded: int | None = None
+        self._dropping = False        # inside a run of dropped frames (one message per run)
         self._closed = False
         self.ended = False
         self.damaged: list[str] = []
         self.planes = 0
+        self.intra_planes = 0
 
     @property
     def fps(self) -> float:
@@ -830,109 +812,186 @@ class FbaStreamDecoder:
         """Add bytes; returns the frames they completed (possibly none)."""
         if self._closed:
             raise ValueError("feed() after close()")
-        self._buf += bytes(data)
-        if len(self._buf) < self._retry_at:
-            return _to_sequence([], self._st.fps, self.source)     # the plane is still incomplete
-        return self._run(final=False)
+        return _to_sequence(self._decode(bytes(data), final=False), self._st.fps, self.source)
 
     def close(self) -> FapSequence:
         """The stream is over: decode what is left (a truncated tail is reported).
         Closing again returns nothing more."""
         if self._closed:
             return _to_sequence([], self._st.fps, self.source)
-        out = self._run(final=True)
-        self._closed = True
+        frames = self._decode(b"", final=True)
         if not self.ended:
-            self.damaged.append(f"{self.source}: the stream ends without an end code")
-        return out
+            self._note(f"{self.source}: the stream ends without an end code")
+        return _to_sequence(frames, self._st.fps, self.source)
 
-    def _reader(self, final: bool) -> BitReader:
-        r = BitReader(self._buf, self.source, complete=final)
-        r.pos, r._zeros = self._pos, self._zeros
-        r.origin = self._dropped * 8
-        return r
+    # ------------------------------------------------------------------ the engine
+    def _note(self, message: str) -> None:
+        self.damaged.append(message)
 
-    def _run(self, final: bool) -> FapSequence:
-        frames = []
+    def _damage(self, err: BitstreamError) -> None:
+        if not self._resync:
+            raise err
+        self._note(str(err))
+
+    def _decode(self, data: bytes, final: bool) -> list[tuple]:
+        r = self._r
+        r.extend(data)
+        self._received += len(data)
+        if final:
+            r.complete = True
+            self._closed = True
+        elif self._received < self._retry_at:
+            return []                             # the plane is still incomplete
         self._retry_at = 0
+        out: list[tuple] = []
         while not self.ended:
-            r = self._reader(final)
-            if not self._started or self._seeking:
+            if not self.started and not self._resync:
+                if r.n < 32:
+                    if final:
+                        raise BitstreamError("not an FBA object stream (it does not begin with "
+                                             "fba_object_start_code 0x000001BA)", self.source, 0)
+                    break
+                if bytes(r.data[:4]) != b"\x00\x00\x01" + bytes([FBA_OBJECT_START_CODE]):
+                    raise BitstreamError("not an FBA object stream (it does not begin with fba_object_start_code "
+                                         "0x000001BA)", self.source, 0)
+                r.pos = 32
+                self.started = True
+                continue
+            if not self.started or self._seeking:
                 # the object start code or, for a receiver joining late, a plane start
                 # code; after damage, the next plane start code (or the end)
-                codes = (FBA_PLANE_START_CODE, END_CODE) if self._started else \
+                codes = (FBA_PLANE_START_CODE, END_CODE) if self.started else \
                     (FBA_OBJECT_START_CODE, FBA_PLANE_START_CODE)
-                end_after = self._seek_end_after if self._seeking else None
-                code = r.seek_start_code(codes, max(0, r.pos - 24), end_after=end_after)
+                end_after = self._seek_end_after - r.origin if self._seeking else None
+                code = r.seek_start_code(codes, max(0, self._seek_from - r.origin), end_after=end_after)
                 if code is None:
-                    self._keep_tail()
+                    # resume where a start code may still be arriving (it may straddle chunks)
+                    self._seek_from = r.origin + max(0, r.n - 24)
+                    self._commit(keep_from=self._seek_from)
                     break
+                if not self.started and r.origin + r.pos != 32:
+                    self._note(f"{self.source}: {(r.origin + r.pos) // 8 - 4} bytes before the first start code "
+                               f"skipped")
                 self._renumber = self._renumber or self._seeking or code == FBA_PLANE_START_CODE
-                self._started = True
+                self.started = True
                 self._seeking = False
-                self._commit(r)
                 self.ended = code == END_CODE
+                self._commit()
                 continue
             if r.exhausted:
                 break
             sc = r.at_start_code()
             if sc is not None:
                 r.take_start_code()
-                self._commit(r)
+                self._commit()
                 if sc == END_CODE:
                     self.ended = True
                 elif sc not in (FBA_OBJECT_START_CODE, FBA_PLANE_START_CODE):
-                    self.damaged.append(str(r.error(f"unexpected start code 0x000001{sc:02X}")))
+                    self._damage(r.error(f"unexpected start code 0x000001{sc:02X}"))
                     self._need_intra = True
                     self._renumber = True
                 continue
-            if not final and r.start_code_may_follow():
-                break                        # wait: a start code may be arriving
-            if final and r.n - r.pos < 8 and all(r._bits[r.pos:]):
-                break
+            if not final and (r.start_code_may_follow() or r.only_padding_left()):
+                break                        # wait: a start code (or the end) may be arriving
+            if final and r.only_padding_left():
+                break                        # only the last byte's stuffing is left: no end code
             start = r.pos
-            saved = self._st.snapshot()
+            saved, where = self._st.snapshot(), r.state()
             try:
-                frame = _decode_plane(r, self._st, self._need_intra, self._renumber)
+                frame = _decode_plane(r, self._st, self._need_intra)
             except NeedMoreData:
                 self._st.restore(saved)
+                r.restore(where)
                 # try again when the buffer has grown by half the plane so far: decoding
                 # a long plane costs linear time whatever the chunks
-                tried = len(self._buf) - start // 8
-                self._retry_at = len(self._buf) + max(1, tried // 2)
+                tried = r.n // 8 - start // 8
+                self._retry_at = self._received + max(1, tried // 2)
                 break
             except BitstreamError as err:
-                self.damaged.append(str(err))
                 self._st.restore(saved)
+                r.restore(where)
+                self._damage(err)
                 self._st.mask = None
                 self._need_intra = True
+                self._renumber = True
                 self._seeking = True
-                self._seek_end_after = start
+                # from a few bytes back: undetected damage in the plane before may have
+                # run into this plane's start code
+                self._seek_from = r.origin + max(0, start - 24)
+                self._seek_end_after = r.origin + start
                 continue
             self._need_intra = False
-            self._renumber = False
-            self._retry_at = 0
             self.planes += 1
-            frames.append(frame)
-            self._st.recent.append(frame[0])
-            self._commit(r)
-        return _to_sequence(frames, self._st.fps, self.source)
+            self.intra_planes += bool(frame[5])
+            self._place(frame, out)
+            self._renumber = False
+            self._commit()
+        if final:
+            self._release(out)
+        return out
 
-    def _commit(self, r: BitReader) -> None:
-        # keep three bytes behind: undetected damage may have run into a start code,
-        # which a later resynchronisation must still find (as the file decoder does)
-        drop = max(0, r.pos // 8 - 3)
-        self._drop(drop)
-        self._pos = r.pos - drop * 8
-        self._zeros = r._zeros
+    def _place(self, frame: tuple, out: list) -> None:
+        """Number a decoded frame (time code checks) and give it out, hold it back or
+        drop it."""
+        st = self._st
+        number, intra, timecode = frame[0], frame[5], frame[7]
+        witnessed = False                  # a time code agrees with the count
+        if intra and self._resync and timecode is not None:
+            first = int(round(timecode * st.fps))
+            last = max(first, int(round((timecode + 1) * st.fps)) - 1)
+            renumber = self._renumber
+            if self._held:
+                # a jump this time code confirms, or one that damaged data made
+                real = [f for f in self._held if f[0] <= last + 1]
+                if len(real) < len(self._held):
+                    self._note(f"{self.source}: {len(self._held) - len(real)} frames from frame "
+                               f"{self._held[len(real)][0]} dropped: the time code ({timecode} s) of the intra plane "
+                               f"at bit {frame[6]} puts them in the future (damaged data miscounted them)")
+                    renumber = True
+                self._held = real
+                self._release(out)
+                self._last_decoded = self._last_out
+            if first - 1 <= number <= last + 1:                      # a frame of slack for rounding
+                witnessed = True
+            elif renumber:
+                # the count is off: continue after the latest frame given out that the
+                # time code allows, at least at the start of the second
+                before = [f for f in st.recent if f <= last]
+                number = max(first, max(before) + 1 if before else first)
+                st.frame = number
+                frame = (number,) + frame[1:]
+        elif intra and self._held:
+            self._release(out)                         # no time code to check them against
+        jump = self._last_decoded is not None and number - self._last_decoded > max(1, int(round(st.fps)))
+        self._last_decoded = number
+        if self._resync and (self._held or (jump and not witnessed)):
+            self._held.append(frame)
+            return
+        self._give(frame, out)
 
-    def _drop(self, n_bytes: int) -> None:
-        self._buf = self._buf[n_bytes:]
-        self._dropped += n_bytes
-        self._seek_end_after = max(0, self._seek_end_after - 8 * n_bytes)
+    def _release(self, out: list) -> None:
+        for f in self._held:
+            self._give(f, out)
+        self._held = []
 
-    def _keep_tail(self) -> None:
-        """No start code yet: keep only the last bytes (a start code may straddle)."""
-        self._drop(max(0, len(self._buf) - 3))
-        self._pos = 0
-        self._zeros = 0
+    def _give(self, frame: tuple, out: list) -> None:
+        if self._last_out is not None and frame[0] <= self._last_out:
+            if not self._dropping:
+                self._note(f"{self.source}: frame {frame[0]} and the frames up to {self._last_out} after it dropped: "
+                           f"numbered at or before frame {self._last_out}, given out already (damaged data "
+                           f"miscounted the frames)")
+            self._dropping = True
+            return
+        self._dropping = False
+        self._last_out = frame[0]
+        self._st.recent.append(frame[0])
+        out.append(frame)
+
+    def _commit(self, keep_from: int | None = None) -> None:
+        """Forget decoded bytes, keeping three behind the position: undetected damage
+        may have run into a start code, which a later resynchronisation must still find."""
+        r = self._r
+        keep = r.pos if keep_from is None else keep_from - r.origin
+        drop = max(0, keep // 8 - 3)
+        if drop >= 4096 and 2 * drop >= len(r.data):        # amortised: linear in the bytes
+            r.discard(drop)

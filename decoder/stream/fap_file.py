@@ -35,8 +35,11 @@ import numpy as np
 from ..atomic import atomic_output
 from ..errors import InputError
 from ..face.tables import FAP_COUNT
+from ..limits import MAX_FAP_FILE_BYTES, MAX_FRAME_NUMBER, MAX_LINE_CHARS
+from ..reading import read_input_file
 
-__all__ = ["FapSequence", "read_fap", "parse_fap", "write_fap", "VISEME_FIELDS", "EXPRESSION_FIELDS"]
+__all__ = ["FapSequence", "read_fap", "parse_fap", "parse_fap_bytes", "write_fap", "VISEME_FIELDS",
+           "EXPRESSION_FIELDS"]
 
 VISEME_FIELDS = 4
 EXPRESSION_FIELDS = 6
@@ -103,19 +106,14 @@ class FapSequence:
 def read_fap(path: str | os.PathLike) -> FapSequence:
     """Read a ``.fap`` file (see the module docstring for the accepted quirks)."""
     path = os.fspath(path)
-    try:
-        with open(path, "rb") as fh:
-            data = fh.read()
-    except FileNotFoundError:
-        raise InputError("file not found", path) from None
-    except IsADirectoryError:
-        raise InputError("is a folder, not a .fap file", path) from None
-    except OSError as exc:
-        raise InputError(f"cannot read ({exc.strerror})", path) from None
+    return parse_fap_bytes(read_input_file(path, ".fap file", MAX_FAP_FILE_BYTES), path)
+
+
+def parse_fap_bytes(data: bytes, source: str = "<bytes>") -> FapSequence:
+    """Parse the bytes of a ``.fap`` file (any 8-bit text; NUL bytes mean binary)."""
     if b"\x00" in data:
-        raise InputError("not a text .fap file (binary data)", path)
-    text = data.decode("latin-1")       # names may hold any 8-bit characters
-    return parse_fap(text, path)
+        raise InputError("not a text .fap file (binary data)", source)
+    return parse_fap(data.decode("latin-1"), source)       # names may hold any 8-bit characters
 
 
 def _number(tok: str, what: str) -> float:
@@ -140,7 +138,14 @@ def _integer(tok: str, what: str, warn: list[str], lineno: int) -> int:
 
 def parse_fap(text: str, source: str = "<string>") -> FapSequence:
     """Parse ``.fap`` text; ``source`` names it in errors."""
-    lines = [(n, ln.split()) for n, ln in enumerate(text.splitlines(), 1)]
+    raw = text.splitlines()
+    if len(text) > MAX_LINE_CHARS:
+        lengths = [len(ln) for ln in raw]
+        k = max(range(len(lengths)), key=lengths.__getitem__, default=0)
+        if lengths and lengths[k] > MAX_LINE_CHARS:
+            raise InputError(f"line of {lengths[k]:,} characters; at most {MAX_LINE_CHARS:,} are accepted", source,
+                             k + 1)
+    lines = [(n, ln.split()) for n, ln in enumerate(raw, 1)]
     lines = [(n, toks) for n, toks in lines if toks and not toks[0].startswith("#")]
     warnings: list[str] = []
     if not lines:
@@ -163,7 +168,7 @@ def parse_fap(text: str, source: str = "<string>") -> FapSequence:
     if version_num < 2.0 or version_num >= 3.0:
         warnings.append(f"version {hdr[0]} is not 2.x; read as 2.1")
 
-    masks, values, vis, exp, numbers = [], [], [], [], []
+    masks, values, vis, exp, numbers, value_lines = [], [], [], [], [], []
     body = lines[1:]
     i = 0
     while i < len(body):
@@ -192,6 +197,7 @@ def parse_fap(text: str, source: str = "<string>") -> FapSequence:
         vis.append(v)
         exp.append(e)
         numbers.append(frame)
+        value_lines.append(vline)
     if len(numbers) != nframes:
         warnings.append(f"header announces {nframes} frames, the file has {len(numbers)}")
     nums = np.asarray(numbers, dtype=np.int64)
@@ -202,6 +208,7 @@ def parse_fap(text: str, source: str = "<string>") -> FapSequence:
             warnings.append(f"frame numbers do not increase (frame {k} has number {nums[k]})")
         elif np.any(steps > 1):
             warnings.append("frame numbers skip: missing frames hold the previous values")
+    _warn_high_level_ranges(masks, vis, exp, value_lines, warnings)
     seq = FapSequence(
         version=hdr[0], name=name, fps=float(fps),
         masks=np.asarray(masks, bool).reshape(-1, FAP_COUNT),
@@ -218,6 +225,8 @@ def _parse_values(toks, mask, warnings, lineno, source):
     fnum = _number(toks[0], "frame number")
     if fnum < 0 or fnum != int(fnum):
         raise ValueError(f"frame number {toks[0]} must be a whole number >= 0")
+    if fnum > MAX_FRAME_NUMBER:
+        raise ValueError(f"frame number {toks[0]} is out of range (at most {MAX_FRAME_NUMBER})")
     vals = toks[1:]
     low = int(mask[2:].sum())
     n1 = VISEME_FIELDS if mask[0] else 0
@@ -262,6 +271,33 @@ def _parse_values(toks, mask, warnings, lineno, source):
     if mask[1]:
         row[1] = exp[1]
     return int(fnum), row, vis, exp
+
+
+#: FAP 1 / FAP 2 fields: (name, lowest, highest) in the order of the value line
+VISEME_RANGES = (("viseme_select1", 0, 14), ("viseme_select2", 0, 14), ("viseme_blend", 0, 63), ("viseme_def", 0, 1))
+EXPRESSION_RANGES = (("expression_select1", 0, 6), ("expression_intensity1", 0, 63), ("expression_select2", 0, 6),
+                     ("expression_intensity2", 0, 63), ("init_face", 0, 1), ("expression_def", 0, 1))
+
+
+def _warn_high_level_ranges(masks, vis, exp, value_lines, warnings) -> None:
+    """A warning per FAP 1/2 field that leaves its range (the decoder reads an
+    out-of-range selection as none and clips intensities and blends)."""
+    if not masks:
+        return
+    m = np.asarray(masks, bool)
+    lines = np.asarray(value_lines)
+    for k, fields, ranges in ((0, np.asarray(vis), VISEME_RANGES), (1, np.asarray(exp), EXPRESSION_RANGES)):
+        sent = m[:, k]
+        if not sent.any():
+            continue
+        for j, (name, lo, hi) in enumerate(ranges):
+            bad = sent & ((fields[:, j] < lo) | (fields[:, j] > hi))
+            if bad.any():
+                first = int(np.argmax(bad))
+                what = "read as none" if "select" in name else "clipped" if hi == 63 else \
+                    ("read as 1" if fields[first, j] > 1 else "read as 0")
+                warnings.append(f"FAP {k + 1} {name} = {int(fields[first, j])} at line {int(lines[first])} is outside "
+                                f"{lo}..{hi} ({int(bad.sum())} frames): {what}")
 
 
 def format_fap(seq: FapSequence) -> str:

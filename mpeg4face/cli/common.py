@@ -74,18 +74,9 @@ def check_png_name(path: str, option: str) -> None:
 def load_fap(path: str):
     """A FAP stream from an ASCII .fap file or a binary FBA stream (recognised by its
     fba_object_start_code)."""
-    from ..decoder.stream.bitstream import is_fba, read_fba
-    from ..decoder.stream.fap_file import read_fap
+    from ..decoder.stream.bitstream import read_stream
 
-    try:
-        with open(path, "rb") as fh:
-            head = fh.read(4)
-    except OSError:
-        head = b""
-    if is_fba(head):
-        seq, report = read_fba(path, resync=False)
-        return seq
-    seq = read_fap(path)
+    seq = read_stream(path)
     for w in seq.warnings:
         print(f"mpeg4face: warning: {path}: {w}", file=sys.stderr)
     return seq

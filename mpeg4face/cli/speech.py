@@ -62,7 +62,10 @@ def cmd_say(args) -> int:
     from ..encoder.espeak import synthesize
     from ..encoder.lipsync import lipsync_sequence
 
-    text = sys.stdin.read() if args.text == "-" else args.text
+    from ..encoder.espeak import MAX_TEXT
+
+    # standard input may be endless (a pipe from /dev/zero): read one character past the limit
+    text = sys.stdin.read(MAX_TEXT + 1) if args.text == "-" else args.text
     if not args.out.lower().endswith(".fap"):
         raise InputError(f"{args.out!r}: the FAP stream is written as .fap", "--out")
     check_writable(args.out)

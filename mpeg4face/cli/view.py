@@ -111,7 +111,7 @@ def add_commands(sub) -> None:
 def cmd_render(args) -> int:
     import os
 
-    from ..decoder.atomic import check_writable
+    from ..decoder.atomic import check_folder_writable, check_writable
     from ..decoder.errors import InputError, OutputError
     from ..render.image_io import save_png
     from ..render.offscreen import OffscreenRenderer, parse_size
@@ -132,6 +132,7 @@ def cmd_render(args) -> int:
             raise OutputError(f"{args.out_dir}: folder {parent} does not exist")
         if os.path.exists(args.out_dir) and not os.path.isdir(args.out_dir):
             raise OutputError(f"{args.out_dir}: exists and is not a folder")
+        check_folder_writable(args.out_dir if os.path.isdir(args.out_dir) else parent, args.out_dir)
     else:
         if not args.out:
             raise InputError("give --out FILE.png (or --all-frames --out-dir DIR)", "render")
@@ -156,7 +157,11 @@ def cmd_render(args) -> int:
         save_png(args.out, renderer.render(camera=camera))
         return EXIT_OK
     if args.all_frames:
-        os.makedirs(args.out_dir, exist_ok=True)
+        try:
+            os.makedirs(args.out_dir, exist_ok=True)
+        except OSError as exc:
+            raise OutputError(f"{args.out_dir}: cannot create the folder ({exc.strerror})") from None
+        check_folder_writable(args.out_dir)
     for i, v in enumerate(values):
         pose = rig.pose(v)
         img = renderer.render(positions=pose.positions, camera=camera, eyes=EyeState(*pose.pupil_scale))

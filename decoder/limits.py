@@ -1,0 +1,57 @@
+"""Input limits: every bound on what the readers accept, in one place.
+
+Inputs are hostile until read (files from anywhere, and later network messages).
+Each reader refuses what lies beyond these bounds with a clear :class:`InputError`
+naming the file and, where known, the position, before it spends the memory or time
+that the input asks for.  The README's "Input limits" table lists them; change them
+here, nowhere else.
+"""
+from __future__ import annotations
+
+KiB = 1 << 10
+MiB = 1 << 20
+
+# ----------------------------------------------------------------- file sizes (bytes)
+#: an ASCII ``.fap`` stream (an hour of every FAP at 25 fps is about 60 MB)
+MAX_FAP_FILE_BYTES = 128 * MiB
+#: a binary FBA stream (an hour at 3 kbit/s is 1.4 MB)
+MAX_FBA_FILE_BYTES = 64 * MiB
+#: an FDP file in any form (the FDP node may carry a calibration mesh in its scene graph)
+MAX_FDP_FILE_BYTES = 32 * MiB
+#: a calibration mesh (OBJ or VRML)
+MAX_MESH_FILE_BYTES = 32 * MiB
+#: an OBJ's material library
+MAX_MTL_FILE_BYTES = 1 * MiB
+#: a texture image file (compressed)
+MAX_IMAGE_FILE_BYTES = 64 * MiB
+#: a WAV file (an hour of 48 kHz stereo 16-bit PCM is 690 MB)
+MAX_WAV_FILE_BYTES = 1024 * MiB
+
+# ----------------------------------------------------------------- text structure
+#: characters in one line of a line-based format (``.fap``, OBJ, MTL, feature-point text)
+MAX_LINE_CHARS = 64 * KiB
+#: characters of a text to speak (``say``; standard input is read no further)
+MAX_SPEECH_CHARS = 20_000
+#: nesting of VRML nodes and lists (also through USE), and of JSON arrays and objects
+MAX_NESTING = 100
+#: tokens of one VRML / BIFS-text document (the FDP node and its scene graph)
+MAX_VRML_TOKENS = 4_000_000
+
+# ----------------------------------------------------------------- meshes and images
+#: vertices of a calibration mesh
+MAX_MESH_VERTICES = 1_000_000
+#: triangles of a calibration mesh, after USE instancing
+MAX_MESH_TRIANGLES = 5_000_000
+#: node instances visited while flattening a VRML scene graph (DEF/USE may share a node
+#: many times; a doubling chain of depth 40 would be 2^40 instances)
+MAX_VRML_INSTANCES = 100_000
+#: pixels per side of a texture image
+MAX_IMAGE_SIDE = 8192
+
+# ----------------------------------------------------------------- streams
+#: frames skipped between two FBA planes.  With it the syntax bounds a plane (at most 75
+#: arithmetic-coded symbols, and a skip of this many frames takes 35 kB), so a live
+#: decoder never buffers more than that beyond what it has been fed
+MAX_PLANE_FRAMES_SKIP = 1 << 20
+#: the largest frame number of a ``.fap`` stream (a year at 1000 fps is 3.2e10)
+MAX_FRAME_NUMBER = 1 << 40

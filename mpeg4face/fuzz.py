@@ -1,0 +1,441 @@
+"""Fuzzing every parser: ``mpeg4face bench --fuzz N`` (seeded and reproducible).
+
+For each parser, ``N`` inputs are made from a corpus of valid ones (the bundled samples
+and inputs generated here) by mutations that a hostile sender would try: flipped bits,
+random, repeated, deleted and spliced bytes, truncation, deep nesting, huge and strange
+numbers, megabyte lines, long digit runs, NUL bytes, DEF/USE chains, random grammar
+tokens.  Every input must end in a result or a clean :class:`InputError`; anything else
+(another exception, an input slower than :data:`SLOW_S`, a result with NaN, frames out
+of order, a streaming decoder that disagrees with the file decoder) is a failure, and
+the input is saved with its seed so that ``--fuzz-replay FILE`` reproduces it.
+
+Each parser runs in its own process (two at a time), so its peak memory is its own.
+
+Parsers: ``fap`` (ASCII .fap), ``fba-file`` (the FBA bitstream, strict and with
+resync), ``fba-stream`` (:class:`FbaStreamDecoder` at random chunkings, checked against
+the file decoder), ``fdp-text``, ``fdp-json``, ``fdp-vrml`` (:func:`parse_fdp`; the
+mutations cross the forms), ``obj`` and ``vrml-surface`` (calibration meshes).
+"""
+from __future__ import annotations
+
+import json
+import os
+import random
+import resource
+import signal
+import statistics
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+PARSERS = ("fap", "fba-file", "fba-stream", "fdp-text", "fdp-json", "fdp-vrml", "obj", "vrml-surface")
+#: an input slower than this is a failure
+SLOW_S = 1.0
+#: text inputs are kept below this size (a megabyte line fits)
+MAX_INPUT = 3 << 19
+#: binary FBA inputs below this (30 s of a 2 kbit/s stream, up to 2,000 frames; the
+#: decoder's cost is linear, about 12,000 frames a second, and each input is decoded by
+#: the file decoder and the streaming one)
+MAX_FBA_INPUT = 8 << 10
+#: a live stream is fed in at most this many chunks (a million one-byte chunks would
+#: measure the Python call, not the decoder: a network reader hands over what arrived)
+MAX_CHUNKS = 20_000
+#: an input still running after this long is stopped and reported as a hang
+HANG_S = 20
+
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+# ----------------------------------------------------------------------------- the corpus
+def _corpus(parser: str) -> list[bytes]:
+    """Valid inputs for one parser (generated, plus the bundled samples where present)."""
+    from .decoder.face import tables
+    from .decoder.fdp.definition import FaceDefinition, format_fdp_json, format_fdp_text, format_fdp_vrml
+    from .decoder.stream.bitstream import encode_fba
+    from .decoder.stream.fap_file import FapSequence, format_fap
+
+    rng = np.random.default_rng(1)
+    samples = os.path.join(_ROOT, "samples")
+    out: list[bytes] = []
+    if parser in ("fap", "fba-file", "fba-stream"):
+        seqs = []
+        for name in ("smile", "blink", "speech", "look_around", "head_turn"):
+            path = os.path.join(samples, f"{name}.fap")
+            if os.path.exists(path):
+                from .decoder.stream.fap_file import read_fap
+
+                seqs.append(_head(read_fap(path), 30))
+        seq = FapSequence.empty(25.0, "fuzz", 12)
+        seq.masks[:, [0, 1, 2, 3, 18, 19, 47]] = True
+        seq.visemes[:] = [3, 7, 40, 0]
+        seq.expressions[:] = [1, 30, 2, 20, 0, 0]
+        seq.values[:, 2] = rng.integers(-300, 300, 12)
+        seq.values[:, 47] = rng.integers(-20000, 20000, 12)
+        seq.values[:, 0], seq.values[:, 1] = 40, 30
+        seqs.append(seq)
+        if parser == "fap":
+            out = [format_fap(s).encode("latin-1") for s in seqs]
+            out.append(b"2.1 greta 25 1\n" + b" ".join([b"1"] + [b"0"] * 67 + [b"0"]) + b"\n0 3\n")
+        else:
+            for s in seqs:
+                short = _head(s, 40)
+                for quant, every in ((1, 10), (4, 5), (2, 25)):
+                    out.append(encode_fba(short, quant=quant, intra_every=every).data)
+        return out
+    labels = tables.feature_point_labels()
+    fps = {k: rng.normal(0, 50, 3) for k in labels[: 40]}
+    fdp = FaceDefinition(fps)
+    if parser == "fdp-text":
+        out = [format_fdp_text(fdp).encode(), b"1.0 visage 0 0 0 0 0 0\n2.1 1 2 3\n2.2 4 5 6\nNUL 2\n1 1 1\n2 2 2\n"
+               b"9.3 0 0 1\n12.1 0 0 0\n3.5 1 1 1\n"]
+    elif parser == "fdp-json":
+        doc = json.loads(format_fdp_json(fdp))
+        doc["texture"] = {"image": "face.png", "coords": {"2.1": [0.5, 0.5], "9.3": [0.4, 0.6]}, "orthographic": False}
+        doc["calibration_mesh"] = "scan.obj"
+        out = [format_fdp_json(fdp).encode(), json.dumps(doc).encode()]
+    elif parser == "fdp-vrml":
+        out = [format_fdp_vrml(fdp).encode()]
+        for name in ("person.wrl", "astronaut.wrl"):
+            path = os.path.join(samples, name)
+            if os.path.exists(path):
+                with open(path, "rb") as fh:
+                    out.append(fh.read())
+        out.append(format_fdp_vrml(fdp).replace("  useOrthoTexture FALSE\n", "  faceSceneGraph [ " + _small_scene()
+                                                + " ]\n  useOrthoTexture FALSE\n").encode())
+    elif parser == "obj":
+        out = [_tetra_obj(), _tetra_obj(uv=True), b"o x\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf -4 -3 -2\nf 1//1 2//1 4//1\n"
+               b"g y\nf 2 3 4\nf 1 4 3\n"]
+    elif parser == "vrml-surface":
+        out = [("#VRML V2.0 utf8\n" + _small_scene()).encode()]
+    return out
+
+
+def _head(seq, n):
+    from .decoder.stream.fap_file import FapSequence
+
+    n = min(n, len(seq))
+    return FapSequence(seq.version, seq.name, seq.fps, seq.masks[:n].copy(), seq.values[:n].copy(),
+                       seq.visemes[:n].copy(), seq.expressions[:n].copy(), seq.frame_numbers[:n].copy())
+
+
+def _tetra_obj(uv: bool = False) -> bytes:
+    t = "mtllib m.mtl\nvt 0 0\nvt 1 0\nvt 0 1\n" if uv else ""
+    f = ["1/1 3/3 2/2", "1/1 2/2 4/3", "2/2 3/3 4/1", "1/1 4/3 3/2"] if uv else ["1 3 2", "1 2 4", "2 3 4", "1 4 3"]
+    return ("# tetra\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\n" + t + "".join(f"f {x}\n" for x in f)).encode()
+
+
+def _small_scene() -> str:
+    return ("DEF T Transform { translation 0 1 0 rotation 0 1 0 0.5 scale 2 2 2 children [ "
+            "Shape { appearance Appearance { texture ImageTexture { url [ \"s.png\" ] } } "
+            "geometry DEF F IndexedFaceSet { coord Coordinate { point [ 0 0 0, 1 0 0, 0 1 0, 0 0 1 ] } "
+            "coordIndex [ 0 2 1 -1, 0 1 3 -1, 1 2 3 -1, 0 3 2 -1 ] "
+            "texCoord TextureCoordinate { point [ 0 0, 1 0, 0 1, 1 1 ] } } } ] } "
+            "Group { children [ USE T ] }")
+
+
+# ----------------------------------------------------------------------------- mutations
+_TOKENS = {
+    "fap": [b"0", b"1", b"-1", b"2.1", b"25", b"#", b"\t", b"\r\n", b"99999999999", b"1e300", b"-0", b"nan", b"inf",
+            b"0x10", b" 1" * 70],
+    "fba": [b"\x00\x00\x01\xba", b"\x00\x00\x01\xbb", b"\x00\x00\x01\xb1", b"\x00\x00\x01", b"\xff" * 4, b"\x00" * 6],
+    "fdp": [b"FDP {", b"}", b"[", b"]", b"{", b"featurePointsCoord", b"Coordinate", b"point", b"textureCoord",
+            b"TextureCoordinate", b"faceSceneGraph", b"DEF A", b"USE A", b"NULL", b"useOrthoTexture TRUE", b"-10000",
+            b"\"", b"\\", b",", b"#", b"2.1", b"11.6", b" 2.1", b"12.1", b"NUL 3", b"NLL -5", b"1e999", b"nan",
+            b"\"feature_points\"", b":", b"null", b"true", b"<xfdp>", b"<?xml version='1.0'?>", b"IndexedFaceSet {",
+            b"coordIndex [", b"-1", b"Transform {", b"children [", b"Group {", b"Shape {", b"geometry"],
+    "obj": [b"v", b"vt", b"vn", b"f", b"g", b"o", b"mtllib", b"usemtl", b"/", b"//", b"-1", b"0", b"1e400", b"nan",
+            b"\n", b"#", b"99999999999999999999", b"1/1/1"],
+}
+
+
+def _family(parser: str) -> str:
+    return "fba" if parser.startswith("fba") else "obj" if parser == "obj" else "fap" if parser == "fap" else "fdp"
+
+
+def mutate(data: bytes, rng: random.Random, parser: str, corpus: list[bytes]) -> bytes:
+    """One hostile variant of ``data`` (a few mutations, one of them perhaps structural)."""
+    b = bytearray(data)
+    tokens = _TOKENS[_family(parser)]
+    for _ in range(rng.choice((1, 1, 2, 3, 5))):
+        op = rng.randrange(16)
+        n = len(b)
+        at = rng.randrange(n + 1) if n else 0
+        if op == 0 and n:                                   # flip bits
+            for _ in range(rng.randrange(1, 9)):
+                k = rng.randrange(n)
+                b[k] ^= 1 << rng.randrange(8)
+        elif op == 1 and n:                                 # random bytes in place
+            for _ in range(rng.randrange(1, 9)):
+                b[rng.randrange(n)] = rng.randrange(256)
+        elif op == 2:                                       # insert random bytes
+            b[at:at] = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 64)))
+        elif op == 3 and n:                                 # delete a run
+            del b[at:at + rng.randrange(1, 64)]
+        elif op == 4 and n:                                 # truncate
+            del b[rng.randrange(n):]
+        elif op == 5 and n:                                 # duplicate a chunk many times
+            k = rng.randrange(n)
+            chunk = b[k:k + rng.randrange(1, 40)]
+            b[at:at] = chunk * rng.choice((2, 10, 100, 1000))
+        elif op == 6:                                       # a grammar token
+            b[at:at] = rng.choice(tokens) + b" "
+        elif op == 7:                                       # deep nesting
+            depth = rng.choice((50, 200, 1000, 5000, 20000))
+            if _family(parser) == "fdp" and rng.random() < 0.5:
+                opener, closer = b"Group { children [ ", b" ] }"
+            else:
+                opener, closer = rng.choice(((b"[", b"]"), (b"{", b"}"), (b"[ ", b" ]"), (b'{"a": ', b"}")))
+            b[at:at] = opener * depth + (closer * depth if rng.random() < 0.7 else b"")
+        elif op == 8:                                       # huge and strange numbers
+            b[at:at] = rng.choice((b"1" * rng.choice((20, 400, 4301, 100000)), b"1e99999", b"-1e-99999", b"1e308",
+                                   b"0x" + b"f" * 200, b"-0.0", b"NaN", b"Infinity", b".5", b"5.", b"1.2.3", b"+-1"))
+        elif op == 9:                                       # a megabyte line
+            b[at:at] = rng.choice((b"1 ", b"a", b"9", b"[", b" ")) * rng.choice((10000, 300000, 1 << 20))
+        elif op == 10:                                      # a long digit run that is not a number
+            b[at:at] = b"9" * rng.choice((1000, 20000, 200000)) + rng.choice((b"x", b".", b"e", b"e+"))
+        elif op == 11:                                      # NUL and control bytes, other encodings
+            b[at:at] = rng.choice((b"\x00", b"\r", b"\x1a", b"\xef\xbb\xbf", b"\xff\xfe", "é".encode("latin-1")))
+        elif op == 12 and corpus:                           # splice with another input
+            other = rng.choice(corpus)
+            k = rng.randrange(len(other) + 1)
+            b = b[:at] + bytearray(other[k:k + rng.randrange(1, 2000)]) + b[at:]
+        elif op == 13 and _family(parser) == "fdp":         # DEF/USE chains
+            depth = rng.choice((10, 22, 30, 500))
+            chain = "DEF L0 Shape { geometry IndexedFaceSet { coord Coordinate { point [ 0 0 0, 1 0 0, 0 1 0 ] } " \
+                    "coordIndex [ 0 1 2 -1 ] } } " + " ".join(
+                        f"DEF L{k} Group {{ children [ USE L{k - 1} USE L{k - 1} ] }}" for k in range(1, depth))
+            b[at:at] = chain.encode()
+        elif op == 14 and n:                                # swap two chunks
+            k = rng.randrange(n)
+            j = rng.randrange(n)
+            a, c = b[k:k + 30], b[j:j + 30]
+            b[k:k + 30], b[j:j + 30] = c, a
+        elif op == 15:                                      # quotes and escapes
+            b[at:at] = rng.choice((b'"', b'\\"', b'"\\', b'"' * 1000, b'\\' * 1001 + b'"'))
+        limit = MAX_FBA_INPUT if parser.startswith("fba") else MAX_INPUT
+        if len(b) > limit:
+            del b[limit:]
+    return bytes(b)
+
+
+# ----------------------------------------------------------------------------- the targets
+class Failure(Exception):
+    """An input broke a rule (not an exception of the parser itself)."""
+
+
+def run_one(parser: str, data: bytes, rng: random.Random) -> str:
+    """Feed one input; returns "ok" or "error" (a clean InputError); raises on anything
+    else."""
+    from .decoder.errors import InputError
+
+    try:
+        _TARGETS[parser](data, rng)
+        return "ok"
+    except InputError as exc:
+        text = str(exc)
+        if "\n" in text.strip() or not text.strip():
+            raise Failure(f"an error message that is not one line: {text!r}") from None
+        return "error"
+
+
+def _fap(data, rng):
+    from .decoder.stream.fap_file import parse_fap_bytes
+
+    seq = parse_fap_bytes(data, "fuzz.fap")
+    _finite_sequence(seq)
+
+
+def _fba_file(data, rng):
+    from .decoder.errors import InputError
+    from .decoder.stream.bitstream import decode_fba
+
+    try:
+        seq, _ = decode_fba(data, "fuzz.fba")
+        _finite_sequence(seq, increasing=True)
+    except InputError:
+        pass
+    seq, _ = decode_fba(data, "fuzz.fba", resync=True)
+    _finite_sequence(seq, increasing=True)
+
+
+def _fba_stream(data, rng):
+    from .decoder.errors import InputError
+    from .decoder.stream.bitstream import FbaStreamDecoder, decode_fba
+
+    try:
+        ref, _ = decode_fba(data, "fuzz.fba", resync=True)
+    except InputError:
+        ref = None
+    dec = FbaStreamDecoder("fuzz.fba")
+    parts, i = [], 0
+    top = max(rng.choice((2, 8, 64, 1000, 1 << 20)), 2 * len(data) // MAX_CHUNKS + 1)
+    while i < len(data):
+        k = rng.randrange(1, top + 1)
+        got = dec.feed(data[i:i + k])
+        if len(got):
+            parts.append(got)
+        i += k
+    parts.append(dec.close())
+    nums = np.concatenate([p.frame_numbers for p in parts])
+    vals = np.concatenate([p.values for p in parts])
+    if np.any(np.diff(nums) <= 0):
+        raise Failure("the streaming decoder gave frames out of order")
+    if ref is not None and not (np.array_equal(nums, ref.frame_numbers) and np.array_equal(vals, ref.values)):
+        raise Failure("the streaming decoder and the file decoder disagree")
+    if ref is None and len(nums):
+        raise Failure("the streaming decoder found frames the file decoder did not")
+
+
+def _finite_sequence(seq, increasing: bool = False):
+    if len(seq) and increasing and np.any(np.diff(seq.frame_numbers) <= 0):
+        raise Failure("frame numbers out of order")
+    if not np.all(np.isfinite(seq.values)):
+        raise Failure("a FAP value that is not finite")
+
+
+def _fdp(data, rng):
+    from .decoder.fdp.definition import parse_fdp
+
+    fdp = parse_fdp(data.decode("utf-8", errors="replace"), "fuzz.fdp")
+    labels, pts = fdp.array()
+    if not np.all(np.isfinite(pts)) or len(labels) != len(set(labels)):
+        raise Failure("feature points that are not finite, or a label twice")
+    surface = fdp.calibration_surface() if fdp.scene_nodes else None
+    if surface is not None and not np.all(np.isfinite(surface.positions)):
+        raise Failure("a calibration mesh that is not finite")
+
+
+def _surface(kind):
+    def target(data, rng):
+        from .decoder.fdp.surface import parse_surface
+
+        s = parse_surface(data, "fuzz" + kind, kind)
+        if not np.all(np.isfinite(s.positions)) or s.triangles.min() < 0 or s.triangles.max() >= len(s.positions):
+            raise Failure("a mesh with a coordinate that is not finite or a bad index")
+    return target
+
+
+_TARGETS = {"fap": _fap, "fba-file": _fba_file, "fba-stream": _fba_stream, "fdp-text": _fdp, "fdp-json": _fdp,
+            "fdp-vrml": _fdp, "obj": _surface(".obj"), "vrml-surface": _surface(".wrl")}
+
+
+# ----------------------------------------------------------------------------- one parser
+class _Hang(Exception):
+    pass
+
+
+def _alarm(signum, frame):
+    raise _Hang()
+
+
+def fuzz_parser(parser: str, n: int, seed: int, save_dir: str | None = None) -> dict:
+    """Fuzz one parser with ``n`` inputs; returns its row of the table."""
+    corpus = _corpus(parser)
+    rng = random.Random(f"{seed}:{parser}")
+    counts = {"ok": 0, "error": 0}
+    failures: list[str] = []
+    uncaught = 0
+    slow = 0
+    times: list[float] = []
+    worst = 0.0
+    worst_input = None
+    use_alarm = hasattr(signal, "SIGALRM")
+    if use_alarm:
+        signal.signal(signal.SIGALRM, _alarm)
+    started = time.perf_counter()
+    for i in range(n):
+        data = corpus[i % len(corpus)] if i < len(corpus) else mutate(rng.choice(corpus), rng, parser, corpus)
+        local = random.Random(f"{seed}:{parser}:{i}")
+        t0 = time.perf_counter()
+        try:
+            if use_alarm:
+                signal.alarm(HANG_S)
+            counts[run_one(parser, data, local)] += 1
+        except _Hang:
+            uncaught += 1
+            failures.append(_save(save_dir, parser, seed, i, data, f"still running after {HANG_S} s"))
+        except Exception as exc:                          # the very thing being looked for
+            uncaught += 1
+            failures.append(_save(save_dir, parser, seed, i, data, f"{type(exc).__name__}: {exc}"[:300]))
+        finally:
+            if use_alarm:
+                signal.alarm(0)
+        dt = time.perf_counter() - t0
+        times.append(dt)
+        if dt > worst:
+            worst, worst_input = dt, (i, data)
+        if dt > SLOW_S:
+            slow += 1
+            failures.append(_save(save_dir, parser, seed, i, data, f"slow: {dt:.2f} s"))
+    if save_dir and worst_input is not None:
+        _save(save_dir, parser, seed, worst_input[0], worst_input[1], f"the slowest input: {worst:.3f} s")
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return {"parser": parser, "inputs": n, "accepted": counts["ok"], "clean errors": counts["error"],
+            "uncaught": uncaught, "slow": slow,
+            "median ms": round(statistics.median(times) * 1000, 3) if times else 0.0,
+            "worst s": round(worst, 3), "peak MB": round(peak_mb, 1), "seconds": round(time.perf_counter() - started, 1),
+            "failures": failures[:20]}
+
+
+def _save(folder: str | None, parser: str, seed: int, i: int, data: bytes, why: str) -> str:
+    name = f"{parser}-seed{seed}-{i}.bin"
+    if folder:
+        os.makedirs(folder, exist_ok=True)
+        with open(os.path.join(folder, name), "wb") as fh:
+            fh.write(data)
+        with open(os.path.join(folder, name + ".txt"), "w") as fh:
+            fh.write(why + "\n")
+    return f"{name}: {why}"
+
+
+def replay(parser: str, path: str) -> str:
+    """Run one saved input again (``--fuzz-replay``); returns what happened."""
+    with open(path, "rb") as fh:
+        data = fh.read()
+    t0 = time.perf_counter()
+    result = run_one(parser, data, random.Random(0))
+    return f"{result} in {time.perf_counter() - t0:.3f} s"
+
+
+# ----------------------------------------------------------------------------- all parsers
+def fuzz_rows(n: int, seed: int = 0, parsers: tuple[str, ...] = PARSERS, jobs: int = 2,
+              save_dir: str | None = None) -> list[dict]:
+    """Every parser in its own process (``jobs`` at a time); one row each."""
+    procs: list[tuple[str, subprocess.Popen]] = []
+    rows: dict[str, dict] = {}
+    todo = list(parsers)
+    env = dict(os.environ)
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
+    while todo or procs:
+        while todo and len(procs) < max(1, jobs):
+            p = todo.pop(0)
+            cmd = [sys.executable, "-c", "import json, sys; from mpeg4face.fuzz import fuzz_parser; "
+                   f"print(json.dumps(fuzz_parser({p!r}, {int(n)}, {int(seed)}, {save_dir!r})))"]
+            procs.append((p, subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)))
+        time.sleep(0.2)
+        for p, proc in list(procs):
+            if proc.poll() is None:
+                continue
+            out, err = proc.communicate()
+            procs.remove((p, proc))
+            try:
+                rows[p] = json.loads(out.decode().strip().splitlines()[-1])
+            except (ValueError, IndexError):
+                rows[p] = {"parser": p, "inputs": n, "uncaught": 1, "slow": 0,
+                           "failures": [f"the fuzzing process failed: {err.decode(errors='replace')[-500:]}"]}
+    return [rows[p] for p in parsers]
+
+
+def format_fuzz_table(rows: list[dict]) -> str:
+    head = "| parser | inputs | accepted | clean errors | uncaught | slower than 1 s | median ms | worst s | peak MB |"
+    lines = [head, "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['parser']} | {r.get('inputs', 0):,} | {r.get('accepted', 0):,} | "
+                     f"{r.get('clean errors', 0):,} | {r.get('uncaught', 0)} | {r.get('slow', 0)} | "
+                     f"{r.get('median ms', 0)} | {r.get('worst s', 0)} | {r.get('peak MB', 0)} |")
+    for r in rows:
+        for f in r.get("failures", []):
+            lines.append(f"{r['parser']}: {f}")
+    return "\n".join(lines)
