@@ -5,10 +5,13 @@ An output path is written the way a careful Unix tool writes it:
 * a regular file (new or existing) is written to a temporary file in the same folder,
   then renamed onto it; an existing file keeps its permissions;
 * a symbolic link is followed: its target is replaced, the link stays a link;
-* a device, FIFO or socket (``/dev/null``, ``/dev/stdout``, a pipe) is written through
-  in place: it is never replaced by a regular file.  Such a write is not atomic (a
-  device cannot be renamed onto), and an error while writing (``/dev/full``) is an
-  :class:`OutputError`;
+* a device, FIFO or socket (``/dev/null``, a named pipe) is written through in place:
+  it is never replaced by a regular file.  A FIFO waits for a reader, up to
+  :data:`FIFO_WAIT_S`.  ``/dev/stdout``, ``/dev/stderr``, ``/dev/fd/N`` and
+  ``/proc/self/fd/N`` are written to the process's own descriptor, whatever it is
+  (a pipe, or a file opened for appending by the shell, which is appended to, not
+  replaced).  Such a write is not atomic (a device cannot be renamed onto), and an
+  error while writing (``/dev/full``) is an :class:`OutputError`;
 * a folder, a missing folder or a folder where nothing can be created is an
   :class:`OutputError` naming the path, before any work when :func:`check_writable` is
   called first.
@@ -16,30 +19,90 @@ An output path is written the way a careful Unix tool writes it:
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
+import re
 import stat
 import tempfile
+import time
 from typing import IO, Iterator
 
 from .errors import OutputError
 
-__all__ = ["atomic_output", "check_writable", "check_folder_writable", "output_target"]
+__all__ = ["atomic_output", "check_writable", "check_folder_writable", "output_target", "own_descriptor"]
+
+
+#: how long a FIFO output waits for a reader (seconds) before it is an error
+FIFO_WAIT_S = 30.0
+
+_FD_PATH = re.compile(r"/(?:proc/(self|thread-self|\d+)/fd|dev/fd)/(\d+)")
+_STD = {"/dev/stdin": 0, "/dev/stdout": 1, "/dev/stderr": 2}
+
+
+def own_descriptor(path: str | os.PathLike) -> int | None:
+    """The file descriptor of this process that ``path`` names (``/dev/stdout``,
+    ``/dev/fd/N``, ``/proc/self/fd/N``, or a link to one), or None."""
+    p = os.path.abspath(os.fspath(path))
+    for _ in range(40):                      # symbolic links, one at a time
+        if p in _STD:
+            return _STD[p]
+        m = _FD_PATH.fullmatch(p)
+        if m and (m[1] in (None, "self", "thread-self") or int(m[1]) == os.getpid()):
+            return int(m[2])
+        try:
+            if not os.path.islink(p):
+                return None
+            p = os.path.normpath(os.path.join(os.path.dirname(p), os.readlink(p)))
+        except (OSError, ValueError):
+            return None
+    return None
 
 
 def output_target(path: str | os.PathLike) -> tuple[str, bool]:
     """Where writing ``path`` goes: the path itself, or a symbolic link's final target;
-    and whether that is a special file (device, FIFO, socket) to write through."""
+    and whether that is a special file (device, FIFO, socket, or one of this process's
+    open descriptors such as ``/dev/stdout``) to write through."""
     path = os.fspath(path)
-    target = os.path.realpath(path) if os.path.islink(path) else path
     try:
-        info = os.stat(target)
+        if own_descriptor(path) is not None:
+            return path, True
+        info = os.stat(path)                 # follows links
     except FileNotFoundError:
-        return target, False
+        return (os.path.realpath(path) if os.path.islink(path) else path), False
+    except (ValueError, UnicodeError):
+        raise OutputError(f"{path}: is not a valid file name") from None
     except OSError as exc:
         raise OutputError(f"{path}: cannot write here ({exc.strerror})") from None
     if stat.S_ISDIR(info.st_mode):
         raise OutputError(f"{path}: is a folder, not a file")
-    return target, not stat.S_ISREG(info.st_mode)
+    if not stat.S_ISREG(info.st_mode):
+        return path, True                    # written through as named: never replaced
+    return (os.path.realpath(path) if os.path.islink(path) else path), False
+
+
+def _open_special(path: str, mode: str) -> IO:
+    """Open a device, FIFO or own descriptor for writing, without truncating or
+    replacing it; a FIFO waits up to FIFO_WAIT_S for a reader."""
+    fd = own_descriptor(path)
+    if fd is not None:
+        return os.fdopen(os.dup(fd), mode)   # /dev/stdout: the descriptor itself (a ">> log" appends)
+    if stat.S_ISFIFO(os.stat(path).st_mode):
+        waited = 0.0
+        while True:
+            try:
+                raw = os.open(path, os.O_WRONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+                break
+            except OSError as exc:
+                if exc.errno != errno.ENXIO or waited >= FIFO_WAIT_S:
+                    if exc.errno == errno.ENXIO:
+                        raise OutputError(f"{path}: a FIFO that nothing reads from (waited {FIFO_WAIT_S:g} s)") \
+                            from None
+                    raise
+                time.sleep(0.05)
+                waited += 0.05
+        os.set_blocking(raw, True)
+        return os.fdopen(raw, mode)
+    return open(path, mode)
 
 
 @contextlib.contextmanager
@@ -52,7 +115,7 @@ def atomic_output(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
     target, special = output_target(path)
     if special:
         try:
-            with open(target, mode) as fh:
+            with _open_special(target, mode) as fh:
                 yield fh
                 fh.flush()
         except OutputError:
@@ -99,7 +162,7 @@ def check_writable(path: str | os.PathLike) -> None:
     path = os.fspath(path)
     target, special = output_target(path)
     if special:
-        if not os.access(target, os.W_OK):
+        if own_descriptor(path) is None and not os.access(target, os.W_OK):
             raise OutputError(f"{path}: is not writable")
         return
     folder = os.path.dirname(os.path.abspath(target))

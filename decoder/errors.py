@@ -8,6 +8,22 @@ one-line message and exit status 2.
 from __future__ import annotations
 
 import os
+import re
+
+#: characters of a message part (a file name, a quoted token) kept before "..."
+MAX_SHOWN = 300
+
+# control characters, line and paragraph separators, lone surrogates: shown escaped
+_UNPRINTABLE = re.compile("[\x00-\x1f\x7f-\x9f\u2028\u2029\ud800-\udfff]")
+
+
+def printable(text: str, limit: int = MAX_SHOWN) -> str:
+    """``text`` safe to print on one line of a terminal: control characters escaped (a
+    hostile file name cannot move the cursor or fake a second line) and at most
+    ``limit`` characters."""
+    text = _UNPRINTABLE.sub(lambda m: f"\\x{ord(m.group()):02x}" if ord(m.group()) < 256
+                            else f"\\u{ord(m.group()):04x}", str(text))
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 class Mpeg4FaceError(Exception):
@@ -34,7 +50,7 @@ class InputError(Mpeg4FaceError, ValueError):
     def __str__(self) -> str:  # "file:line:col: message"
         where = []
         if self.source is not None:
-            where.append(self.source)
+            where.append(printable(self.source))
         if self.line is not None:
             where.append(str(self.line))
             if self.column is not None:
@@ -42,7 +58,8 @@ class InputError(Mpeg4FaceError, ValueError):
         prefix = ":".join(where)
         if self.offset is not None:
             prefix = f"{prefix} ({self.offset})" if prefix else f"({self.offset})"
-        return f"{prefix}: {self.message}" if prefix else self.message
+        message = printable(self.message, 4 * MAX_SHOWN)
+        return f"{prefix}: {message}" if prefix else message
 
 
 class OutputError(Mpeg4FaceError, OSError):

@@ -13,7 +13,7 @@ MiB = 1 << 20
 
 # ----------------------------------------------------------------- file sizes (bytes)
 #: an ASCII ``.fap`` stream (an hour of every FAP at 25 fps is about 60 MB)
-MAX_FAP_FILE_BYTES = 128 * MiB
+MAX_FAP_FILE_BYTES = 64 * MiB
 #: a binary FBA stream (an hour at 3 kbit/s is 1.4 MB)
 MAX_FBA_FILE_BYTES = 64 * MiB
 #: an FDP file in any form (the FDP node may carry a calibration mesh in its scene graph)
@@ -45,6 +45,9 @@ MAX_MESH_TRIANGLES = 5_000_000
 #: node instances visited while flattening a VRML scene graph (DEF/USE may share a node
 #: many times; a doubling chain of depth 40 would be 2^40 instances)
 MAX_VRML_INSTANCES = 100_000
+#: the magnitude of a coordinate of a feature point or a mesh vertex (in any units: a
+#: head in micrometres is 2e5); beyond it, squares and cross products lose all precision
+MAX_COORDINATE = 1e12
 #: pixels per side of a texture image
 MAX_IMAGE_SIDE = 8192
 
@@ -55,3 +58,8 @@ MAX_IMAGE_SIDE = 8192
 MAX_PLANE_FRAMES_SKIP = 1 << 20
 #: the largest frame number of a ``.fap`` stream (a year at 1000 fps is 3.2e10)
 MAX_FRAME_NUMBER = 1 << 40
+#: frames of a stream read from a file (a ``.fap`` or ``.fba``), frames one call of the
+#: live decoder returns, and frames of a video (11 hours at 25 fps)
+MAX_STREAM_FRAMES = 1_000_000
+#: damage messages kept per stream (all are counted)
+MAX_DAMAGE_REPORTS = 100

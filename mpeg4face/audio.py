@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import io
 import os
-import struct
 import threading
 import time
 from dataclasses import dataclass
@@ -46,8 +45,8 @@ def read_wav(path: str | os.PathLike) -> Wav:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             rate, data = wavfile.read(io.BytesIO(data))
-    except (ValueError, EOFError, OSError, struct.error, IndexError) as exc:
-        raise InputError(f"unreadable WAV file ({exc or exc.__class__.__name__})", path) from None
+    except Exception as exc:           # scipy's reader on hostile data: any failure is an unreadable file
+        raise InputError(f"unreadable WAV file ({str(exc)[:200] or exc.__class__.__name__})", path) from None
     if not 1000 <= rate <= 384000:
         raise InputError(f"sample rate {rate} Hz is out of range", path)
     data = np.asarray(data)
@@ -57,8 +56,13 @@ def read_wav(path: str | os.PathLike) -> Wav:
         raise InputError("the WAV file holds no samples", path)
     if data.shape[1] > 8:
         raise InputError(f"{data.shape[1]} channels: at most 8 are supported", path)
+    if data.shape[1] == 0:
+        raise InputError("the WAV file has no channels", path)
+    if data.dtype.kind not in "fiu":
+        raise InputError(f"samples of type {data.dtype} are not PCM or float", path)
     if data.dtype.kind == "f":
-        samples = np.clip(np.nan_to_num(data.astype(np.float32)), -1.0, 1.0)
+        with np.errstate(all="ignore"):                    # float64 beyond float32: clipped below
+            samples = np.clip(np.nan_to_num(data.astype(np.float32)), -1.0, 1.0)
     elif data.dtype == np.uint8:
         samples = (data.astype(np.float32) - 128.0) / 128.0
     else:

@@ -14,7 +14,9 @@ Each parser runs in its own process (two at a time), so its peak memory is its o
 Parsers: ``fap`` (ASCII .fap), ``fba-file`` (the FBA bitstream, strict and with
 resync), ``fba-stream`` (:class:`FbaStreamDecoder` at random chunkings, checked against
 the file decoder), ``fdp-text``, ``fdp-json``, ``fdp-vrml`` (:func:`parse_fdp`; the
-mutations cross the forms), ``obj`` and ``vrml-surface`` (calibration meshes).
+mutations cross the forms), ``fdp-files`` (:func:`read_fdp` on files that name a
+calibration mesh, a photo and a material library), ``obj`` and ``vrml-surface``
+(calibration meshes).
 """
 from __future__ import annotations
 
@@ -30,7 +32,7 @@ import time
 
 import numpy as np
 
-PARSERS = ("fap", "fba-file", "fba-stream", "fdp-text", "fdp-json", "fdp-vrml", "obj", "vrml-surface")
+PARSERS = ("fap", "fba-file", "fba-stream", "fdp-text", "fdp-json", "fdp-vrml", "fdp-files", "obj", "vrml-surface")
 #: an input slower than this is a failure
 SLOW_S = 1.0
 #: text inputs are kept below this size (a megabyte line fits)
@@ -95,6 +97,16 @@ def _corpus(parser: str) -> list[bytes]:
         doc["texture"] = {"image": "face.png", "coords": {"2.1": [0.5, 0.5], "9.3": [0.4, 0.6]}, "orthographic": False}
         doc["calibration_mesh"] = "scan.obj"
         out = [format_fdp_json(fdp).encode(), json.dumps(doc).encode()]
+    elif parser == "fdp-files":
+        doc = json.loads(format_fdp_json(fdp))
+        doc["texture"] = {"image": "face.png", "coords": {labels[0]: [0.5, 0.5], labels[1]: [0.4, 0.6],
+                                                          labels[2]: [0.6, 0.4], labels[3]: [0.3, 0.3]}}
+        out = [json.dumps(doc).encode()]
+        doc = json.loads(format_fdp_json(fdp))
+        doc["calibration_mesh"] = "scan.obj"
+        out.append(json.dumps(doc).encode())
+        out.append(format_fdp_vrml(fdp).replace("  useOrthoTexture FALSE\n", "  faceSceneGraph [ " + _small_scene()
+                                                + " ]\n  useOrthoTexture FALSE\n").replace("s.png", "face.png").encode())
     elif parser == "fdp-vrml":
         out = [format_fdp_vrml(fdp).encode()]
         for name in ("person.wrl", "astronaut.wrl"):
@@ -190,7 +202,7 @@ def mutate(data: bytes, rng: random.Random, parser: str, corpus: list[bytes]) ->
             b[at:at] = opener * depth + (closer * depth if rng.random() < 0.7 else b"")
         elif op == 8:                                       # huge and strange numbers
             b[at:at] = rng.choice((b"1" * rng.choice((20, 400, 4301, 100000)), b"1e99999", b"-1e-99999", b"1e308",
-                                   b"0x" + b"f" * 200, b"-0.0", b"NaN", b"Infinity", b".5", b"5.", b"1.2.3", b"+-1"))
+                                   b"0x" + b"f" * rng.choice((200, 300, 2000)), b"-0.0", b"NaN", b"Infinity", b".5", b"5.", b"1.2.3", b"+-1"))
         elif op == 9:                                       # a megabyte line
             b[at:at] = rng.choice((b"1 ", b"a", b"9", b"[", b" ")) * rng.choice((10000, 300000, 1 << 20))
         elif op == 10:                                      # a long digit run that is not a number
@@ -282,6 +294,10 @@ def _fba_stream(data, rng):
     vals = np.concatenate([p.values for p in parts])
     if np.any(np.diff(nums) <= 0):
         raise Failure("the streaming decoder gave frames out of order")
+    if ref is not None:
+        for key in ("masks", "visemes", "expressions"):
+            if not np.array_equal(np.concatenate([getattr(p, key) for p in parts]), getattr(ref, key)):
+                raise Failure(f"the streaming decoder and the file decoder disagree ({key})")
     if ref is not None and not (np.array_equal(nums, ref.frame_numbers) and np.array_equal(vals, ref.values)):
         raise Failure("the streaming decoder and the file decoder disagree")
     if ref is None and len(nums):
@@ -307,6 +323,36 @@ def _fdp(data, rng):
         raise Failure("a calibration mesh that is not finite")
 
 
+_FILES: dict = {}
+
+
+def _fdp_files(data, rng):
+    """``read_fdp`` on a file, in a folder that holds the files the corpus names (a
+    scan, a photo, a material library): names, references and reading all go through."""
+    import tempfile
+
+    from .decoder.fdp.definition import read_fdp
+
+    folder = _FILES.get("dir")
+    if folder is None:
+        from PIL import Image
+
+        folder = _FILES["dir"] = tempfile.mkdtemp(prefix="mpeg4face-fuzz-")
+        with open(os.path.join(folder, "scan.obj"), "wb") as fh:
+            fh.write(_tetra_obj(uv=True))
+        with open(os.path.join(folder, "m.mtl"), "w") as fh:
+            fh.write("newmtl a\nmap_Kd face.png\n")
+        Image.new("RGB", (16, 16), (180, 120, 100)).save(os.path.join(folder, "face.png"))
+    ext = ".json" if data.lstrip()[:1] == b"{" else ".wrl"
+    path = os.path.join(folder, "fuzz" + ext)
+    with open(path, "wb") as fh:
+        fh.write(data)
+    fdp = read_fdp(path)
+    labels, pts = fdp.array()
+    if not np.all(np.isfinite(pts)):
+        raise Failure("feature points that are not finite")
+
+
 def _surface(kind):
     def target(data, rng):
         from .decoder.fdp.surface import parse_surface
@@ -318,7 +364,7 @@ def _surface(kind):
 
 
 _TARGETS = {"fap": _fap, "fba-file": _fba_file, "fba-stream": _fba_stream, "fdp-text": _fdp, "fdp-json": _fdp,
-            "fdp-vrml": _fdp, "obj": _surface(".obj"), "vrml-surface": _surface(".wrl")}
+            "fdp-vrml": _fdp, "fdp-files": _fdp_files, "obj": _surface(".obj"), "vrml-surface": _surface(".wrl")}
 
 
 # ----------------------------------------------------------------------------- one parser

@@ -33,7 +33,7 @@ STAGES = {
     "mpeg4face.render": ((D, "mpeg4face.shaders"), ("numpy", "moderngl", "glfw", "pyrr", "PIL")),
     "mpeg4face.shaders": ((), ()),
     # the command line, the benchmark and audio I/O sit on top of everything
-    "mpeg4face": (("mpeg4face",), ("numpy", "scipy", "sounddevice", "fast_simplification")),
+    "mpeg4face": (("mpeg4face",), ("numpy", "scipy", "PIL", "sounddevice", "fast_simplification")),
 }
 
 

@@ -67,6 +67,7 @@ def test_bench_fuzz_runs_from_the_command_line(tmp_path):
 def test_the_readme_lists_every_input_limit_with_its_value():
     text = open(os.path.join(ROOT, "README.md"), encoding="utf-8").read()
     table = dict(re.findall(r"^\| `(MAX_[A-Z_]+)` \| ([^|]+) \|", text, re.M))
+    table = {k: v.replace(" px", "") for k, v in table.items()}
     names = [n for n in dir(limits) if n.startswith("MAX_")]
     assert sorted(table) == sorted(names)
 
@@ -76,6 +77,8 @@ def test_the_readme_lists_every_input_limit_with_its_value():
             return int(m[1]) << {"KiB": 10, "MiB": 20, "GiB": 30}[m[2]]
         if m := re.fullmatch(r"2\^(\d+)", cell):
             return 1 << int(m[1])
+        if "e" in cell:
+            return float(cell)
         return int(cell)
 
     for name in names:

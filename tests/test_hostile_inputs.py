@@ -328,3 +328,220 @@ def test_an_absurd_frame_number_is_an_error_not_an_overflow():
 def test_a_negative_visage_section_count_is_an_error():
     with pytest.raises(InputError, match="count of lines"):
         parse_fdp("NUL -5\n2.1 0 0 0\n2.2 1 0 0\n2.3 0 1 0\n9.3 0 0 1\n", "v.fdp")
+
+
+# ----------------------------------------------------------------------------- found by the review of the hardening
+
+def _wrl_bomb(points: int, corners: int, extra_ends: int, depth: int) -> str:
+    pts = ", ".join(f"{i % 7} {i % 5} {i % 3}" for i in range(points))
+    index = " ".join(str(i % points) for i in range(corners)) + " -1" * (1 + extra_ends)
+    text = f"DEF F Shape {{ geometry IndexedFaceSet {{ coord Coordinate {{ point [ {pts} ] }} coordIndex [ {index} ] }} }}\n"
+    prev = "F"
+    for d in range(depth):
+        text += f"DEF G{d} Group {{ children [ USE {prev} USE {prev} ] }}\n"
+        prev = f"G{d}"
+    return text
+
+
+def test_empty_polygons_do_not_hide_triangles_from_the_count():
+    """A 200k-corner polygon followed by 100k extra -1s used to count as no triangles."""
+    text = _wrl_bomb(10, 200_000, 100_000, 5)
+    nodes = vrml.parse_nodes(vrml.tokenize(text, "bomb.wrl"), "bomb.wrl")
+    with _Quick(), pytest.raises(InputError, match="triangles"):
+        vrml.triangle_meshes(nodes, "bomb.wrl")
+
+
+def test_instanced_vertices_are_bounded():
+    nodes = vrml.parse_nodes(vrml.tokenize(_wrl_bomb(40_000, 3, 0, 5), "v.wrl"), "v.wrl")
+    with _Quick(), pytest.raises(InputError, match="vertices"):
+        vrml.triangle_meshes(nodes, "v.wrl")
+
+
+def test_unterminated_strings_cost_linear_time(tmp_path):
+    text = '"' + '\\"' * 20000
+    with _Quick():
+        with pytest.raises(InputError):
+            parse_fdp(text, "q.txt")
+        vrml.tokenize(text, "q.wrl")
+    (tmp_path / "q.txt").write_text(text)
+    proc = run_cli("model", "--fdp", str(tmp_path / "q.txt"))
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+
+
+def test_a_long_hexadecimal_number_is_not_finite_not_an_overflow():
+    with pytest.raises(InputError, match="not finite"):
+        vrml.parse_nodes(vrml.tokenize("Group { x 0x" + "f" * 300 + " }", "h.wrl"), "h.wrl")
+
+
+def test_frame_rates_and_spans_that_would_never_end_are_refused(tmp_path):
+    from mpeg4face.decoder.face.idle import idle_overlay
+
+    mask = " ".join(["0"] * 68)
+    with pytest.raises(InputError, match="frame rate 1e-300 is out of range"):
+        parse_fap(f"2.1 x 1e-300 2\n{mask}\n0\n{mask}\n1\n", "tiny.fap")
+    with _Quick():
+        idle_overlay(2, 1e-300)                       # the idle life's own loop is bounded too
+    gap = tmp_path / "gap.fap"
+    gap.write_text(f"2.1 gap 25 2\n{mask}\n0\n{mask}\n{1 << 40}\n")
+    proc = run_cli("render", "--fap", str(gap), "--video", str(tmp_path / "g.mp4"), "--size", "64x64", timeout=60)
+    assert proc.returncode == 2 and "a video is at most" in proc.stderr
+
+
+def test_streams_of_too_many_frames_and_damage_reports_are_bounded(monkeypatch):
+    import mpeg4face.decoder.stream.bitstream as bs
+    from mpeg4face.decoder.stream.fap_file import FapSequence
+
+    data = bs.encode_fba(FapSequence.empty(25.0, "still", 300), intra_every=1000).data
+    monkeypatch.setattr(bs, "MAX_STREAM_FRAMES", 100)
+    with pytest.raises(InputError, match="more than 100 frames"):
+        bs.decode_fba(data)
+    dec = bs.FbaStreamDecoder()
+    got = dec.feed(data)
+    assert len(got) == 100 and any("more than 100 frames" in d for d in dec.damaged)
+    monkeypatch.undo()
+    garbage = b"\x00\x00\x01\xba" + b"\x00\x00\x01\xbb\xff" * 5000 + b"\x00\x00\x01\xb1"
+    seq, report = bs.decode_fba(garbage, resync=True)
+    assert len(report.damaged) == 100 and report.damage_count >= 5000
+
+
+def test_file_names_with_nul_or_surrogates_are_clean_errors(tmp_path):
+    for name in ("a\u0000b.obj", "\ud800.obj"):
+        doc = {"feature_points": FOUR, "calibration_mesh": name}
+        (tmp_path / "p.json").write_text(json.dumps(doc))
+        with pytest.raises(InputError, match="not a valid file name"):
+            read_fdp(tmp_path / "p.json")
+
+
+def test_a_visage_count_in_other_digits_is_an_error():
+    with pytest.raises(InputError, match="count of lines"):
+        parse_fdp("NUL \u00b2\n2.1 0 0 0\n2.2 1 0 0\n2.3 0 1 0\n9.3 0 0 1\n", "v.fdp")
+    with pytest.raises(InputError, match="runs past the end"):
+        parse_fdp("2.1 0 0 0\n2.2 1 0 0\n2.3 0 1 0\n9.3 0 0 1\nNUL 99\n1 2 3\n", "v.fdp")
+
+
+def _wav(fmt: bytes, data: bytes | None) -> bytes:
+    body = b"WAVE" + b"fmt " + len(fmt).to_bytes(4, "little") + fmt
+    if data is not None:
+        body += b"data" + len(data).to_bytes(4, "little") + data
+    return b"RIFF" + len(body).to_bytes(4, "little") + body
+
+
+def test_broken_wav_files_are_clean_errors(tmp_path):
+    from mpeg4face.audio import read_wav
+
+    pcm = (1).to_bytes(2, "little")
+    cases = {
+        "nodata.wav": _wav(pcm + (1).to_bytes(2, "little") + (8000).to_bytes(4, "little") + (16000).to_bytes(4, "little")
+                           + (2).to_bytes(2, "little") + (16).to_bytes(2, "little"), None),
+        "zeroch.wav": _wav(pcm + (0).to_bytes(2, "little") + (8000).to_bytes(4, "little") + (0).to_bytes(4, "little")
+                           + (0).to_bytes(2, "little") + (16).to_bytes(2, "little"), b"\x00" * 64),
+        "f8bit.wav": _wav((3).to_bytes(2, "little") + (1).to_bytes(2, "little") + (8000).to_bytes(4, "little")
+                          + (8000).to_bytes(4, "little") + (1).to_bytes(2, "little") + (8).to_bytes(2, "little"),
+                          b"\x00" * 64),
+    }
+    for name, data in cases.items():
+        (tmp_path / name).write_bytes(data)
+        with pytest.raises(InputError):
+            read_wav(tmp_path / name)
+
+
+def test_only_plain_image_formats_are_decoded(tmp_path):
+    from mpeg4face.decoder.fdp.image_file import read_image
+    from PIL import Image
+
+    Image.new("RGB", (16, 16), (200, 100, 50)).save(tmp_path / "t.tiff")
+    with pytest.raises(InputError, match="not an image this player reads"):
+        read_image(tmp_path / "t.tiff")
+    Image.new("RGB", (16, 16), (200, 100, 50)).save(tmp_path / "t.png")
+    assert read_image(tmp_path / "t.png").shape == (16, 16, 3)
+
+
+def test_say_refuses_text_that_is_not_utf8(tmp_path):
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "mpeg4face", "say", "-", "--out", str(tmp_path / "s.fap")],
+                          input=b"hi \xff there", capture_output=True, timeout=60)
+    assert proc.returncode == 2 and b"not valid UTF-8" in proc.stderr and b"Traceback" not in proc.stderr
+
+
+def test_dev_stdout_is_written_through_to_a_pipe_or_appended_to_a_file(tmp_path):
+    import subprocess
+    import sys
+
+    fap = os.path.join(SAMPLES, "smile.fap")
+    fba = tmp_path / "s.fba"
+    assert run_cli("encode", fap, str(fba)).returncode == 0
+    proc = subprocess.run([sys.executable, "-m", "mpeg4face", "decode", str(fba), "/dev/stdout"], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert len(parse_fap(proc.stdout)) == len(read_fap(fap))
+    log = tmp_path / "log"
+    log.write_text("PRECIOUS\n")
+    with open(log, "a") as out:
+        proc = subprocess.run([sys.executable, "-m", "mpeg4face", "decode", str(fba), "/dev/stdout"], stdout=out,
+                              stderr=subprocess.PIPE, timeout=60)
+    assert proc.returncode == 0
+    assert log.read_text().startswith("PRECIOUS\n2.1 ")
+
+
+def test_a_fifo_output_without_a_reader_is_an_error_after_a_while(tmp_path, monkeypatch):
+    from mpeg4face.decoder import atomic
+    from mpeg4face.decoder.errors import OutputError
+
+    fifo = tmp_path / "out"
+    os.mkfifo(fifo)
+    monkeypatch.setattr(atomic, "FIFO_WAIT_S", 0.2)
+    with _Quick(), pytest.raises(OutputError, match="nothing reads from"):
+        with atomic.atomic_output(fifo, "w") as fh:
+            fh.write("x")
+
+
+def test_hostile_text_in_messages_is_escaped_and_one_line(tmp_path):
+    name = "\u001b[2J\u001b]0;owned\u0007x.obj\nmpeg4face: wrote everything fine"
+    doc = {"feature_points": FOUR, "calibration_mesh": name}
+    (tmp_path / "esc.json").write_text(json.dumps(doc))
+    proc = run_cli("model", "--fdp", str(tmp_path / "esc.json"))
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+    assert "\x1b" not in proc.stderr and "\\x1b" in proc.stderr
+
+
+def test_huge_coordinates_are_one_clean_error(tmp_path):
+    (tmp_path / "big.txt").write_text("2.1 1e200 0 0\n2.2 0 1e200 0\n2.3 0 0 1e200\n9.3 1 1 1\n")
+    proc = run_cli("model", "--fdp", str(tmp_path / "big.txt"))
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "beyond" in proc.stderr
+
+
+def test_greta_masks_warn_once():
+    mask = " ".join(["1"] + ["0"] * 68)
+    seq = parse_fap("2.1 greta 25 3\n" + "".join(f"{mask}\n{k} 3\n" for k in range(3)), "g.fap")
+    assert sum(w.startswith("masks with 69") for w in seq.warnings) == 1
+
+
+def test_a_json_key_given_twice_is_an_error():
+    text = '{"feature_points": {"2.1": [0,0,0], "2.1": [1,0,0], "2.2": [0,1,0], "9.3": [0,0,1], "3.5": [1,1,1]}}'
+    with pytest.raises(InputError, match="given twice"):
+        parse_fdp(text, "d.json")
+
+
+def test_a_scene_graph_given_with_def_is_read():
+    text = ("FDP { featurePointsCoord Coordinate { point [ 0 0 0, 1 0 0, 0 1 0, 0 0 1 ] } "
+            "faceSceneGraph DEF Scene Group { children [ ] } }")
+    fdp = parse_fdp(text, "defsg.wrl")
+    assert len(fdp.points) == 4 and fdp.scene_nodes[0].name == "Scene"
+
+
+def test_a_broken_or_special_weight_cache_is_recomputed(tmp_path, monkeypatch, head):
+    from mpeg4face.decoder.personalise import dffd
+
+    monkeypatch.setenv("MPEG4FACE_CACHE", str(tmp_path))
+    pts = head.feature_points.positions(head.positions)
+    control = np.r_[pts, dffd.cage_points(head.positions)]
+    path = tmp_path / f"sibson-{dffd._key(head.positions, control)}.npz"
+    path.write_bytes(b"PK\x03\x04 not a zip")
+    w = dffd.dffd_weights(head.positions, pts)
+    assert w.W.shape == (len(head.positions), len(control))
+    path.unlink()
+    os.mkfifo(path)
+    with _Quick(30.0):
+        dffd.dffd_weights(head.positions, pts)            # recomputed: never blocked on the FIFO

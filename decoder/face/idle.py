@@ -46,15 +46,23 @@ def idle_overlay(frames: int, fps: float, seed: int = 0, blinks: bool = True, ga
     rng = np.random.default_rng(seed)
     t = np.arange(frames) / fps
     end = frames / fps
+    # each event touches only the frames it reaches (time linear in frames + events), and
+    # there are never many more events than frames (a tiny frame rate spans aeons)
+    budget = 4 * frames + 100
     if blinks:
         closure = np.zeros(frames)
         at = rng.uniform(0.8, 2.5)
-        while at < end:
-            u = t - at
-            shape = np.where(u < CLOSE_S, _smooth(u / CLOSE_S) * (u >= 0),
-                             np.where(u < CLOSE_S + HOLD_S, 1.0, 1.0 - _smooth((u - CLOSE_S - HOLD_S) / OPEN_S)))
-            closure = np.maximum(closure, np.where((u >= 0) & (u < CLOSE_S + HOLD_S + OPEN_S), shape, 0.0))
+        length = CLOSE_S + HOLD_S + OPEN_S
+        events = 0
+        while at < end and events < budget:
+            a, b = np.searchsorted(t, [at, at + length])
+            if b > a:
+                u = t[a:b] - at
+                shape = np.where(u < CLOSE_S, _smooth(u / CLOSE_S),
+                                 np.where(u < CLOSE_S + HOLD_S, 1.0, 1.0 - _smooth((u - CLOSE_S - HOLD_S) / OPEN_S)))
+                closure[a:b] = np.maximum(closure[a:b], shape)
             at += float(np.clip(rng.lognormal(np.log(BLINK_MEDIAN_S), 0.45), *BLINK_RANGE_S))
+            events += 1
         full = 1024.0                                   # IRISD units: the lids meet
         for k in (19, 20):
             out[:, k - 1] = closure * full * UPPER_SHARE
@@ -65,17 +73,22 @@ def idle_overlay(frames: int, fps: float, seed: int = 0, blinks: bool = True, ga
         pitch = np.zeros(frames)
         cur = np.zeros(2)
         at = rng.uniform(*GAZE_EVERY_S)
-        while at < end:
+        events = 0
+        while at < end and events < budget:
             if rng.random() < 1 / 3:
                 new = np.zeros(2)
             else:
                 new = np.array([rng.uniform(-GAZE_YAW_DEG, GAZE_YAW_DEG), rng.uniform(-GAZE_PITCH_DEG, GAZE_PITCH_DEG)])
-            s = _smooth((t - at) / SACCADE_S)
-            sel = t >= at
-            yaw[sel] = cur[0] + (new[0] - cur[0]) * s[sel]
-            pitch[sel] = cur[1] + (new[1] - cur[1]) * s[sel]
+            nxt = at + rng.uniform(*GAZE_EVERY_S)
+            # from this saccade to the next one the gaze moves to `new` and stays there
+            a, b = np.searchsorted(t, [at, nxt])
+            if b > a:
+                s = _smooth((t[a:b] - at) / SACCADE_S)
+                yaw[a:b] = cur[0] + (new[0] - cur[0]) * s
+                pitch[a:b] = cur[1] + (new[1] - cur[1]) * s
             cur = new
-            at += rng.uniform(*GAZE_EVERY_S)
+            at = nxt
+            events += 1
         au = np.radians(1.0) / tables.AU                 # AU per degree
         out[:, 23 - 1] = out[:, 24 - 1] = yaw * au
         out[:, 25 - 1] = out[:, 26 - 1] = pitch * au

@@ -43,7 +43,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..face import tables
-from ..limits import MAX_FDP_FILE_BYTES, MAX_LINE_CHARS, MAX_NESTING
+from ..limits import MAX_COORDINATE, MAX_FDP_FILE_BYTES, MAX_LINE_CHARS, MAX_NESTING
 from ..reading import read_input_file
 from . import vrml
 
@@ -172,6 +172,7 @@ def load_references(fdp: FaceDefinition) -> FaceDefinition:
 def parse_fdp(text: str, source: str = "<string>") -> FaceDefinition:
     """An FDP in any of the three forms, from its text (no file is read: the texture
     image and calibration mesh it names are left to :func:`load_references`)."""
+    text = text[1:] if text.startswith("\ufeff") else text          # a byte-order mark
     stripped = text.lstrip()
     if stripped.startswith("<"):
         if "<xfdp" in stripped[:65536]:
@@ -218,6 +219,9 @@ def _check_label(label: str, seen: dict, source: str, line: int | None) -> str:
 
 def _validate(fdp: FaceDefinition) -> None:
     labels, pts = fdp.array()
+    if len(pts) and np.abs(pts).max() > MAX_COORDINATE:
+        k = int(np.argmax(np.abs(pts).max(axis=1)))
+        raise InputError(f"feature point {labels[k]} has a coordinate beyond +-{MAX_COORDINATE:g}", fdp.source)
     if len(labels) < MIN_POINTS:
         raise InputError(f"only {len(labels)} usable feature points; at least {MIN_POINTS} are needed", fdp.source)
     spread = np.linalg.norm(pts - pts.mean(0), axis=1).max()
@@ -259,6 +263,17 @@ def _json_depth(text: str) -> tuple[int, int]:
     return int(depth[k]), int(np.count_nonzero(data[:k] == 10)) + 1
 
 
+def _unique_keys(pairs: list) -> dict:
+    """A JSON object whose keys are all different (a key given twice is an error, not the
+    last one silently winning)."""
+    out: dict = {}
+    for key, value in pairs:
+        if key in out:
+            raise ValueError(f"the key {key[:40]!r} is given twice in one object")
+        out[key] = value
+    return out
+
+
 def _reject_constant(name: str):
     raise ValueError(f"{name} is not a number JSON allows")
 
@@ -270,7 +285,7 @@ def _parse_json(text: str, source: str) -> FaceDefinition:
     try:
         # integers as floats: a number of thousands of digits is "not finite", not a
         # Python integer-conversion error
-        doc = json.loads(text, parse_int=float, parse_constant=_reject_constant)
+        doc = json.loads(text, parse_int=float, parse_constant=_reject_constant, object_pairs_hook=_unique_keys)
     except json.JSONDecodeError as exc:
         raise InputError(f"invalid JSON ({exc.msg})", source, exc.lineno, exc.colno) from None
     except (ValueError, RecursionError) as exc:
@@ -339,7 +354,8 @@ def _parse_text(text: str, source: str) -> FaceDefinition:
     warnings: list[str] = []
     skip = 0
     first = True
-    for lineno, raw in enumerate(text.splitlines(), 1):
+    lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+    for lineno, raw in enumerate(lines, 1):
         if len(raw) > MAX_LINE_CHARS:
             raise InputError(f"line of {len(raw):,} characters; at most {MAX_LINE_CHARS:,} are accepted", source,
                              lineno)
@@ -351,9 +367,10 @@ def _parse_text(text: str, source: str) -> FaceDefinition:
             skip -= 1
             continue
         if toks[0] in ("NUL", "NLL"):           # Visage lip-contour sections: skip them
-            if len(toks) < 2 or not toks[1].isdigit() or len(toks[1]) > 9:
+            if len(toks) < 2 or not (toks[1].isascii() and toks[1].isdigit()) or len(toks[1]) > 9:
                 raise InputError(f"{toks[0]} needs a count of lines", source, lineno)
             skip = int(toks[1])
+            section = (toks[0], lineno)
             continue
         is_point = bool(_LABEL.match(toks[0])) and len(toks) >= 4
         if first and not (is_point and toks[0] in tables.feature_point_labels()):
@@ -376,6 +393,9 @@ def _parse_text(text: str, source: str) -> FaceDefinition:
         if np.any(xyz < ABSENT_BELOW):
             continue
         points[label] = xyz
+    if skip:
+        raise InputError(f"the {section[0]} section of line {section[1]} runs past the end of the file ({skip} lines "
+                         "missing)", source, section[1])
     return FaceDefinition(points, source, warnings=warnings)
 
 
@@ -406,8 +426,14 @@ class _Tokens:
             raise InputError(f"expected {tok!r}, got {got!r}", self.source, self.toks[self.i - 1][1])
 
     def skip_value(self):
-        """Skip one field value: a node, a [ list ], or a single token."""
+        """Skip one field value: a node (``DEF name`` first, or ``USE name``), a
+        ``[ list ]``, or a single token."""
         tok = self.next()
+        if tok in ("DEF", "USE"):
+            self.next()                        # the name
+            if tok == "USE":
+                return
+            tok = self.next()                  # the node's type
         if tok in ("{", "["):
             depth, close = 1, "}" if tok == "{" else "]"
             opened = tok
@@ -448,6 +474,8 @@ def _parse_vrml(text: str, source: str) -> FaceDefinition:
                 tk.next()
             node = tk.next()
             want = "Coordinate" if name == "featurePointsCoord" else "TextureCoordinate"
+            if node == "USE":
+                raise InputError(f"{name} USE ... is not supported: write the {want} node there", source, line)
             if node != want:
                 raise InputError(f"{name} must be a {want} node, got {node!r}", source, line)
             tk.expect("{")

@@ -15,6 +15,9 @@ __all__ = ["read_image", "decode_image", "MAX_SIDE"]
 
 #: Larger images are refused (a face texture needs far less; this guards memory).
 MAX_SIDE = MAX_IMAGE_SIDE
+#: the formats a texture may come in (Pillow's other decoders are not exposed to
+#: hostile files: some call external programs, some print to the terminal)
+IMAGE_FORMATS = ("PNG", "JPEG", "BMP", "WEBP", "PPM")
 
 
 def read_image(path: str | os.PathLike, what: str = "texture image") -> np.ndarray:
@@ -34,7 +37,7 @@ def decode_image(data: bytes, source: str, what: str = "texture image") -> np.nd
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error", Image.DecompressionBombWarning)
-            with Image.open(io.BytesIO(data)) as im:
+            with Image.open(io.BytesIO(data), formats=IMAGE_FORMATS) as im:
                 w, h = im.size
                 if max(w, h) > MAX_SIDE:
                     raise InputError(f"{what} is {w}x{h} pixels; at most {MAX_SIDE} per side are accepted", path)
@@ -54,7 +57,7 @@ def decode_image(data: bytes, source: str, what: str = "texture image") -> np.nd
     except InputError:
         raise
     except (UnidentifiedImageError, Image.DecompressionBombError, Image.DecompressionBombWarning):
-        raise InputError(f"{what} is not an image Pillow can read", path) from None
-    except (OSError, SyntaxError, ValueError) as exc:
-        raise InputError(f"{what} cannot be decoded ({exc})", path) from None
+        raise InputError(f"{what} is not an image this player reads (PNG, JPEG, BMP, WebP or PPM)", path) from None
+    except Exception as exc:           # Pillow's decoders on hostile data: any failure is a bad image
+        raise InputError(f"{what} cannot be decoded ({str(exc)[:200] or type(exc).__name__})", path) from None
     return np.ascontiguousarray(rgb)

@@ -74,6 +74,8 @@ def parse_obj(data: bytes, path: str = "<bytes>") -> ObjMesh:
                 if not (math.isfinite(u) and math.isfinite(v)):
                     raise ValueError("texture coordinate is not finite")
                 uv.append((u, v))
+                if len(uv) > MAX_MESH_VERTICES:
+                    raise ValueError(f"more than {MAX_MESH_VERTICES:,} texture coordinates")
             elif tag in ("g", "o"):
                 current = parts[1] if len(parts) > 1 else "default"
             elif tag == "mtllib" and len(parts) > 1:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
-from ..limits import MAX_LINE_CHARS, MAX_MESH_FILE_BYTES, MAX_MTL_FILE_BYTES
+from ..limits import MAX_COORDINATE, MAX_LINE_CHARS, MAX_MESH_FILE_BYTES, MAX_MTL_FILE_BYTES
 from ..reading import read_input_file
 from . import vrml
 from .obj import parse_obj
@@ -85,19 +85,29 @@ def surface_from_vrml(nodes: list, source: str, base_dir: str | None = None) -> 
 
 
 def _from_obj(obj, path: str, base_dir: str | None) -> Surface:
-    tris, tuv = [], []
-    have_uv = len(obj.texcoords) > 0
-    for name, polys in obj.groups.items():
-        for poly, tpoly in zip(polys, obj.group_texcoords[name]):
-            if have_uv and any(t is None for t in tpoly):
-                have_uv = False
-            for j in range(1, len(poly) - 1):
-                tris.append((poly[0], poly[j], poly[j + 1]))
-                tuv.append((tpoly[0], tpoly[j], tpoly[j + 1]))
-    tri = np.asarray(tris, np.int64).reshape(-1, 3)
-    corner_uv = obj.texcoords[np.asarray(tuv, np.int64)] if have_uv and tuv else None
+    polys = [p for name in obj.groups for p in obj.groups[name]]
+    tpolys = [t for name in obj.groups for t in obj.group_texcoords[name]]
+    lengths = np.fromiter((len(p) for p in polys), np.int64, len(polys))
+    flat = np.fromiter((i for p in polys for i in p), np.int64, int(lengths.sum()))
+    tri = _fan(flat, lengths)
+    corner_uv = None
+    if len(obj.texcoords) and not any(t is None for tp in tpolys for t in tp):
+        tflat = np.fromiter((i for tp in tpolys for i in tp), np.int64, int(lengths.sum()))
+        tuv = _fan(tflat, lengths)
+        corner_uv = obj.texcoords[tuv] if len(tuv) else None
     image = _mtl_image(base_dir, obj.mtllibs) if corner_uv is not None and base_dir else None
     return check_surface(Surface(obj.positions, tri, corner_uv, image, path))
+
+
+def _fan(flat: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """``(T, 3)`` triangles fanning out of each polygon's first corner (vectorised):
+    polygon by polygon, as ``(p0, pj, pj+1)``."""
+    if len(lengths) == 0:
+        return np.zeros((0, 3), np.int64)
+    first = np.repeat(np.cumsum(lengths) - lengths, lengths)
+    offset = np.arange(len(flat)) - first
+    at = np.flatnonzero((offset >= 1) & (offset <= np.repeat(lengths, lengths) - 2))
+    return np.stack([flat[first[at]], flat[at], flat[at + 1]], axis=1)
 
 
 def _mtl_image(base: str, libs: list[str]) -> str | None:
@@ -128,6 +138,9 @@ def check_surface(s: Surface) -> Surface:
     if not np.all(np.isfinite(p)):
         bad = int(np.flatnonzero(~np.all(np.isfinite(p), axis=1))[0])
         raise InputError(f"vertex {bad + 1} has a coordinate that is not finite", s.source)
+    if np.abs(p).max() > MAX_COORDINATE:
+        bad = int(np.argmax(np.abs(p).max(axis=1)))
+        raise InputError(f"vertex {bad + 1} has a coordinate beyond +-{MAX_COORDINATE:g}", s.source)
     if t.min() < 0 or t.max() >= len(p):
         raise InputError("a face refers to a vertex that does not exist", s.source)
     if s.corner_uv is not None and not np.all(np.isfinite(s.corner_uv)):

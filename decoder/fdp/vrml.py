@@ -20,14 +20,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
-from ..limits import MAX_MESH_TRIANGLES, MAX_NESTING, MAX_VRML_INSTANCES, MAX_VRML_TOKENS
+from ..limits import MAX_MESH_TRIANGLES, MAX_MESH_VERTICES, MAX_NESTING, MAX_VRML_INSTANCES, MAX_VRML_TOKENS
 
 __all__ = ["Node", "tokenize", "parse_nodes", "has_face_set", "first_image_url", "TriangleMesh", "triangle_meshes"]
 
-_TOKEN = re.compile(r'"(?:[^"\\]|\\.)*"|[{}\[\]]|[^\s,{}\[\]"]+')
+# A string: the loop unrolled (one way to match, no backtracking state per character),
+# and one that is never closed runs to the end of the text: linear time on any text.
+_STR = r'"[^"\\]*(?:\\[\s\S][^"\\]*)*(?:"|\\?\Z)'
+_TOKEN = re.compile(_STR + r'|[{}\[\]]|[^\s,{}\[\]"]+')
 # the same, with line ends as tokens of their own (for the line numbers)
-_TOKEN_OR_LINE = re.compile(r'"(?:[^"\\]|\\.)*"|[{}\[\]]|\n|[^\s,{}\[\]"]+')
-_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+_TOKEN_OR_LINE = re.compile(_STR + r'|[{}\[\]]|\n|[^\s,{}\[\]"]+')
+_STRING = re.compile(_STR)
+_STRING_OR_COMMENT = re.compile(_STR + r"|#[^\n]*")
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
 # unambiguous (one way to match a run of digits): linear time on any token
 _NUMBER = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?|0[xX][0-9a-fA-F]+")
@@ -35,7 +39,7 @@ _NUMBER = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?|0[xX][0-9a-
 
 def strip_comments(text: str) -> str:
     """Remove ``#`` comments (outside strings); keeps the line structure."""
-    return re.sub(r'"(?:[^"\\]|\\.)*"|#[^\n]*', lambda m: m.group(0) if m.group(0).startswith('"') else "", text)
+    return _STRING_OR_COMMENT.sub(lambda m: m.group(0) if m.group(0).startswith('"') else "", text)
 
 
 def tokenize(text: str, source: str = "<string>") -> list[tuple[str, int]]:
@@ -274,7 +278,10 @@ class _Parser:
         return True
 
     def _number(self, tok):
-        v = float(int(tok, 16)) if tok[:2].lower() == "0x" else float(tok)
+        try:
+            v = float(int(tok, 16)) if tok[:2].lower() == "0x" else float(tok)
+        except OverflowError:                   # a hexadecimal number of hundreds of digits
+            v = math.inf
         if not math.isfinite(v):
             self.error(f"number {tok!r} is not finite")
         return v
@@ -401,7 +408,7 @@ def triangle_meshes(nodes: list[Node], source: str) -> list[TriangleMesh]:
 
     # count first, once per node however often it is used: a graph of shared nodes can
     # instance exponentially many nodes and shapes
-    memo: dict[int, tuple[int, int, int]] = {}
+    memo: dict[int, tuple[int, int, int, int]] = {}
 
     def children(node: Node) -> list:
         if node.type == "IndexedFaceSet":
@@ -411,11 +418,11 @@ def triangle_meshes(nodes: list[Node], source: str) -> list[TriangleMesh]:
         return [k for key in ("children", "choice", "level")
                 for k in (node.get(key) if isinstance(node.get(key), list) else [node.get(key)])]
 
-    def count(root) -> tuple[int, int, int]:
-        """(node instances, triangles, depth) that walking ``root`` visits and makes;
-        iterative, memoised per node."""
+    def count(root) -> tuple[int, int, int, int]:
+        """(node instances, triangles, depth, vertices) that walking ``root`` visits and
+        makes; iterative, memoised per node."""
         if not isinstance(root, Node):
-            return 0, 0, 0
+            return 0, 0, 0, 0
         stack = [(root, False)]
         while stack:
             node, ready = stack.pop()
@@ -428,13 +435,22 @@ def triangle_meshes(nodes: list[Node], source: str) -> list[TriangleMesh]:
                 continue
             if node.type == "IndexedFaceSet":
                 v = node.get("coordIndex")
-                v = v if isinstance(v, list) else []
-                polygons = v.count(-1.0) + (1 if v and v[-1] != -1.0 else 0)
-                memo[id(node)] = 1, max(0, len(v) - v.count(-1.0) - 2 * polygons), 1      # a fan per polygon
+                try:
+                    index = np.asarray(v if isinstance(v, list) else [], dtype=np.float64)
+                except (TypeError, ValueError):   # not numbers: the face set reports it
+                    index = np.zeros(0)
+                lengths = np.zeros(0, np.int64)
+                if len(index):
+                    ends = np.flatnonzero(index == -1.0)
+                    lengths = np.diff(np.r_[-1, ends, len(index)]) - 1
+                coord = node.get("coord")
+                points = coord.get("point") if isinstance(coord, Node) else None
+                vertices = len(points) // 3 if isinstance(points, list) else 0
+                memo[id(node)] = 1, int(np.maximum(lengths - 2, 0).sum()), 1, vertices        # a fan per polygon
             else:
                 sub = [memo[id(k)] for k in kids]
                 memo[id(node)] = (1 + sum(k[0] for k in sub), sum(k[1] for k in sub),
-                                  1 + max((k[2] for k in sub), default=0))
+                                  1 + max((k[2] for k in sub), default=0), sum(k[3] for k in sub))
         return memo[id(root)]
 
     totals = [count(n) for n in nodes]
@@ -447,6 +463,9 @@ def triangle_meshes(nodes: list[Node], source: str) -> list[TriangleMesh]:
                          "(shared USE nodes)", source, where)
     if sum(t[1] for t in totals) > MAX_MESH_TRIANGLES:
         raise InputError(f"the scene graph instances more than {MAX_MESH_TRIANGLES:,} triangles "
+                         "(shared USE nodes)", source, where)
+    if sum(t[3] for t in totals) > MAX_MESH_VERTICES:
+        raise InputError(f"the scene graph instances more than {MAX_MESH_VERTICES:,} vertices "
                          "(shared USE nodes)", source, where)
     for n in nodes:
         walk(n, np.eye(4), None)

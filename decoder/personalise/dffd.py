@@ -72,18 +72,34 @@ def _key(positions: np.ndarray, control: np.ndarray) -> str:
     return h.hexdigest()[:24]
 
 
+def _cached(path: str, shape: tuple[int, int]):
+    """The weights stored at ``path``, or None when the file is not a sound cache entry
+    of that shape (anything else in the cache folder - a FIFO, a truncated or foreign
+    file - means: compute them again)."""
+    import io
+
+    from ..reading import read_input_file
+
+    try:
+        data = read_input_file(path, "cache file", 64 * 16 * (shape[0] + 1) + (1 << 20))   # 64 weights a row
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            W = csr_matrix((z["data"], z["indices"], z["indptr"]), shape=tuple(int(v) for v in z["shape"]))
+        if W.shape != shape or not np.all(np.isfinite(W.data)):
+            return None
+        return W
+    except Exception:                             # a broken cache entry is recomputed, never fatal
+        return None
+
+
 def dffd_weights(positions: np.ndarray, feature_points: np.ndarray, use_cache: bool = True) -> DffdWeights:
     """Sibson coordinates of ``positions`` for the control points (``feature_points`` +
     cage), from the cache when they were computed before."""
     control = np.r_[np.asarray(feature_points, np.float64), cage_points(positions)]
     path = os.path.join(cache_dir(), f"sibson-{_key(positions, control)}.npz")
     if use_cache and os.path.exists(path):
-        try:
-            z = np.load(path)
-            W = csr_matrix((z["data"], z["indices"], z["indptr"]), shape=tuple(z["shape"]))
+        W = _cached(path, (len(positions), len(control)))
+        if W is not None:
             return DffdWeights(W, control, len(feature_points))
-        except (OSError, ValueError, KeyError):
-            pass                                  # a broken cache file: recompute
     W = sibson_coordinates(VoronoiCells(control), positions)
     if use_cache:
         try:

@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..face import tables
-from ..limits import MAX_FBA_FILE_BYTES, MAX_PLANE_FRAMES_SKIP
+from ..limits import MAX_DAMAGE_REPORTS, MAX_FBA_FILE_BYTES, MAX_PLANE_FRAMES_SKIP, MAX_STREAM_FRAMES
 from ..reading import read_input_file
 from .arith import MAX_FREQUENCY, AdaptiveModel, ArithmeticDecoder, ArithmeticEncoder
 from .bits import BitReader, BitstreamError, BitWriter, NeedMoreData
@@ -61,6 +61,9 @@ END_CODE = 0xB1
 #: FAP groups 1..10 as 0-based FAP index ranges [GROUP_BOUNDS[g], GROUP_BOUNDS[g+1])
 GROUP_BOUNDS = (0, 2, 18, 30, 38, 42, 47, 50, 60, 64, 68)
 RANGE_DELTA = 60
+#: frames held back after a jump before they go out without a time code's word (a stream
+#: with no intra plane for that long has nothing to confirm them with)
+MAX_HELD_FRAMES = 4096
 #: FAP 1 / FAP 2 field ranges: select (max), and the blend/intensity maximum
 VISEME_SELECT_MAX, EXPRESSION_SELECT_MAX, BLEND_MAX = 14, 6, 63
 #: the new-range flags come as i_max, i_min, p_max, p_min; the range lists are kept as
@@ -482,8 +485,9 @@ def _encode_fields(enc, models, intra, fields, prev_fields, names, idx, fq, rec,
 class DecodeReport:
     planes: int = 0
     intra_planes: int = 0
-    damaged: list[str] = field(default_factory=list)     # one message per damaged region skipped
+    damaged: list[str] = field(default_factory=list)     # one message per damaged region (the first 100)
     fps: float = 0.0
+    damage_count: int = 0                                  # every damaged region, reported or not
 
 
 class _PlaneState:
@@ -528,6 +532,7 @@ def decode_fba(data: bytes, source: str = "<bytes>", resync: bool = False) -> tu
     and carries on.  With ``resync`` this is exactly :class:`FbaStreamDecoder` fed the
     whole stream at once: the same frames whatever the chunks a live stream came in."""
     dec = FbaStreamDecoder(source, resync=resync)
+    dec._whole = True
     frames = dec._decode(bytes(data), final=True)
     if not dec.started:
         raise BitstreamError("no fba_object_start_code (0x000001BA) or plane start code in the data", source, 0)
@@ -536,8 +541,8 @@ def decode_fba(data: bytes, source: str = "<bytes>", resync: bool = False) -> tu
             raise BitstreamError("the stream ends without visual_object_sequence_end_code (truncated)", source,
                                  dec._r.origin + dec._r.n)
         dec._note(f"{source}: the stream ends without an end code (truncated)")
-    report = DecodeReport(dec.planes, dec.intra_planes, list(dec.damaged), dec.fps)
-    return _to_sequence(frames, dec.fps, source), report
+    report = DecodeReport(dec.planes, dec.intra_planes, list(dec.damaged), dec.fps, dec.damage_count)
+    return frames.sequence(dec.fps, source), report
 
 
 def _decode_plane(r: BitReader, st: _PlaneState, need_intra: bool):
@@ -690,22 +695,42 @@ _NO_FRAMES = (np.zeros((0, FAP_COUNT), bool), np.zeros((0, FAP_COUNT), np.int32)
               np.zeros((0, EXPRESSION_FIELDS), np.int16), np.zeros(0, np.int64))
 
 
-def _to_sequence(frames, fps: float, source: str) -> FapSequence:
-    n = len(frames)
-    if n == 0:             # the common answer of a live decoder fed a few bytes: no new arrays
-        return FapSequence("2.1", "fba", float(fps), *_NO_FRAMES, source=source)
-    masks = np.zeros((n, FAP_COUNT), bool)
-    values = np.zeros((n, FAP_COUNT), np.int32)
-    vis = np.zeros((n, VISEME_FIELDS), np.int16)
-    exp = np.zeros((n, EXPRESSION_FIELDS), np.int16)
-    numbers = np.zeros(n, np.int64)
-    for i, (frame, mask, out, v, e, *_) in enumerate(frames):
-        numbers[i] = frame
-        masks[i] = mask
-        values[i] = np.clip(out, -2**31 + 1, 2**31 - 1)
-        vis[i] = v
-        exp[i] = e
-    return FapSequence("2.1", "fba", float(fps), masks, values, vis, exp, numbers, source=source)
+class _Frames:
+    """Decoded frames, packed into arrays in batches (about 370 bytes a frame, not a
+    tuple of small arrays; one vectorised copy per batch)."""
+
+    BATCH = 2048
+
+    def __init__(self):
+        self._pending: list[tuple] = []
+        self._done: list[tuple] = []          # packed batches: (masks, values, vis, exp, numbers)
+        self.n = 0
+
+    def __len__(self) -> int:
+        return self.n
+
+    def append(self, frame: tuple) -> None:
+        self._pending.append(frame)
+        self.n += 1
+        if len(self._pending) >= self.BATCH:
+            self._pack()
+
+    def _pack(self) -> None:
+        if not self._pending:
+            return
+        p = self._pending
+        self._done.append((np.array([f[1] for f in p], bool),
+                           np.clip(np.array([f[2] for f in p], np.int64), -2**31 + 1, 2**31 - 1).astype(np.int32),
+                           np.array([f[3] for f in p], np.int16), np.array([f[4] for f in p], np.int16),
+                           np.array([f[0] for f in p], np.int64)))
+        self._pending = []
+
+    def sequence(self, fps: float, source: str) -> FapSequence:
+        if self.n == 0:             # the common answer of a live decoder fed a few bytes: no new arrays
+            return FapSequence("2.1", "fba", float(fps), *_NO_FRAMES, source=source)
+        self._pack()
+        parts = self._done[0] if len(self._done) == 1 else tuple(np.concatenate(a) for a in zip(*self._done))
+        return FapSequence("2.1", "fba", float(fps), *parts, source=source)
 
 
 def read_fba(path, resync: bool = False) -> tuple[FapSequence, DecodeReport]:
@@ -750,6 +775,10 @@ def write_fba(path, data: bytes) -> None:
 
 def is_fba(data: bytes) -> bool:
     return data[:4] == b"\x00\x00\x01" + bytes([FBA_OBJECT_START_CODE])
+
+
+class _TooManyFrames(Exception):
+    pass
 
 
 class FbaStreamDecoder:
@@ -800,7 +829,10 @@ class FbaStreamDecoder:
         self._dropping = False        # inside a run of dropped frames (one message per run)
         self._closed = False
         self.ended = False
-        self.damaged: list[str] = []
+        self.damaged: list[str] = []     # the first MAX_DAMAGE_REPORTS messages
+        self.damage_count = 0            # every damaged part, reported or not
+        self._given = 0                  # frames given out in this call (at most MAX_STREAM_FRAMES)
+        self._whole = False              # decode_fba: the whole stream in one call
         self.planes = 0
         self.intra_planes = 0
 
@@ -812,21 +844,24 @@ class FbaStreamDecoder:
         """Add bytes; returns the frames they completed (possibly none)."""
         if self._closed:
             raise ValueError("feed() after close()")
-        return _to_sequence(self._decode(bytes(data), final=False), self._st.fps, self.source)
+        return self._decode(bytes(data), final=False).sequence(self._st.fps, self.source)
 
     def close(self) -> FapSequence:
         """The stream is over: decode what is left (a truncated tail is reported).
         Closing again returns nothing more."""
         if self._closed:
-            return _to_sequence([], self._st.fps, self.source)
+            return _Frames().sequence(self._st.fps, self.source)
         frames = self._decode(b"", final=True)
         if not self.ended:
             self._note(f"{self.source}: the stream ends without an end code")
-        return _to_sequence(frames, self._st.fps, self.source)
+        return frames.sequence(self._st.fps, self.source)
 
     # ------------------------------------------------------------------ the engine
     def _note(self, message: str) -> None:
-        self.damaged.append(message)
+        """Report damage: the first MAX_DAMAGE_REPORTS messages are kept, all are counted."""
+        self.damage_count += 1
+        if len(self.damaged) < MAX_DAMAGE_REPORTS:
+            self.damaged.append(message)
 
     def _damage(self, err: BitstreamError) -> None:
         if not self._resync:
@@ -841,9 +876,40 @@ class FbaStreamDecoder:
             r.complete = True
             self._closed = True
         elif self._received < self._retry_at:
-            return []                             # the plane is still incomplete
+            return _Frames()                      # the plane is still incomplete
         self._retry_at = 0
-        out: list[tuple] = []
+        self._given = 0
+        out = _Frames()
+        try:
+            self._run(r, out, final)
+        except _TooManyFrames:
+            if self._whole:
+                raise BitstreamError(f"the stream holds more than {MAX_STREAM_FRAMES:,} frames", self.source,
+                                     r.origin + r.pos) from None
+            # a live decoder keeps going, but never returns more than that from one call
+            self._note(f"{self.source} (bit {r.origin + r.pos}): more than {MAX_STREAM_FRAMES:,} frames in one "
+                       "call: the rest of what was fed is skipped")
+            self._held = []
+            self._need_intra = True
+            self._renumber = True
+            self._seeking = True
+            self._seek_from = r.origin + max(0, r.n - 24)
+            self._seek_end_after = r.origin + r.n
+        if final:
+            self._release_at_end(out)
+        return out
+
+    def _release_at_end(self, out: _Frames) -> None:
+        try:
+            self._release(out)
+        except _TooManyFrames:
+            if self._whole:
+                raise BitstreamError(f"the stream holds more than {MAX_STREAM_FRAMES:,} frames", self.source) \
+                    from None
+            self._note(f"{self.source}: more than {MAX_STREAM_FRAMES:,} frames in one call: the rest skipped")
+            self._held = []
+
+    def _run(self, r: BitReader, out: _Frames, final: bool) -> None:
         while not self.ended:
             if not self.started and not self._resync:
                 if r.n < 32:
@@ -926,11 +992,8 @@ class FbaStreamDecoder:
             self._place(frame, out)
             self._renumber = False
             self._commit()
-        if final:
-            self._release(out)
-        return out
 
-    def _place(self, frame: tuple, out: list) -> None:
+    def _place(self, frame: tuple, out: _Frames) -> None:
         """Number a decoded frame (time code checks) and give it out, hold it back or
         drop it."""
         st = self._st
@@ -966,15 +1029,17 @@ class FbaStreamDecoder:
         self._last_decoded = number
         if self._resync and (self._held or (jump and not witnessed)):
             self._held.append(frame)
+            if len(self._held) > MAX_HELD_FRAMES:      # no intra plane for that long: nothing to wait for
+                self._release(out)
             return
         self._give(frame, out)
 
-    def _release(self, out: list) -> None:
+    def _release(self, out: _Frames) -> None:
         for f in self._held:
             self._give(f, out)
         self._held = []
 
-    def _give(self, frame: tuple, out: list) -> None:
+    def _give(self, frame: tuple, out: _Frames) -> None:
         if self._last_out is not None and frame[0] <= self._last_out:
             if not self._dropping:
                 self._note(f"{self.source}: frame {frame[0]} and the frames up to {self._last_out} after it dropped: "
@@ -982,6 +1047,9 @@ class FbaStreamDecoder:
                            f"miscounted the frames)")
             self._dropping = True
             return
+        if self._given >= MAX_STREAM_FRAMES:
+            raise _TooManyFrames()
+        self._given += 1
         self._dropping = False
         self._last_out = frame[0]
         self._st.recent.append(frame[0])

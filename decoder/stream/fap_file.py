@@ -35,7 +35,7 @@ import numpy as np
 from ..atomic import atomic_output
 from ..errors import InputError
 from ..face.tables import FAP_COUNT
-from ..limits import MAX_FAP_FILE_BYTES, MAX_FRAME_NUMBER, MAX_LINE_CHARS
+from ..limits import MAX_FAP_FILE_BYTES, MAX_FRAME_NUMBER, MAX_LINE_CHARS, MAX_STREAM_FRAMES
 from ..reading import read_input_file
 
 __all__ = ["FapSequence", "read_fap", "parse_fap", "parse_fap_bytes", "write_fap", "VISEME_FIELDS",
@@ -45,6 +45,7 @@ VISEME_FIELDS = 4
 EXPRESSION_FIELDS = 6
 MAX_ABS_VALUE = 2**31 - 1
 MAX_FPS = 1000.0
+MIN_FPS = 0.01             # a frame every 100 s
 
 
 @dataclass
@@ -136,21 +137,36 @@ def _integer(tok: str, what: str, warn: list[str], lineno: int) -> int:
     return r
 
 
+def split_lines(text: str) -> list[str]:
+    """Lines ended by LF, CRLF or CR only (``str.splitlines`` would also break at form
+    feeds and at bytes such as 0x85 that a Latin-1 name may hold)."""
+    return text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+
+
 def parse_fap(text: str, source: str = "<string>") -> FapSequence:
-    """Parse ``.fap`` text; ``source`` names it in errors."""
-    raw = text.splitlines()
+    """Parse ``.fap`` text; ``source`` names it in errors.  Lines are split into tokens
+    one at a time (a bad line near the start is found at once, whatever the file's size),
+    masks are read in bulk and frames go into arrays sized from the line count."""
+    raw = split_lines(text)
     if len(text) > MAX_LINE_CHARS:
         lengths = [len(ln) for ln in raw]
         k = max(range(len(lengths)), key=lengths.__getitem__, default=0)
         if lengths and lengths[k] > MAX_LINE_CHARS:
             raise InputError(f"line of {lengths[k]:,} characters; at most {MAX_LINE_CHARS:,} are accepted", source,
                              k + 1)
-    lines = [(n, ln.split()) for n, ln in enumerate(raw, 1)]
-    lines = [(n, toks) for n, toks in lines if toks and not toks[0].startswith("#")]
+
+    def content():
+        for n, ln in enumerate(raw, 1):
+            toks = ln.split()
+            if toks and not toks[0].startswith("#"):
+                yield n, toks
+
+    lines = content()
     warnings: list[str] = []
-    if not lines:
+    first = next(lines, None)
+    if first is None:
         raise InputError("empty file: no header 'VERSION NAME FPS FRAMES'", source)
-    n0, hdr = lines[0]
+    n0, hdr = first
     if len(hdr) < 4:
         raise InputError(f"header must be 'VERSION NAME FPS FRAMES', got {len(hdr)} fields", source, n0)
     try:
@@ -160,47 +176,56 @@ def parse_fap(text: str, source: str = "<string>") -> FapSequence:
     except ValueError as exc:
         raise InputError(str(exc), source, n0) from None
     name = " ".join(hdr[1:-2])
-    if not 0 < fps <= MAX_FPS:
-        raise InputError(f"frame rate {hdr[-2]} is out of range (0 < fps <= {MAX_FPS:g})", source, n0)
+    if not MIN_FPS <= fps <= MAX_FPS:
+        raise InputError(f"frame rate {hdr[-2][:40]} is out of range ({MIN_FPS:g} <= fps <= {MAX_FPS:g})", source, n0)
     if nframes < 0 or nframes != int(nframes):
-        raise InputError(f"frame count {hdr[-1]} must be a whole number >= 0", source, n0)
+        raise InputError(f"frame count {hdr[-1][:40]} must be a whole number >= 0", source, n0)
     nframes = int(nframes)
     if version_num < 2.0 or version_num >= 3.0:
-        warnings.append(f"version {hdr[0]} is not 2.x; read as 2.1")
+        warnings.append(f"version {hdr[0][:40]} is not 2.x; read as 2.1")
 
-    masks, values, vis, exp, numbers, value_lines = [], [], [], [], [], []
-    body = lines[1:]
-    i = 0
-    while i < len(body):
-        mline, mtoks = body[i]
-        if i + 1 >= len(body):
+    cap = len(raw) // 2 + 1                      # at most one frame per two lines
+    masks = np.zeros((cap, FAP_COUNT), bool)
+    values = np.zeros((cap, FAP_COUNT), np.int32)
+    vis = np.zeros((cap, VISEME_FIELDS), np.int16)
+    exp = np.zeros((cap, EXPRESSION_FIELDS), np.int16)
+    numbers = np.zeros(cap, np.int64)
+    value_lines = np.zeros(cap, np.int64)
+    count = 0
+    for mline, mtoks in lines:
+        got = next(lines, None)
+        if got is None:
             raise InputError("mask line without a value line (file truncated?)", source, mline)
-        vline, vtoks = body[i + 1]
-        i += 2
+        vline, vtoks = got
+        if count >= MAX_STREAM_FRAMES:
+            raise InputError(f"more than {MAX_STREAM_FRAMES:,} frames", source, mline)
         try:
             if len(mtoks) < FAP_COUNT:
                 raise InputError(f"mask has {len(mtoks)} entries, expected {FAP_COUNT}", source, mline)
-            if len(mtoks) > FAP_COUNT and not any("mask entries" in w for w in warnings):
+            if len(mtoks) > FAP_COUNT and not any(w.startswith("masks with") for w in warnings):
                 warnings.append(f"masks with {len(mtoks)} entries: the first {FAP_COUNT} are used (line {mline})")
-            mask = np.zeros(FAP_COUNT, bool)
-            for k, tok in enumerate(mtoks[:FAP_COUNT]):
-                if tok not in ("0", "1"):
-                    raise InputError(f"mask entry {k + 1} is {tok!r}, expected 0 or 1", source, mline)
-                mask[k] = tok == "1"
+            bits = "".join(mtoks[:FAP_COUNT])
+            if len(bits) != FAP_COUNT or bits.strip("01"):
+                k = next(k for k, tok in enumerate(mtoks[:FAP_COUNT]) if tok not in ("0", "1"))
+                raise InputError(f"mask entry {k + 1} is {mtoks[k][:40]!r}, expected 0 or 1", source, mline)
+            mask = np.frombuffer(bits.encode("ascii"), np.uint8) == 49
             frame, row, v, e = _parse_values(vtoks, mask, warnings, vline, source)
         except InputError:
             raise
         except ValueError as exc:
             raise InputError(str(exc), source, vline) from None
-        masks.append(mask)
-        values.append(row)
-        vis.append(v)
-        exp.append(e)
-        numbers.append(frame)
-        value_lines.append(vline)
-    if len(numbers) != nframes:
-        warnings.append(f"header announces {nframes} frames, the file has {len(numbers)}")
-    nums = np.asarray(numbers, dtype=np.int64)
+        masks[count] = mask
+        values[count] = row
+        vis[count] = v
+        exp[count] = e
+        numbers[count] = frame
+        value_lines[count] = vline
+        count += 1
+    masks, values, vis, exp = masks[:count], values[:count], vis[:count], exp[:count]
+    numbers, value_lines = numbers[:count], value_lines[:count]
+    if count != nframes:
+        warnings.append(f"header announces {nframes} frames, the file has {count}")
+    nums = numbers
     if len(nums) > 1:
         steps = np.diff(nums)
         if np.any(steps <= 0):
@@ -263,9 +288,22 @@ def _parse_values(toks, mask, warnings, lineno, source):
                 raise ValueError(f"FAP {k + 1} field {j + 1} value {v} is out of range")
             target[j] = v
     row = np.zeros(FAP_COUNT, np.int32)
-    for k in np.flatnonzero(mask[2:]) + 2:
-        row[k] = _integer(vals[pos], f"FAP {k + 1} value", warnings, lineno)
-        pos += 1
+    low_idx = np.flatnonzero(mask[2:]) + 2
+    if len(low_idx):
+        toks = vals[pos:pos + len(low_idx)]
+        try:
+            got = np.array(toks, dtype=np.float64)           # the usual case, in bulk
+        except ValueError:
+            got = None
+        if got is None or not np.all(np.abs(got) <= MAX_ABS_VALUE):     # NaN fails this too: one by one
+            for k, tok in zip(low_idx, toks):
+                row[k] = _integer(tok, f"FAP {k + 1} value", warnings, lineno)
+        else:
+            rounded = np.where(got >= 0, np.floor(got + 0.5), -np.floor(-got + 0.5))
+            if np.any(rounded != got) and not any(w.startswith("decimal") for w in warnings):
+                warnings.append(f"decimal values rounded to integers (first at line {lineno})")
+            row[low_idx] = rounded.astype(np.int64)
+        pos += len(low_idx)
     if mask[0]:
         row[0] = vis[2]
     if mask[1]:
@@ -282,7 +320,7 @@ EXPRESSION_RANGES = (("expression_select1", 0, 6), ("expression_intensity1", 0, 
 def _warn_high_level_ranges(masks, vis, exp, value_lines, warnings) -> None:
     """A warning per FAP 1/2 field that leaves its range (the decoder reads an
     out-of-range selection as none and clips intensities and blends)."""
-    if not masks:
+    if len(masks) == 0:
         return
     m = np.asarray(masks, bool)
     lines = np.asarray(value_lines)

@@ -46,7 +46,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from ..decoder.errors import Mpeg4FaceError
+    import warnings
+
+    import numpy as np
+
+    from ..decoder.errors import Mpeg4FaceError, printable
+
+    # every result is checked for finiteness where it matters; numpy's own warnings
+    # about overflow in hostile input would only put extra lines before the error
+    np.seterr(all="ignore")
+    warnings.simplefilter("ignore", RuntimeWarning)
 
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -55,7 +64,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return args.func(args)
     except Mpeg4FaceError as exc:
-        print(f"mpeg4face: error: {exc}", file=sys.stderr)
+        print(f"mpeg4face: error: {printable(str(exc), 2000)}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("mpeg4face: interrupted", file=sys.stderr)
@@ -66,7 +75,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:           # a bug, not the user's input: one line, traceback on request
         if os.environ.get("MPEG4FACE_DEBUG"):
             raise
-        print(f"mpeg4face: internal error: {type(exc).__name__}: {exc} (this is a bug; set MPEG4FACE_DEBUG=1 "
+        print(f"mpeg4face: internal error: {type(exc).__name__}: {printable(str(exc), 500)} "
+              "(this is a bug; set MPEG4FACE_DEBUG=1 "
               "for the traceback)", file=sys.stderr)
         return EXIT_INTERNAL
 

@@ -24,7 +24,7 @@ def add_commands(sub) -> None:
                    "error, or takes over a second")
     p.add_argument("--fuzz-seed", type=int, default=0, metavar="S", help="seed of the fuzzing run (default 0)")
     p.add_argument("--fuzz-parsers", metavar="NAME,...", help="only these parsers (default all: "
-                   "fap, fba-file, fba-stream, fdp-text, fdp-json, fdp-vrml, obj, vrml-surface)")
+                   "fap, fba-file, fba-stream, fdp-text, fdp-json, fdp-vrml, fdp-files, obj, vrml-surface)")
     p.add_argument("--fuzz-save", metavar="DIR", help="save every failing input (and why) into DIR")
     p.add_argument("--fuzz-replay", nargs=2, metavar=("PARSER", "FILE"), help="run one saved input again")
     p.set_defaults(func=cmd_bench)

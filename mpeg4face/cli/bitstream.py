@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import sys
 
-from .common import EXIT_OK, load_fap
+from .common import EXIT_OK, load_fap, tell
 
 
 def add_commands(sub) -> None:
@@ -83,9 +83,11 @@ def cmd_decode(args) -> int:
     check_writable(args.output)
     seq, report = read_fba(args.input, resync=args.resync)
     for d in report.damaged:
-        print(f"mpeg4face: warning: damaged: {d}", file=sys.stderr)
+        tell(f"mpeg4face: warning: damaged: {d}")
+    if report.damage_count > len(report.damaged):
+        tell(f"mpeg4face: warning: ... and {report.damage_count - len(report.damaged):,} more damaged parts")
     write_fap(args.output, seq)
     print(f"mpeg4face: wrote {args.output}: {len(seq)} frames at {seq.fps:g} fps ({report.planes} planes, "
-          f"{report.intra_planes} intra" + (f", {len(report.damaged)} damaged parts skipped" if report.damaged else "")
+          f"{report.intra_planes} intra" + (f", {report.damage_count:,} damaged parts skipped" if report.damage_count else "")
           + ")", file=sys.stderr)
     return EXIT_OK

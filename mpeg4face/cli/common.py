@@ -5,6 +5,14 @@ from __future__ import annotations
 import argparse
 import sys
 
+def tell(text: str) -> None:
+    """One line on stderr, control characters escaped (file names and messages may come
+    from a hostile input)."""
+    from ..decoder.errors import printable
+
+    print(printable(text, 2000), file=sys.stderr)
+
+
 EXIT_OK = 0
 EXIT_INTERNAL = 1
 EXIT_USAGE = 2
@@ -34,13 +42,13 @@ def head_and_rig(args, need_rig: bool = True):
 
     fdp = read_fdp(args.fdp)
     for w in fdp.warnings:
-        print(f"mpeg4face: warning: {args.fdp}: {w}", file=sys.stderr)
+        tell(f"mpeg4face: warning: {args.fdp}: {w}")
     result = personalise(head, fdp)
     if result.interpolated:
         print(f"mpeg4face: {args.fdp}: {len(result.interpolated)} feature points were missing and "
               f"interpolated", file=sys.stderr)
     for note in result.notes:
-        print(f"mpeg4face: {args.fdp}: {note}", file=sys.stderr)
+        tell(f"mpeg4face: {args.fdp}: {note}")
     rig = FaceRig(result.head, template=generic_rig()) if need_rig else None
     return result.head, rig
 
@@ -78,7 +86,7 @@ def load_fap(path: str):
 
     seq = read_stream(path)
     for w in seq.warnings:
-        print(f"mpeg4face: warning: {path}: {w}", file=sys.stderr)
+        tell(f"mpeg4face: warning: {path}: {w}")
     return seq
 
 

@@ -65,7 +65,11 @@ def cmd_say(args) -> int:
     from ..encoder.espeak import MAX_TEXT
 
     # standard input may be endless (a pipe from /dev/zero): read one character past the limit
-    text = sys.stdin.read(MAX_TEXT + 1) if args.text == "-" else args.text
+    try:
+        text = sys.stdin.read(MAX_TEXT + 1) if args.text == "-" else args.text
+        text.encode("utf-8")
+    except UnicodeError:
+        raise InputError("the text is not valid UTF-8", "say") from None
     if not args.out.lower().endswith(".fap"):
         raise InputError(f"{args.out!r}: the FAP stream is written as .fap", "--out")
     check_writable(args.out)

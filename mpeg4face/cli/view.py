@@ -216,6 +216,11 @@ def _render_video(args, size) -> int:
     poses = PoseSource(seq, rig, values=stream_values(seq, args))
     playback = Playback.for_sequence(seq, PlaybackClock())
     n = int(seq.frame_numbers[-1] - seq.frame_numbers[0]) + 1      # one video frame per stream tick
+    from ..decoder.limits import MAX_STREAM_FRAMES
+
+    if n > MAX_STREAM_FRAMES:
+        raise InputError(f"the stream spans {n:,} frames ({n / seq.fps / 3600:.1f} hours); a video is at most "
+                         f"{MAX_STREAM_FRAMES:,} frames", args.fap)
     renderer = OffscreenRenderer(size, samples=args.samples, head=head)
     camera = renderer.camera(args.view)
     started = time.perf_counter()
