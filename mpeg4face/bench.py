@@ -479,6 +479,31 @@ def bitstream_rows(repeat: int = 3, extra: tuple[str, ...] = (), quants=(1, 2, 4
         med, s = _median_time(lambda: decode_fba(res.data), repeat)
         rows.append(_row("bitstream decoding, same stream", len(speech) / med, "frames/s", ">= 5000",
                          [len(speech) / x for x in s]))
+        rows += _streaming_rows(speech, repeat)
+    return rows
+
+
+def _streaming_rows(speech, repeat: int) -> list[dict]:
+    """The live decoder on a 20,000-frame stream (speech.fap repeated) fed in chunks of
+    4 kB, 300 kB and 1 MB: its cost per frame must not depend on the chunk size."""
+    from .decoder.stream.bitstream import FbaStreamDecoder, encode_fba
+    from .decoder.stream.fap_file import FapSequence
+
+    reps = 20000 // len(speech) + 1
+    long = FapSequence(speech.version, speech.name, speech.fps, np.tile(speech.masks, (reps, 1)),
+                       np.tile(speech.values, (reps, 1)), np.tile(speech.visemes, (reps, 1)),
+                       np.tile(speech.expressions, (reps, 1)), np.arange(len(speech) * reps))
+    data = encode_fba(long, quant=4).data
+    rows = []
+    for chunk in (4096, 300_000, 1 << 20):
+        def run():
+            dec = FbaStreamDecoder()
+            for i in range(0, len(data), chunk):
+                dec.feed(data[i:i + chunk])
+            dec.close()
+        med, s = _median_time(run, max(1, min(repeat, 3)))
+        rows.append(_row(f"live FBA decoding, {len(long):,} frames fed in {chunk:,}-byte chunks", med / len(long) * 1e6,
+                         "us/frame", "same for any chunk", [x / len(long) * 1e6 for x in s]))
     return rows
 
 
