@@ -15,11 +15,24 @@ import numpy as np
 
 def triangulate(polygons: Iterable[Sequence[int]]) -> np.ndarray:
     """Fan-triangulate polygons (quads become two triangles) into a ``(T, 3)`` array."""
-    tris: list[tuple[int, int, int]] = []
-    for poly in polygons:
-        for k in range(1, len(poly) - 1):
-            tris.append((poly[0], poly[k], poly[k + 1]))
-    return np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+    polys = [list(p) for p in polygons]
+    lengths = np.fromiter((len(p) for p in polys), np.int64, len(polys))
+    corners = np.fromiter((i for p in polys for i in p), np.int64, int(lengths.sum()))
+    return fan_triangles(corners, lengths)
+
+
+def fan_triangles(corners: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """The same for polygons laid end to end: ``corners`` holds each polygon's corners
+    in turn, ``lengths`` their counts.  Each polygon fans out of its first corner,
+    ``(p0, pk, pk+1)``, polygon by polygon (vectorised: no loop per triangle)."""
+    corners = np.asarray(corners, np.int64)
+    lengths = np.asarray(lengths, np.int64)
+    if len(lengths) == 0:
+        return np.zeros((0, 3), np.int64)
+    first = np.repeat(np.cumsum(lengths) - lengths, lengths)     # where each corner's polygon begins
+    offset = np.arange(len(corners)) - first                      # the corner's place in its polygon
+    at = np.flatnonzero((offset >= 1) & (offset <= np.repeat(lengths, lengths) - 2))
+    return np.stack([corners[first[at]], corners[at], corners[at + 1]], axis=1)
 
 
 class VertexNormals:

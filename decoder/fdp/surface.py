@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
+from ..face.mesh import triangulate
 from ..limits import MAX_COORDINATE, MAX_LINE_CHARS, MAX_MESH_FILE_BYTES, MAX_MTL_FILE_BYTES
 from ..reading import read_input_file
 from . import vrml
@@ -87,27 +88,13 @@ def surface_from_vrml(nodes: list, source: str, base_dir: str | None = None) -> 
 def _from_obj(obj, path: str, base_dir: str | None) -> Surface:
     polys = [p for name in obj.groups for p in obj.groups[name]]
     tpolys = [t for name in obj.groups for t in obj.group_texcoords[name]]
-    lengths = np.fromiter((len(p) for p in polys), np.int64, len(polys))
-    flat = np.fromiter((i for p in polys for i in p), np.int64, int(lengths.sum()))
-    tri = _fan(flat, lengths)
+    tri = triangulate(polys)
     corner_uv = None
     if len(obj.texcoords) and not any(t is None for tp in tpolys for t in tp):
-        tflat = np.fromiter((i for tp in tpolys for i in tp), np.int64, int(lengths.sum()))
-        tuv = _fan(tflat, lengths)
+        tuv = triangulate(tpolys)
         corner_uv = obj.texcoords[tuv] if len(tuv) else None
     image = _mtl_image(base_dir, obj.mtllibs) if corner_uv is not None and base_dir else None
     return check_surface(Surface(obj.positions, tri, corner_uv, image, path))
-
-
-def _fan(flat: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """``(T, 3)`` triangles fanning out of each polygon's first corner (vectorised):
-    polygon by polygon, as ``(p0, pj, pj+1)``."""
-    if len(lengths) == 0:
-        return np.zeros((0, 3), np.int64)
-    first = np.repeat(np.cumsum(lengths) - lengths, lengths)
-    offset = np.arange(len(flat)) - first
-    at = np.flatnonzero((offset >= 1) & (offset <= np.repeat(lengths, lengths) - 2))
-    return np.stack([flat[first[at]], flat[at], flat[at + 1]], axis=1)
 
 
 def _mtl_image(base: str, libs: list[str]) -> str | None:

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
+from ..face.mesh import fan_triangles
 from ..limits import MAX_MESH_TRIANGLES, MAX_MESH_VERTICES, MAX_NESTING, MAX_VRML_INSTANCES, MAX_VRML_TOKENS
 
 __all__ = ["Node", "tokenize", "parse_nodes", "has_face_set", "first_image_url", "TriangleMesh", "triangle_meshes"]
@@ -439,10 +440,7 @@ def triangle_meshes(nodes: list[Node], source: str) -> list[TriangleMesh]:
                     index = np.asarray(v if isinstance(v, list) else [], dtype=np.float64)
                 except (TypeError, ValueError):   # not numbers: the face set reports it
                     index = np.zeros(0)
-                lengths = np.zeros(0, np.int64)
-                if len(index):
-                    ends = np.flatnonzero(index == -1.0)
-                    lengths = np.diff(np.r_[-1, ends, len(index)]) - 1
+                lengths = _polygon_runs(index)[1]
                 coord = node.get("coord")
                 points = coord.get("point") if isinstance(coord, Node) else None
                 vertices = len(points) // 3 if isinstance(points, list) else 0
@@ -551,16 +549,14 @@ def _polygon_runs(index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _fans(index: np.ndarray, starts: np.ndarray, lengths: np.ndarray, reverse: bool) -> np.ndarray:
-    """``(T, 3)`` triangles fanning out of each polygon's first corner (of the reversed
-    polygon when ``reverse``), polygon by polygon (vectorised)."""
+    """``(T, 3)`` fan triangles of the polygons ``index[starts[k]:starts[k] + lengths[k]]``,
+    each one reversed first when ``reverse`` (``ccw FALSE``)."""
     if len(starts) == 0:
         return np.zeros((0, 3), np.int64)
-    first = np.repeat(np.cumsum(lengths) - lengths, lengths)     # where each corner's polygon begins
-    each = np.repeat(lengths, lengths)
-    offset = np.arange(int(lengths.sum())) - first                # the corner's place in its polygon
-    corners = index[np.repeat(starts, lengths) + (each - 1 - offset if reverse else offset)]
-    at = np.flatnonzero((offset >= 1) & (offset <= each - 2))
-    return np.stack([corners[first[at]], corners[at], corners[at + 1]], axis=1)
+    offset = np.arange(int(lengths.sum())) - np.repeat(np.cumsum(lengths) - lengths, lengths)
+    if reverse:
+        offset = np.repeat(lengths, lengths) - 1 - offset
+    return fan_triangles(index[np.repeat(starts, lengths) + offset], lengths)
 
 
 def _face_set(node: Node, M: np.ndarray, image, source) -> TriangleMesh:

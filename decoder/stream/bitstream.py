@@ -868,7 +868,7 @@ class FbaStreamDecoder:
             raise err
         self._note(str(err))
 
-    def _decode(self, data: bytes, final: bool) -> list[tuple]:
+    def _decode(self, data: bytes, final: bool) -> _Frames:
         r = self._r
         r.extend(data)
         self._received += len(data)
@@ -882,6 +882,8 @@ class FbaStreamDecoder:
         out = _Frames()
         try:
             self._run(r, out, final)
+            if final:
+                self._release(out)                # frames still held at the end go out
         except _TooManyFrames:
             if self._whole:
                 raise BitstreamError(f"the stream holds more than {MAX_STREAM_FRAMES:,} frames", self.source,
@@ -895,19 +897,7 @@ class FbaStreamDecoder:
             self._seeking = True
             self._seek_from = r.origin + max(0, r.n - 24)
             self._seek_end_after = r.origin + r.n
-        if final:
-            self._release_at_end(out)
         return out
-
-    def _release_at_end(self, out: _Frames) -> None:
-        try:
-            self._release(out)
-        except _TooManyFrames:
-            if self._whole:
-                raise BitstreamError(f"the stream holds more than {MAX_STREAM_FRAMES:,} frames", self.source) \
-                    from None
-            self._note(f"{self.source}: more than {MAX_STREAM_FRAMES:,} frames in one call: the rest skipped")
-            self._held = []
 
     def _run(self, r: BitReader, out: _Frames, final: bool) -> None:
         while not self.ended:
