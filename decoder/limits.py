@@ -63,3 +63,31 @@ MAX_FRAME_NUMBER = 1 << 40
 MAX_STREAM_FRAMES = 1_000_000
 #: damage messages kept per stream (all are counted)
 MAX_DAMAGE_REPORTS = 100
+
+# ----------------------------------------------------------------- the network (docs/protocol.md)
+#: one WebSocket message (a session header with its FDP is the largest; websockets
+#: refuses a frame that declares more before reading it)
+MAX_MESSAGE_BYTES = 16 * MiB
+#: an FDP from the network once inflated (its parts then meet the file limits above)
+MAX_FDP_WIRE_BYTES = 48 * MiB
+#: one access unit (one FBA plane): a legal plane is at most a few hundred bytes
+MAX_AU_BYTES = 4 * KiB
+#: a control message's JSON (hello, welcome, the session header's fields, events)
+MAX_CONTROL_BYTES = 16 * KiB
+#: characters of a room or participant name (letters, digits, "_" and "-")
+MAX_NAME_CHARS = 32
+#: participants sending in one room, and connections in one room
+MAX_ROOM_SENDERS = 32
+MAX_ROOM_CONNECTIONS = 256
+#: messages a connection may send per second, sustained (a burst of twice that is let
+#: through); 100 fps of planes plus keep-alives fit
+MAX_MESSAGES_PER_SECOND = 200
+#: bytes a connection may send per second, sustained; one session header may come as a
+#: burst on top (up to MAX_MESSAGE_BYTES)
+MAX_BYTES_PER_SECOND = 64 * KiB
+#: session headers a connection may send per minute (each one re-personalises the face)
+MAX_HEADERS_PER_MINUTE = 6
+#: messages and bytes waiting for one receiver; beyond, its queue is cut back to what it
+#: needs to catch up (a slow receiver never stalls the room)
+MAX_QUEUED_MESSAGES = 1024
+MAX_QUEUED_BYTES = 64 * MiB

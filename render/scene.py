@@ -116,15 +116,16 @@ class HeadScene:
         self.mouth_visible = not self.head.lips_sealed(positions)
 
     def draw(self, camera: Camera, size: tuple[int, int], eyes: EyeState | None = None,
-             backdrop: bool = True) -> None:
-        """Draw the head into the bound framebuffer (viewport = ``size``), then, with
-        ``backdrop``, the studio backdrop behind it.  With ``backdrop=False`` the head is
-        left over whatever the framebuffer was cleared to (clear to transparent black and
-        use :meth:`draw_backdrop_under` after resolving: cheaper on software GL)."""
+             backdrop: bool = True, origin: tuple[int, int] = (0, 0)) -> None:
+        """Draw the head into the bound framebuffer (viewport = ``size`` pixels at
+        ``origin``, from the bottom-left), then, with ``backdrop``, the studio backdrop
+        behind it.  With ``backdrop=False`` the head is left over whatever the
+        framebuffer was cleared to (clear to transparent black and use
+        :meth:`draw_backdrop_under` after resolving: cheaper on software GL)."""
         ctx = self.ctx
         eyes = eyes or EyeState()
         w, h = size
-        ctx.viewport = (0, 0, w, h)
+        ctx.viewport = (int(origin[0]), int(origin[1]), w, h)
         view = gl_bytes(camera.view_matrix())
         proj = gl_bytes(camera.projection_matrix(w / h))
         for prog in self.programs.values():

@@ -31,6 +31,29 @@ PRESETS = {glfw.KEY_1: "front", glfw.KEY_2: "left", glfw.KEY_3: "right", glfw.KE
 PRESENT_HZ = 75.0          # refresh cap: a 3D frame is drawn only when something changed
 
 
+def open_window(size: tuple[int, int], title: str):
+    """A glfw window with an OpenGL 3.3 core context: ``(window, moderngl context)``;
+    :class:`RenderError` when there is no display or no such OpenGL."""
+    glfw.ERROR_REPORTING = "ignore"          # failures are reported as RenderError below
+    if not glfw.init():
+        display = os.environ.get("DISPLAY")
+        raise RenderError("cannot open a window: no display" + (f" ({display})" if display else
+                          " (DISPLAY is not set; run under xvfb-run or on a desktop)"))
+    glfw.window_hint(glfw.CONTEXT_VERSION_MAJOR, 3)
+    glfw.window_hint(glfw.CONTEXT_VERSION_MINOR, 3)
+    glfw.window_hint(glfw.OPENGL_PROFILE, glfw.OPENGL_CORE_PROFILE)
+    glfw.window_hint(glfw.OPENGL_FORWARD_COMPAT, True)
+    glfw.window_hint(glfw.DEPTH_BITS, 0)      # drawing happens in the render target
+    glfw.window_hint(glfw.STENCIL_BITS, 0)
+    window = glfw.create_window(int(size[0]), int(size[1]), title, None, None)
+    if not window:
+        glfw.terminate()
+        raise RenderError("cannot open an OpenGL 3.3 core window on this display")
+    glfw.make_context_current(window)
+    glfw.swap_interval(0)
+    return window, moderngl.create_context(require=330)
+
+
 @dataclass
 class PlayerResult:
     presented: int
@@ -41,24 +64,7 @@ class PlayerResult:
 
 class PlayerWindow:
     def __init__(self, head, size=(800, 800), samples: int = 4, title: str = "mpeg4face", view: str = "front"):
-        glfw.ERROR_REPORTING = "ignore"          # failures are reported as RenderError below
-        if not glfw.init():
-            display = os.environ.get("DISPLAY")
-            raise RenderError("cannot open a window: no display" + (f" ({display})" if display else
-                              " (DISPLAY is not set; run under xvfb-run or on a desktop)"))
-        glfw.window_hint(glfw.CONTEXT_VERSION_MAJOR, 3)
-        glfw.window_hint(glfw.CONTEXT_VERSION_MINOR, 3)
-        glfw.window_hint(glfw.OPENGL_PROFILE, glfw.OPENGL_CORE_PROFILE)
-        glfw.window_hint(glfw.OPENGL_FORWARD_COMPAT, True)
-        glfw.window_hint(glfw.DEPTH_BITS, 0)      # drawing happens in the render target
-        glfw.window_hint(glfw.STENCIL_BITS, 0)
-        self.window = glfw.create_window(int(size[0]), int(size[1]), title, None, None)
-        if not self.window:
-            glfw.terminate()
-            raise RenderError("cannot open an OpenGL 3.3 core window on this display")
-        glfw.make_context_current(self.window)
-        glfw.swap_interval(0)
-        self.ctx = moderngl.create_context(require=330)
+        self.window, self.ctx = open_window(size, title)
         self.head = head
         self.scene = HeadScene(self.ctx, head)
         self.target = RenderTarget(self.ctx, glfw.get_framebuffer_size(self.window), samples)

@@ -28,12 +28,15 @@ STAGES = {
     f"{D}.fdp": (BASE + (f"{D}.face",), ("numpy", "PIL")),
     f"{D}.personalise": (BASE + (f"{D}.face", f"{D}.fdp"), ("numpy", "scipy", "PIL")),
     f"{D}.session": ((D,), ("numpy",)),
+    f"{D}.receiver": ((D,), ("numpy",)),
     D: ((), ()),                                   # decoder/__init__.py
     "mpeg4face.encoder": ((D,), ("numpy", "scipy")),
     "mpeg4face.render": ((D, "mpeg4face.shaders"), ("numpy", "moderngl", "glfw", "pyrr", "PIL")),
+    # the network edge: asyncio, websockets and NATS; messages decoded through decoder/
+    "mpeg4face.net": ((D,), ("websockets", "nats")),
     "mpeg4face.shaders": ((), ()),
     # the command line, the benchmark and audio I/O sit on top of everything
-    "mpeg4face": (("mpeg4face",), ("numpy", "scipy", "PIL", "sounddevice", "fast_simplification")),
+    "mpeg4face": (("mpeg4face",), ("numpy", "scipy", "PIL", "sounddevice", "fast_simplification", "websockets")),
 }
 
 

@@ -571,8 +571,8 @@ def test_streaming_a_long_plane_byte_by_byte_takes_few_attempts(monkeypatch):
     data = encode_fba(seq).data
     assert len(data) > 30_000
     calls = []
-    real = bs._decode_plane
-    monkeypatch.setattr(bs, "_decode_plane", lambda *a, **k: calls.append(1) or real(*a, **k))
+    real = bs.decode_plane
+    monkeypatch.setattr(bs, "decode_plane", lambda *a, **k: calls.append(1) or real(*a, **k))
     dec = FbaStreamDecoder()
     got = [dec.feed(data[i:i + 1]) for i in range(len(data))] + [dec.close()]
     assert sum(len(g) for g in got) == 2 and not dec.damaged

@@ -91,7 +91,7 @@ class FaceDefinition:
             setattr(self, name, canonical)
 
     def has_calibration_mesh(self) -> bool:
-        return bool(self.calibration_mesh) or vrml.has_face_set(self.scene_nodes)
+        return self.calibration is not None or bool(self.calibration_mesh) or vrml.has_face_set(self.scene_nodes)
 
     def calibration_surface(self):
         """The calibration mesh (a :class:`~.surface.Surface` in the FDP's frame): the one

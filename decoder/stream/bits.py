@@ -74,6 +74,15 @@ class BitWriter:
             self._bits.extend((byte >> k) & 1 for k in range(7, -1, -1))
         self._zeros = 0
 
+    def stuffed_bytes(self) -> bytes:
+        """The bits so far with the alignment stuffing that precedes a start code (a 0,
+        then 1s to the byte boundary), but no code: a plane standing alone."""
+        self._bits.append(0)
+        while len(self._bits) % 8:
+            self._bits.append(1)
+        self._zeros = 0
+        return self.to_bytes()
+
     def to_bytes(self) -> bytes:
         bits = np.array(self._bits, np.uint8)
         pad = (-len(bits)) % 8
@@ -221,6 +230,11 @@ class BitReader:
                 return None
             p += 1
         return p
+
+    def at_stuffed_end(self) -> bool:
+        """The rest of the data is exactly the alignment stuffing (a plane standing alone
+        ends so)."""
+        return self._aligned_after_stuffing() == self.n
 
     def at_start_code(self) -> int | None:
         """The start code value that follows the alignment stuffing here, or None."""

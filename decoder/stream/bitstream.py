@@ -222,6 +222,232 @@ def _fps_of(whole: int, frac: int, offset: int) -> float:
     return fps * 1000.0 / 1001.0 if offset else fps
 
 
+def frame_fields(visemes: np.ndarray, expressions: np.ndarray) -> np.ndarray:
+    """The seven arithmetic-coded FAP 1/2 fields of one frame: viseme select 1, select 2,
+    blend, expression select 1, intensity 1, select 2, intensity 2."""
+    return np.array([visemes[0], visemes[1], visemes[2], expressions[0], expressions[1], expressions[2],
+                     expressions[3]], np.int64)
+
+
+def transmitted_mask(mask: np.ndarray, period: np.ndarray, lr_interpolation: bool = True) -> np.ndarray:
+    """What an intra period transmits: ``mask`` less the right twins that equal their left
+    twin in every frame of ``period`` (``(frames, 68)`` values) and that the decoder can
+    copy (``fap_mask_type`` 2).  A group where a twin is sent alone keeps both twins of
+    its equal pairs: the decoder would fill in the lone one's missing twin."""
+    tx = np.array(mask, bool)
+    if not lr_interpolation:
+        return tx
+    lone = {_group_of(a) for a, b in lr_pairs() if mask[a] != mask[b]}
+    for left, right in lr_pairs():
+        if mask[left] and mask[right] and _group_of(left) not in lone and \
+                np.array_equal(period[:, left], period[:, right]):
+            tx[right] = False
+    return tx
+
+
+class PlaneEncoder:
+    """The encoder's side of the closed loop, one plane at a time: the models, ranges and
+    reconstructed values of the intra period, and the bits of each plane.
+
+    :func:`encode_fba` drives it over a whole sequence (choosing each period's mask and
+    ranges with the period in view); the live encoder (:mod:`.live`) drives it one
+    frame at a time, choosing causally.  Either way the planes are the same syntax and a
+    decoder cannot tell them apart."""
+
+    def __init__(self, fps: float, quant: int = 1):
+        """``fps``: frames/s (coded to the nearest sixteenth, see :func:`encode_fba`);
+        ``quant``: fap_quant 1..31."""
+        if not 1 <= int(quant) <= 31:
+            raise ValueError("fap_quant must be 1..31")
+        self.fq = int(quant)
+        qp, _, _ = default_quantisation()
+        self.qstep = qp * self.fq
+        self.rate = _frame_rate_fields(fps)
+        self.fps = _fps_of(*self.rate)
+        self.prev_vals = np.zeros(FAP_COUNT, np.int64)    # reconstructed values (FAP units)
+        self.prev_fields = np.zeros(7, np.int64)
+        self.models: _Models | None = None
+        self.mask: np.ndarray | None = None               # the mask of the intra period
+        self.tx: np.ndarray | None = None                 # ... less the twins the decoder copies
+        self.fill: tuple[tuple[int, int], ...] = ()
+        self.low = np.zeros(0, np.int64)                  # transmitted FAPs 3..68 (indices)
+        self.clipped: dict[int, int] = {}                 # FAP number -> values clipped
+        self.intra_planes = 0
+
+    def needed_ranges(self, tx: np.ndarray, period: np.ndarray) -> list:
+        """New range bounds for a period (see :func:`_needed_ranges`)."""
+        low = np.flatnonzero(tx[2:]) + 2
+        return _needed_ranges(period, low, self.qstep, _default_ranges(self.fq), self.fq)
+
+    def inter_steps(self, values: np.ndarray) -> np.ndarray:
+        """The quantised differences an inter plane would code for ``values`` (68, FAP
+        units), for the transmitted FAPs 3..68 (in :attr:`low` order)."""
+        low = self.low
+        return quantise(np.asarray(values, np.int64)[low] - self.prev_vals[low], self.qstep[low])
+
+    def inter_fits(self, values: np.ndarray) -> bool:
+        """Whether an inter plane codes ``values`` without clipping."""
+        if self.models is None:
+            return False
+        d = self.inter_steps(values)
+        _, _, pmin, pmax, _ = self.models.ranges
+        return bool(np.all(d >= pmin[self.low]) and np.all(d <= pmax[self.low]))
+
+    def plane(self, w: BitWriter, *, intra: bool, frame_number: int, skip: int, mask: np.ndarray,
+              values: np.ndarray, visemes: np.ndarray, expressions: np.ndarray,
+              tx: np.ndarray | None = None, new_ranges: list | None = None):
+        """Write one plane to ``w`` and return what a decoder reconstructs from it:
+        ``(values (68,), visemes (4,), expressions (6,))``.
+
+        ``skip``: frames skipped before this one; ``frame_number``: for the intra
+        plane's time code.  An intra plane starts a period: ``mask`` is the FAPs it
+        carries, ``tx`` the mask less the twins the decoder copies (default ``mask``),
+        ``new_ranges`` the new bounds ([i_max, i_min, p_max, p_min] -> {FAP index: m}
+        or None; default: intra bounds where the values need them).  An inter plane
+        codes the period's FAPs; ``mask`` must be the period's."""
+        fq = self.fq
+        if skip < 0:
+            raise ValueError("frame numbers must increase and start at 0 or later")
+        if skip > MAX_PLANE_FRAMES_SKIP:
+            raise ValueError(f"a gap of {skip} frames before frame {frame_number}: at most "
+                             f"{MAX_PLANE_FRAMES_SKIP} frames can be skipped between planes")
+        if not intra and self.models is None:
+            raise ValueError("the first plane must be intra")
+        values = np.asarray(values).astype(np.int64)
+        fields = frame_fields(visemes, expressions)
+        w.bit(1 if intra else 0)
+        w.bits(1, 2)                                          # FAPs only
+        if intra:
+            whole, frac, offset = self.rate
+            w.bit(1)
+            w.bits(whole, 8), w.bits(frac, 4), w.bit(offset)
+            secs = int(frame_number / self.fps + 1e-9)
+            if secs < 32 * 3600:                              # 5 bits of hours
+                w.bit(1)
+                w.bits(secs // 3600, 5), w.bits((secs // 60) % 60, 6), w.bit(1), w.bits(secs % 60, 6)
+            else:
+                w.bit(0)
+        _write_skip(w, skip)
+        if intra:
+            self._start_period(w, np.array(mask, bool), values, tx, new_ranges)
+        models, mask, low = self.models, self.mask, self.low
+        enc = ArithmeticEncoder(w)
+        imin, imax, pmin, pmax, _ = models.ranges
+        out = np.zeros(FAP_COUNT, np.int64)
+        vis = np.zeros(VISEME_FIELDS, np.int64)
+        exp = np.zeros(EXPRESSION_FIELDS, np.int64)
+        # ---- FAP 1
+        if mask[0]:
+            vis[:3] = self._fields(enc, intra, fields, ("vs1", "vs2", "vb"), (0, 1, 2))
+            enc.flush()
+            vis[3] = int(visemes[3] != 0)
+            w.bit(int(vis[3]))
+        if mask[1]:
+            exp[:4] = self._fields(enc, intra, fields, ("es1", "ei1", "es2", "ei2"), (3, 4, 5, 6))
+            enc.flush()
+            exp[4], exp[5] = int(expressions[4] != 0), int(expressions[5] != 0)
+            w.bit(int(exp[4]))
+            w.bit(int(exp[5]))
+        # ---- FAPs 3..68
+        if len(low):
+            prev_vals, qstep = self.prev_vals, self.qstep
+            for k in low.tolist():
+                if intra:
+                    q = _q1(int(values[k]), int(qstep[k]))
+                    lo, hi = int(imin[k]), int(imax[k])
+                    if not lo <= q <= hi:
+                        self._count_clipped(k)
+                        q = min(max(q, lo), hi)
+                    m, lo = models.fap(k, True)
+                    enc.encode(q - lo, m)
+                    prev_vals[k] = q * qstep[k]
+                else:
+                    dq = _q1(int(values[k] - prev_vals[k]), int(qstep[k]))
+                    lo, hi = int(pmin[k]), int(pmax[k])
+                    if not lo <= dq <= hi:
+                        self._count_clipped(k)
+                        dq = min(max(dq, lo), hi)
+                    m, lo = models.fap(k, False)
+                    enc.encode(dq - lo, m)
+                    m.update(dq - lo)
+                    prev_vals[k] += dq * qstep[k]
+                out[k] = min(max(prev_vals[k], -2**31 + 1), 2**31 - 1)   # as the decoder stores it
+            enc.flush()
+        for dst, src in self.fill:
+            out[dst] = out[src]
+        if mask[0]:
+            out[0] = vis[2]
+        if mask[1]:
+            out[1] = exp[1]
+        return out, vis, exp
+
+    def _start_period(self, w: BitWriter, mask: np.ndarray, values: np.ndarray, tx, new) -> None:
+        fq = self.fq
+        self.intra_planes += 1
+        tx = mask.copy() if tx is None else np.array(tx, bool)
+        types = [0] * 10
+        for g in range(10):
+            lo, hi = GROUP_BOUNDS[g], GROUP_BOUNDS[g + 1]
+            part = tx[lo:hi]
+            types[g] = 2 if not np.array_equal(part, mask[lo:hi]) else \
+                3 if part.all() else 0 if not part.any() else 1
+        self.fill = _lr_fill(types, tx)
+        self.mask, self.tx = mask, tx
+        self.low = np.flatnonzero(tx[2:]) + 2
+        if new is None:
+            new = self.needed_ranges(tx, values[None])
+        ranges = _default_ranges(fq)
+        w.bits(fq, 5)
+        for g in range(10):
+            lo, hi = GROUP_BOUNDS[g], GROUP_BOUNDS[g + 1]
+            w.bit(1)
+            w.bits(types[g], 2)
+            if types[g] in (1, 2):
+                for b in tx[lo:hi]:
+                    w.bit(int(b))
+        w.bit(0)                                          # gender
+        w.bit(0)                                          # coding_type 0
+        flags = [new[k] is not None for k in range(4)]
+        for f in flags:
+            w.bit(int(f))
+        for which in range(4):
+            if flags[which]:
+                _write_new_range(w, tx, new[which])
+                for k, m_ in new[which].items():
+                    bound = _ceil_div(m_ * RANGE_DELTA, fq)
+                    ranges[NEW_RANGE_SLOT[which]][k] = -bound if which in (1, 3) else bound
+        self.models = _Models(_ranges_tuple(ranges))
+
+    def _count_clipped(self, k: int) -> None:
+        """FAP index ``k``, and its twin if the decoder copies it."""
+        filled_from = {src: dst for dst, src in self.fill}
+        for j in (k, filled_from.get(k)):
+            if j is not None:
+                self.clipped[j + 1] = self.clipped.get(j + 1, 0) + 1
+
+    def _fields(self, enc, intra, fields, names, idx) -> list[int]:
+        """Code FAP 1 or FAP 2 fields; returns what the decoder reconstructs."""
+        out = []
+        models, fq, prev_fields = self.models, self.fq, self.prev_fields
+        for name, j in zip(names, idx):
+            v = int(fields[j])
+            quantised = name in ("vb", "ei1", "ei2")
+            if quantised:
+                v = _q1(min(max(v, 0), BLEND_MAX), fq)
+            else:
+                v = min(max(v, 0), VISEME_SELECT_MAX if name[0] == "v" else EXPRESSION_SELECT_MAX)
+            m, lo = models.field(name, intra)
+            if intra:
+                enc.encode(v - lo, m)
+            else:
+                dv = v - int(prev_fields[j])
+                enc.encode(dv - lo, m)
+                m.update(dv - lo)
+            prev_fields[j] = v
+            out.append(min(v * fq, BLEND_MAX) if quantised else v)   # 63 at fap_quant 2 is 32 steps: 64, shown as 63
+        return out
+
+
 def encode_fba(seq: FapSequence, quant: int = 1, intra_every: int | None = None,
                plane_start_codes: str = "intra", lr_interpolation: bool = True) -> EncodeResult:
     """Encode a FAP sequence.  ``quant``: fap_quant 1..31; ``intra_every``: frames
@@ -231,163 +457,40 @@ def encode_fba(seq: FapSequence, quant: int = 1, intra_every: int | None = None,
     ``lr_interpolation``: where a right FAP equals its left twin for a whole intra
     period, send only the left one, with ``fap_mask_type`` 2 for its group, and let the
     decoder copy it (the decoded stream is the same)."""
-    if not 1 <= int(quant) <= 31:
-        raise ValueError("fap_quant must be 1..31")
     if plane_start_codes not in ("intra", "all"):
         raise ValueError(f"plane_start_codes must be 'intra' or 'all', not {plane_start_codes!r}")
-    fq = int(quant)
+    pe = PlaneEncoder(seq.fps, quant)
     n = len(seq)
     every = max(1, int(intra_every if intra_every is not None else round(seq.fps)))
-    qp, _, _ = default_quantisation()
-    qstep = qp * fq
-    whole, frac, offset = _frame_rate_fields(seq.fps)
     w = BitWriter()
     w.start_code(FBA_OBJECT_START_CODE)
-    rec = FapSequence(seq.version, seq.name, _fps_of(whole, frac, offset), seq.masks.copy(),
+    rec = FapSequence(seq.version, seq.name, pe.fps, seq.masks.copy(),
                       np.zeros_like(seq.values), np.zeros_like(seq.visemes), np.zeros_like(seq.expressions),
                       seq.frame_numbers.copy(), source=seq.source)
-    prev_vals = np.zeros(FAP_COUNT, np.int64)
-    prev_fields = np.zeros(7, np.int64)
-    models = None
     period_end = 0
-    intras = 0
-    clipped: dict[int, int] = {}
     sent = np.zeros_like(seq.masks, dtype=bool)
-
-    def count_clipped(k: int) -> None:       # FAP index k, and its twin if the decoder copies it
-        for j in (k, filled_from.get(k)):
-            if j is not None:
-                clipped[j + 1] = clipped.get(j + 1, 0) + 1
-
     for i in range(n):
         mask = seq.masks[i]
         intra = i >= period_end
         # frames skipped before this plane (before the first: its frame number)
         skip = int(seq.frame_numbers[0]) if i == 0 else int(seq.frame_numbers[i] - seq.frame_numbers[i - 1] - 1)
-        if skip < 0:
-            raise ValueError("frame numbers must increase and start at 0 or later")
-        if skip > MAX_PLANE_FRAMES_SKIP:
-            raise ValueError(f"a gap of {skip} frames before frame {int(seq.frame_numbers[i])}: at most "
-                             f"{MAX_PLANE_FRAMES_SKIP} frames can be skipped between planes")
-        if intra and (plane_start_codes in ("intra", "all")) or plane_start_codes == "all":
+        if intra or plane_start_codes == "all":
             w.start_code(FBA_PLANE_START_CODE)
-        values = seq.values[i].astype(np.int64)
-        fields = np.array([seq.visemes[i, 0], seq.visemes[i, 1], seq.visemes[i, 2],
-                           seq.expressions[i, 0], seq.expressions[i, 1], seq.expressions[i, 2],
-                           seq.expressions[i, 3]], np.int64)
-        w.bit(1 if intra else 0)
-        w.bits(1, 2)                                          # FAPs only
+        tx = new = None
         if intra:
-            w.bit(1)
-            w.bits(whole, 8), w.bits(frac, 4), w.bit(offset)
-            frame_no = int(seq.frame_numbers[i])
-            secs = int(frame_no / rec.fps + 1e-9) if rec.fps > 0 else 0
-            if secs < 32 * 3600:                              # 5 bits of hours
-                w.bit(1)
-                w.bits(secs // 3600, 5), w.bits((secs // 60) % 60, 6), w.bit(1), w.bits(secs % 60, 6)
-            else:
-                w.bit(0)
-        _write_skip(w, skip)
-        if intra:
-            intras += 1
             # the intra period: the frames up to the next mask change, at most `every`
             end = i + 1
             while end < n and np.array_equal(seq.masks[end], mask) and end - i < every:
                 end += 1
             period_end = end
-            # what is transmitted: the mask less the right twins the decoder can copy
-            tx = mask.copy()
-            types = [0] * 10
-            if lr_interpolation:
-                period = seq.values[i:end]
-                # a group with a twin sent alone cannot use fap_mask_type 2: the decoder
-                # would fill in the missing twin
-                lone = {_group_of(a) for a, b in lr_pairs() if mask[a] != mask[b]}
-                for left, right in lr_pairs():
-                    if mask[left] and mask[right] and _group_of(left) not in lone and \
-                            np.array_equal(period[:, left], period[:, right]):
-                        tx[right] = False
-            for g in range(10):
-                lo, hi = GROUP_BOUNDS[g], GROUP_BOUNDS[g + 1]
-                part = tx[lo:hi]
-                types[g] = 2 if not np.array_equal(part, mask[lo:hi]) else \
-                    3 if part.all() else 0 if not part.any() else 1
-            fill = _lr_fill(types, tx)
-            filled_from = {src: dst for dst, src in fill}
-            low = np.flatnonzero(tx[2:]) + 2
-            ranges = _default_ranges(fq)
-            new = _needed_ranges(seq.values[i:end], low, qstep, ranges, fq)
-            w.bits(fq, 5)
-            for g in range(10):
-                lo, hi = GROUP_BOUNDS[g], GROUP_BOUNDS[g + 1]
-                w.bit(1)
-                w.bits(types[g], 2)
-                if types[g] in (1, 2):
-                    for b in tx[lo:hi]:
-                        w.bit(int(b))
-            w.bit(0)                                          # gender
-            w.bit(0)                                          # coding_type 0
-            flags = [new[k] is not None for k in range(4)]
-            for f in flags:
-                w.bit(int(f))
-            for which in range(4):
-                if flags[which]:
-                    _write_new_range(w, tx, new[which])
-                    for k, m_ in new[which].items():
-                        bound = _ceil_div(m_ * RANGE_DELTA, fq)
-                        ranges[NEW_RANGE_SLOT[which]][k] = -bound if which in (1, 3) else bound
-            models = _Models(_ranges_tuple(ranges))
-        enc = ArithmeticEncoder(w)
-        imin, imax, pmin, pmax, _ = models.ranges
-        # ---- FAP 1
-        if mask[0]:
-            _encode_fields(enc, models, intra, fields, prev_fields, ("vs1", "vs2", "vb"), (0, 1, 2), fq, rec, i)
-            enc.flush()
-            w.bit(int(seq.visemes[i, 3] != 0))
-            rec.visemes[i, 3] = int(seq.visemes[i, 3] != 0)
-        if mask[1]:
-            _encode_fields(enc, models, intra, fields, prev_fields, ("es1", "ei1", "es2", "ei2"), (3, 4, 5, 6), fq,
-                           rec, i)
-            enc.flush()
-            w.bit(int(seq.expressions[i, 4] != 0))
-            w.bit(int(seq.expressions[i, 5] != 0))
-            rec.expressions[i, 4] = int(seq.expressions[i, 4] != 0)
-            rec.expressions[i, 5] = int(seq.expressions[i, 5] != 0)
-        # ---- FAPs 3..68
-        if len(low):
-            for k in low:
-                k = int(k)
-                if intra:
-                    q = _q1(int(values[k]), int(qstep[k]))
-                    lo, hi = int(imin[k]), int(imax[k])
-                    if not lo <= q <= hi:
-                        count_clipped(k)
-                        q = min(max(q, lo), hi)
-                    m, lo = models.fap(k, True)
-                    enc.encode(q - lo, m)
-                    prev_vals[k] = q * qstep[k]
-                else:
-                    dq = _q1(int(values[k] - prev_vals[k]), int(qstep[k]))
-                    lo, hi = int(pmin[k]), int(pmax[k])
-                    if not lo <= dq <= hi:
-                        count_clipped(k)
-                        dq = min(max(dq, lo), hi)
-                    m, lo = models.fap(k, False)
-                    enc.encode(dq - lo, m)
-                    m.update(dq - lo)
-                    prev_vals[k] += dq * qstep[k]
-                rec.values[i, k] = min(max(prev_vals[k], -2**31 + 1), 2**31 - 1)   # as the decoder stores it
-            enc.flush()
-        for dst, src in fill:
-            rec.values[i, dst] = rec.values[i, src]
-        sent[i] = tx
-        if mask[0]:
-            rec.values[i, 0] = rec.visemes[i, 2]
-        if mask[1]:
-            rec.values[i, 1] = rec.expressions[i, 1]
+            tx = transmitted_mask(mask, seq.values[i:end], lr_interpolation)
+            new = pe.needed_ranges(tx, seq.values[i:end])
+        rec.values[i], rec.visemes[i], rec.expressions[i] = pe.plane(
+            w, intra=intra, frame_number=int(seq.frame_numbers[i]), skip=skip, mask=mask, values=seq.values[i],
+            visemes=seq.visemes[i], expressions=seq.expressions[i], tx=tx, new_ranges=new)
+        sent[i] = pe.tx
     w.start_code(END_CODE)
-    return EncodeResult(w.to_bytes(), rec, intras, clipped, sent)
-
+    return EncodeResult(w.to_bytes(), rec, pe.intra_planes, pe.clipped, sent)
 
 def _ranges_tuple(r):
     """``[i_min, i_max, p_min, p_max, fq]`` as a tuple."""
@@ -457,29 +560,6 @@ def _write_skip(w: BitWriter, skip: int) -> None:
     w.bits(skip, 4)
 
 
-def _encode_fields(enc, models, intra, fields, prev_fields, names, idx, fq, rec, i):
-    for name, j in zip(names, idx):
-        v = int(fields[j])
-        quantised = name in ("vb", "ei1", "ei2")
-        if quantised:
-            v = _q1(min(max(v, 0), BLEND_MAX), fq)
-        else:
-            v = min(max(v, 0), VISEME_SELECT_MAX if name[0] == "v" else EXPRESSION_SELECT_MAX)
-        m, lo = models.field(name, intra)
-        if intra:
-            enc.encode(v - lo, m)
-        else:
-            dv = v - int(prev_fields[j])
-            enc.encode(dv - lo, m)
-            m.update(dv - lo)
-        prev_fields[j] = v
-        rv = min(v * fq, BLEND_MAX) if quantised else v      # 63 at fap_quant 2 is 32 steps: 64, shown as 63
-        if j < 3:
-            rec.visemes[i, j] = rv
-        else:
-            rec.expressions[i, j - 3] = rv
-
-
 # --------------------------------------------------------------------------- decoder
 @dataclass
 class DecodeReport:
@@ -490,7 +570,7 @@ class DecodeReport:
     damage_count: int = 0                                  # every damaged region, reported or not
 
 
-class _PlaneState:
+class PlaneState:
     def __init__(self):
         self.mask = None
         self.fq = None
@@ -545,7 +625,7 @@ def decode_fba(data: bytes, source: str = "<bytes>", resync: bool = False) -> tu
     return frames.sequence(dec.fps, source), report
 
 
-def _decode_plane(r: BitReader, st: _PlaneState, need_intra: bool):
+def decode_plane(r: BitReader, st: PlaneState, need_intra: bool):
     """One plane.  ``need_intra``: only an intra plane will do (after damage or a late
     join).  Returns ``(frame number, mask shown, values, viseme fields, expression
     fields, intra, bit position, time code in seconds or None)``; the frame number is
@@ -815,7 +895,7 @@ class FbaStreamDecoder:
         self._resync = resync
         self._r = BitReader(b"", source, complete=False)
         self._received = 0            # bytes fed so far
-        self._st = _PlaneState()
+        self._st = PlaneState()
         self._need_intra = True
         self.started = False
         self._seeking = False         # after damage: looking for the next plane start code
@@ -954,7 +1034,7 @@ class FbaStreamDecoder:
             start = r.pos
             saved, where = self._st.snapshot(), r.state()
             try:
-                frame = _decode_plane(r, self._st, self._need_intra)
+                frame = decode_plane(r, self._st, self._need_intra)
             except NeedMoreData:
                 self._st.restore(saved)
                 r.restore(where)

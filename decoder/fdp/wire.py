@@ -1,0 +1,150 @@
+"""An FDP as network bytes: a complete :class:`~.definition.FaceDefinition` (feature
+points, texture coordinates and image, calibration mesh and its texture) packed into
+one compressed blob, and read back through the same parsers and limits as files.
+
+Layout (``docs/protocol.md``)::
+
+    zlib( { kind u8 | length u32 big-endian | bytes } )
+    kind 1  the FDP as JSON (feature_points, texture coords, orthographic): parse_fdp
+    kind 2  the texture image (PNG): decode_image
+    kind 3  the calibration mesh: vertices u32, triangles u32, textured u8,
+            positions f32 x 3V, triangles u32 x 3T, [corner uv f32 x 6T]: check_surface
+    kind 4  the calibration mesh's texture (PNG): decode_image
+
+Every declared length and count is checked against :mod:`..limits` before anything
+is allocated; the blob inflates to at most :data:`~..limits.MAX_FDP_WIRE_BYTES`.
+"""
+from __future__ import annotations
+
+import io
+import json
+import struct
+import zlib
+
+import numpy as np
+
+from ..errors import InputError
+from ..limits import (MAX_FDP_FILE_BYTES, MAX_FDP_WIRE_BYTES, MAX_IMAGE_FILE_BYTES, MAX_MESH_TRIANGLES,
+                      MAX_MESH_VERTICES)
+from .definition import FaceDefinition, parse_fdp
+
+__all__ = ["pack_fdp", "unpack_fdp"]
+
+FDP_JSON, TEXTURE, CALIBRATION_MESH, CALIBRATION_TEXTURE = 1, 2, 3, 4
+_PART_LIMITS = {FDP_JSON: MAX_FDP_FILE_BYTES, TEXTURE: MAX_IMAGE_FILE_BYTES,
+                CALIBRATION_MESH: 12 + 12 * MAX_MESH_VERTICES + 36 * MAX_MESH_TRIANGLES,
+                CALIBRATION_TEXTURE: MAX_IMAGE_FILE_BYTES}
+
+
+def _png(pixels: np.ndarray) -> bytes:
+    from PIL import Image
+
+    out = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(pixels, np.uint8)).save(out, format="PNG", compress_level=6)
+    return out.getvalue()
+
+
+def pack_fdp(fdp: FaceDefinition) -> bytes:
+    """The FDP as one compressed blob (what the session header carries)."""
+    doc: dict = {"feature_points": {k: [float(c) for c in fdp.points[k]] for k in fdp.labels()}}
+    if fdp.texture_coords:
+        doc["texture"] = {"coords": {k: [float(c) for c in v] for k, v in fdp.texture_coords.items()},
+                          "orthographic": bool(fdp.use_ortho_texture)}
+    parts = [(FDP_JSON, json.dumps(doc, separators=(",", ":")).encode())]
+    if fdp.texture is not None:
+        parts.append((TEXTURE, _png(fdp.texture)))
+    surface = fdp.calibration_surface()
+    if surface is not None:
+        uv = surface.corner_uv if surface.textured and fdp.calibration_texture is not None else None
+        mesh = [struct.pack(">IIB", len(surface.positions), len(surface.triangles), uv is not None),
+                np.asarray(surface.positions, ">f4").tobytes(), np.asarray(surface.triangles, ">u4").tobytes()]
+        if uv is not None:
+            mesh.append(np.asarray(uv, ">f4").tobytes())
+        parts.append((CALIBRATION_MESH, b"".join(mesh)))
+        if uv is not None:
+            parts.append((CALIBRATION_TEXTURE, _png(fdp.calibration_texture)))
+    raw = b"".join(struct.pack(">BI", kind, len(data)) + data for kind, data in parts)
+    return zlib.compress(raw, 6)
+
+
+def _inflate(blob: bytes, source: str) -> bytes:
+    d = zlib.decompressobj()
+    try:
+        raw = d.decompress(blob, MAX_FDP_WIRE_BYTES + 1)
+    except zlib.error as exc:
+        raise InputError(f"the FDP is not zlib data ({exc})", source) from None
+    if len(raw) > MAX_FDP_WIRE_BYTES or d.unconsumed_tail:
+        raise InputError(f"the FDP inflates beyond {MAX_FDP_WIRE_BYTES:,} bytes", source)
+    if not d.eof:
+        raise InputError("the FDP's zlib data is truncated", source)
+    if d.unused_data:
+        raise InputError("bytes after the FDP's zlib data", source)
+    return raw
+
+
+def unpack_fdp(blob: bytes, source: str = "<network>") -> FaceDefinition:
+    """Read an FDP blob back into a complete :class:`FaceDefinition` (nothing is read
+    from files).  A malformed or hostile blob raises :class:`InputError` naming
+    ``source`` and the byte position in the inflated data."""
+    from .image_file import decode_image
+    from .surface import Surface, check_surface
+
+    raw = _inflate(bytes(blob), source)
+    parts: dict[int, bytes] = {}
+    pos = 0
+    while pos < len(raw):
+        if len(raw) - pos < 5:
+            raise InputError("a truncated part header", source, offset=f"byte {pos}")
+        kind, n = struct.unpack_from(">BI", raw, pos)
+        if kind not in _PART_LIMITS:
+            raise InputError(f"unknown part kind {kind}", source, offset=f"byte {pos}")
+        if kind in parts:
+            raise InputError(f"part kind {kind} given twice", source, offset=f"byte {pos}")
+        if n > _PART_LIMITS[kind]:
+            raise InputError(f"a part of {n:,} bytes (at most {_PART_LIMITS[kind]:,} for kind {kind})", source,
+                             offset=f"byte {pos}")
+        if n > len(raw) - pos - 5:
+            raise InputError(f"a part of {n:,} bytes runs past the end", source, offset=f"byte {pos}")
+        parts[kind] = raw[pos + 5:pos + 5 + n]
+        pos += 5 + n
+    if FDP_JSON not in parts:
+        raise InputError("the FDP has no feature points (part 1)", source)
+    try:
+        text = parts[FDP_JSON].decode("utf-8")
+    except UnicodeDecodeError:
+        raise InputError("the FDP's JSON is not UTF-8", source) from None
+    if not text.lstrip().startswith("{"):
+        raise InputError("the FDP's part 1 is not a JSON object", source)
+    fdp = parse_fdp(text, source)
+    if TEXTURE in parts:
+        if not fdp.texture_coords:
+            raise InputError("a texture image without texture coordinates", source)
+        fdp.texture = decode_image(parts[TEXTURE], source, "texture image")
+    elif fdp.texture_coords:
+        raise InputError("texture coordinates without a texture image", source)
+    if CALIBRATION_MESH in parts:
+        m = parts[CALIBRATION_MESH]
+        if len(m) < 9:
+            raise InputError("a truncated calibration mesh", source)
+        nv, nt, textured = struct.unpack_from(">IIB", m, 0)
+        if nv > MAX_MESH_VERTICES or nt > MAX_MESH_TRIANGLES:
+            raise InputError(f"a calibration mesh of {nv:,} vertices and {nt:,} triangles (at most "
+                             f"{MAX_MESH_VERTICES:,} and {MAX_MESH_TRIANGLES:,})", source)
+        if textured not in (0, 1):
+            raise InputError("the calibration mesh's textured flag is not 0 or 1", source)
+        need = 9 + 12 * nv + 12 * nt + (24 * nt if textured else 0)
+        if len(m) != need:
+            raise InputError(f"the calibration mesh holds {len(m):,} bytes, not the {need:,} its counts give",
+                             source)
+        p = np.frombuffer(m, ">f4", 3 * nv, 9).reshape(nv, 3).astype(np.float64)
+        t = np.frombuffer(m, ">u4", 3 * nt, 9 + 12 * nv).reshape(nt, 3).astype(np.int64)
+        uv = np.frombuffer(m, ">f4", 6 * nt, 9 + 12 * nv + 12 * nt).reshape(nt, 3, 2).astype(np.float64) \
+            if textured else None
+        if textured and CALIBRATION_TEXTURE not in parts:
+            raise InputError("a textured calibration mesh without its texture image", source)
+        fdp.calibration = check_surface(Surface(p, t, uv, "calibration texture" if textured else None, source))
+        if textured:
+            fdp.calibration_texture = decode_image(parts[CALIBRATION_TEXTURE], source, "calibration mesh texture")
+    elif CALIBRATION_TEXTURE in parts:
+        raise InputError("a calibration texture without a calibration mesh", source)
+    return fdp

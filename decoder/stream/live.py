@@ -1,0 +1,307 @@
+"""Live FBA coding: one FAP frame in, one access unit out, and back.
+
+An **access unit** (AU) is one plane of the FBA bitstream, cut so that it stands alone
+on a network: it starts at a byte boundary with the emulation-prevention count at zero
+(as after a start code) and ends with the alignment stuffing (a ``0``, then ``1``\\ s to
+the byte boundary) that precedes a start code.  So a sequence of AUs is a file stream
+with a plane start code before every plane::
+
+    0x000001BA 0x7F { 0x000001BB AU } 0x000001B1     (:func:`to_fba`; 0x7F: the stuffing
+                                                      after the object start code)
+
+and any file stream splits into AUs plane by plane (:func:`split_fba`).  An intra
+plane's AU is a random-access point: a receiver may start there.
+
+* :class:`LiveEncoder` codes each frame as it comes and returns its AU at once.  What
+  the file encoder chooses with the whole intra period in view, it chooses causally:
+  the left/right twins are merged while they are equal, and an intra plane follows
+  when they part; the inter ranges of a period are the previous period's widest steps
+  with headroom, and a step that would not fit starts an intra plane instead of being
+  clipped.  The planes are the file codec's syntax: :func:`to_fba` of the AUs decodes
+  with :func:`~.bitstream.decode_fba` to the encoder's reconstruction.
+* :class:`LiveDecoder` decodes one complete AU and returns its frame at once: it knows
+  where the plane ends, so it never waits for the next plane (the file decoder fed a
+  byte stream must, for the arithmetic decoder's look-ahead).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..face.tables import FAP_COUNT
+from ..limits import MAX_AU_BYTES
+from .bits import BitReader, BitstreamError, BitWriter
+from .bitstream import (END_CODE, FBA_OBJECT_START_CODE, FBA_PLANE_START_CODE, RANGE_DELTA, PlaneEncoder,
+                        PlaneState, decode_plane, lr_pairs, transmitted_mask)
+from .fap_file import EXPRESSION_FIELDS, VISEME_FIELDS, FapSequence
+
+__all__ = ["AccessUnit", "LiveFrame", "LiveEncoder", "LiveDecoder", "to_fba", "split_fba", "MAX_AU_BYTES"]
+
+#: frames a live plane may skip (its skip count then takes at most 3.3 kB, within an AU)
+MAX_LIVE_SKIP = 100_000
+_START = b"\x00\x00\x01"
+
+
+@dataclass(frozen=True)
+class AccessUnit:
+    """One plane: ``frame`` (its frame number, frames since the stream's frame 0),
+    ``random_access`` (an intra plane) and ``payload`` (its bytes, stuffed)."""
+
+    frame: int
+    random_access: bool
+    payload: bytes
+
+
+@dataclass
+class LiveFrame:
+    """One decoded frame: the FAPs as a :class:`~.fap_file.FapSequence` row holds them
+    (``values`` in FAP units, FAP k in column k-1)."""
+
+    frame: int
+    mask: np.ndarray            # (68,) bool: the FAPs this frame sets
+    values: np.ndarray          # (68,) int64, FAP units
+    visemes: np.ndarray         # (4,)  select1, select2, blend, def
+    expressions: np.ndarray     # (6,)  select1, intensity1, select2, intensity2, init_face, def
+    random_access: bool
+    skipped: int = 0            # frames the sender skipped before this one (its plane says)
+
+
+class LiveEncoder:
+    """Code FAP frames one at a time (see the module notes for the causal choices)."""
+
+    def __init__(self, fps: float, quant: int = 1, intra_every: int | None = None, lr_interpolation: bool = True):
+        """``fps``: frames/s; ``quant``: fap_quant 1..31; ``intra_every``: planes between
+        forced intra planes (default: one second of frames)."""
+        self._pe = PlaneEncoder(fps, quant)
+        self.fps = self._pe.fps
+        self.quant = self._pe.fq
+        self.intra_every = max(1, int(intra_every if intra_every is not None else round(self.fps)))
+        self.lr_interpolation = bool(lr_interpolation)
+        self._last_frame: int | None = None
+        self._since_intra = 0
+        self._want_intra = True
+        self._up = np.zeros(FAP_COUNT, np.int64)       # widest steps of the period (quantised levels)
+        self._down = np.zeros(FAP_COUNT, np.int64)
+        self._history = (np.zeros(FAP_COUNT, np.int64), np.zeros(FAP_COUNT, np.int64))   # ... of those before
+        self.reasons: dict[str, int] = {"start": 0, "period": 0, "mask": 0, "twins": 0, "range": 0, "request": 0}
+
+    @property
+    def clipped(self) -> dict[int, int]:
+        """FAP number -> values clipped (only beyond the largest codable range)."""
+        return self._pe.clipped
+
+    def request_intra(self) -> None:
+        """Make the next plane intra (a receiver joined or lost its place)."""
+        self._want_intra = True
+        self.reasons["request"] += 1 if self._last_frame is not None else 0
+
+    def encode(self, frame: int, mask, values, visemes=None, expressions=None) -> tuple[AccessUnit, LiveFrame]:
+        """Code frame number ``frame`` (later than the last one): ``mask`` (68,) bool,
+        ``values`` (68,) FAP units, FAP 1/2 fields as in a :class:`FapSequence` row.
+        Returns the AU and what a decoder reconstructs from it."""
+        pe = self._pe
+        frame = int(frame)
+        mask = np.asarray(mask, bool)
+        values = np.asarray(values, np.int64)
+        visemes = np.zeros(VISEME_FIELDS, np.int64) if visemes is None else np.asarray(visemes, np.int64)
+        expressions = np.zeros(EXPRESSION_FIELDS, np.int64) if expressions is None else \
+            np.asarray(expressions, np.int64)
+        if mask.shape != (FAP_COUNT,) or values.shape != (FAP_COUNT,):
+            raise ValueError(f"a frame has {FAP_COUNT} mask entries and {FAP_COUNT} values")
+        skip = frame if self._last_frame is None else frame - self._last_frame - 1
+        if not 0 <= skip <= MAX_LIVE_SKIP:
+            raise ValueError(f"frame {frame} after frame {self._last_frame}: frames must increase, by at most "
+                             f"{MAX_LIVE_SKIP + 1} (start a new session after a longer pause)")
+        reason = self._intra_reason(mask, values)
+        tx = new = None
+        if reason:
+            self.reasons[reason] += 1
+            if reason == "range":
+                self._observe(values)          # the step that did not fit
+            tx = transmitted_mask(mask, values[None], self.lr_interpolation)
+            new = pe.needed_ranges(tx, values[None])
+            # the history: this period's widest steps, and half of what came before
+            up, down = self._history
+            self._history = (np.maximum(self._up, up // 2), np.maximum(self._down, down // 2))
+            new[2], new[3] = self._inter_ranges(tx)
+            self._up = np.zeros(FAP_COUNT, np.int64)
+            self._down = np.zeros(FAP_COUNT, np.int64)
+        else:
+            self._observe(values)
+        w = BitWriter()
+        out, vis, exp = pe.plane(w, intra=bool(reason), frame_number=frame, skip=skip, mask=mask, values=values,
+                                 visemes=visemes, expressions=expressions, tx=tx, new_ranges=new)
+        self._last_frame = frame
+        self._since_intra = 1 if reason else self._since_intra + 1
+        self._want_intra = False
+        shown = pe.mask.copy()
+        for dst, _ in pe.fill:
+            shown[dst] = True
+        return AccessUnit(frame, bool(reason), w.stuffed_bytes()), LiveFrame(frame, shown, out, vis, exp, bool(reason),
+                                                                              skip)
+
+    def _observe(self, values: np.ndarray) -> None:
+        d = self._pe.inter_steps(values)
+        low = self._pe.low
+        self._up[low] = np.maximum(self._up[low], d)
+        self._down[low] = np.maximum(self._down[low], -d)
+
+    def _intra_reason(self, mask: np.ndarray, values: np.ndarray) -> str:
+        pe = self._pe
+        if pe.models is None:
+            return "start"
+        if self._want_intra:
+            return "request"
+        if not np.array_equal(mask, pe.mask):
+            return "mask"
+        if self._since_intra >= self.intra_every:
+            return "period"
+        for left, right in lr_pairs():
+            if pe.mask[right] and not pe.tx[right] and values[left] != values[right]:
+                return "twins"
+        if not pe.inter_fits(values):
+            return "range"
+        return ""
+
+    def _inter_ranges(self, tx: np.ndarray) -> tuple[dict[int, int], dict[int, int]]:
+        """Inter bounds for a new period, chosen before it is seen: the previous period's
+        widest steps up and down plus half again (at least one range unit, 60 steps at
+        fap_quant 1), so that the alphabets stay small and a step beyond them is rare
+        (it starts an intra plane)."""
+        fq = self._pe.fq
+        low = np.flatnonzero(tx[2:]) + 2
+        up, down = self._history
+
+        def m(need):
+            return {int(k): int(min(31, max(1, -(-(int(v) * 3 // 2) * fq // RANGE_DELTA)))) for k, v in
+                    zip(low, need[low])}
+
+        return m(up), m(down)
+
+
+class LiveDecoder:
+    """Decode access units one at a time, each returning its frame at once.
+
+    Damage is never fatal: a damaged AU (or an inter AU with nothing to predict from,
+    after a loss or a late join) is counted in :attr:`damaged` / :attr:`waiting` and the
+    decoder waits for the next random-access point."""
+
+    def __init__(self, source: str = "<live>"):
+        self.source = source
+        self._st = PlaneState()
+        self._need_intra = True
+        self.planes = 0
+        self.damaged = 0
+        self.waiting = 0              # AUs dropped while waiting for a random-access point
+        self.last_error: str | None = None
+
+    @property
+    def fps(self) -> float:
+        return self._st.fps
+
+    @property
+    def synchronised(self) -> bool:
+        return not self._need_intra
+
+    def resynchronise(self) -> None:
+        """Forget the prediction state (AUs were lost): wait for a random-access point."""
+        self._need_intra = True
+
+    def decode(self, payload: bytes, frame: int | None = None) -> LiveFrame | None:
+        """Decode one AU's bytes.  ``frame``: its frame number if the transport carries
+        one (then it numbers the frame; else the plane's own count does).  Returns the
+        frame, or None for an AU that cannot be decoded (counted)."""
+        payload = bytes(payload)
+        if len(payload) > MAX_AU_BYTES:
+            return self._fail(f"an access unit of {len(payload):,} bytes (at most {MAX_AU_BYTES:,})")
+        if not payload:
+            return self._fail("an empty access unit")
+        if self._need_intra and not payload[0] & 0x80:
+            self.waiting += 1
+            return None
+        r = BitReader(payload, self.source, complete=True)
+        st = self._st
+        saved = st.snapshot()
+        before = st.frame
+        try:
+            number, shown, values, vis, exp, intra, _, _ = decode_plane(r, st, self._need_intra)
+            if not r.at_stuffed_end():
+                raise r.error("the access unit does not end where its plane does (damage)")
+            if frame is not None and not intra and number != frame:
+                raise r.error(f"an inter plane for frame {frame} follows frame {before}: planes are missing")
+        except BitstreamError as err:
+            st.restore(saved)
+            st.mask = None
+            return self._fail(str(err))
+        st.journal = None
+        skipped = number - before - 1
+        if frame is not None:
+            number = st.frame = int(frame)
+        self._need_intra = False
+        self.planes += 1
+        return LiveFrame(number, shown, values, vis, exp, bool(intra), skipped)
+
+    def _fail(self, message: str) -> None:
+        self.damaged += 1
+        self.last_error = message
+        self._need_intra = True
+        return None
+
+
+def to_fba(units) -> bytes:
+    """A file stream of access units (a plane start code before each)."""
+    parts = [_START + bytes([FBA_OBJECT_START_CODE]), b"\x7f"]       # the stuffing before the next code
+    for au in units:
+        parts.append(_START + bytes([FBA_PLANE_START_CODE]))
+        parts.append(au.payload)
+    parts.append(_START + bytes([END_CODE]))
+    return b"".join(parts)
+
+
+def split_fba(data: bytes, source: str = "<bytes>") -> tuple[float, list[AccessUnit]]:
+    """Cut a file stream into access units, plane by plane (the bits of each plane are
+    copied, not re-coded).  Returns ``(frames/s, units)``; damage raises
+    :class:`BitstreamError` naming the bit."""
+    r = BitReader(data, source, complete=True)
+    if bytes(data[:4]) != _START + bytes([FBA_OBJECT_START_CODE]):
+        raise BitstreamError("not an FBA object stream (it does not begin with fba_object_start_code 0x000001BA)",
+                             source, 0)
+    r.pos = 32
+    st = PlaneState()
+    units: list[AccessUnit] = []
+    need_intra = True
+    while True:
+        if r.exhausted or r.only_padding_left():
+            raise r.error("the stream ends without visual_object_sequence_end_code (truncated)")
+        code = r.at_start_code()
+        if code is not None:
+            r.take_start_code()
+            if code == END_CODE:
+                break
+            if code not in (FBA_PLANE_START_CODE, FBA_OBJECT_START_CODE):
+                raise r.error(f"unexpected start code 0x000001{code:02X}")
+            continue
+        where = r.state()
+        st.snapshot()
+        number, *_rest = decode_plane(r, st, need_intra)
+        st.journal = None
+        need_intra = False
+        end = r.pos
+        r.restore(where)
+        w = BitWriter()
+        while r.pos < end:
+            w.bit(r.bit())
+        units.append(AccessUnit(int(number), bool(_rest[4]), w.stuffed_bytes()))
+    return st.fps, units
+
+
+def sequence_of(frames: list[LiveFrame], fps: float, source: str = "<live>") -> FapSequence:
+    """Decoded frames as a FAP sequence (to write as ``.fap``)."""
+    n = len(frames)
+    return FapSequence("2.1", "live", float(fps),
+                       np.array([f.mask for f in frames], bool).reshape(n, FAP_COUNT),
+                       np.array([f.values for f in frames], np.int64).reshape(n, FAP_COUNT).astype(np.int32),
+                       np.array([f.visemes for f in frames], np.int16).reshape(n, VISEME_FIELDS),
+                       np.array([f.expressions for f in frames], np.int16).reshape(n, EXPRESSION_FIELDS),
+                       np.array([f.frame for f in frames], np.int64), source=source)

@@ -1,0 +1,614 @@
+"""Live calls: ``serve`` (the room server), ``send`` (publish a face and its FAP stream),
+``receive`` (show, record or measure a room) and ``room`` (the teleconference window).
+``docs/protocol.md`` describes the protocol; the README shows a call on one machine
+and across a LAN."""
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import secrets
+import threading
+import time
+
+from .common import EXIT_OK, add_size, tell
+
+DEFAULT_LISTEN = "127.0.0.1:8765"
+
+
+def add_commands(sub) -> None:
+    p = sub.add_parser("serve", help="run a room server for live calls (WebSocket; rooms in memory or on NATS)",
+                       description="Relay FDP + FBA streams between the participants of rooms. By default one "
+                       "process keeps the rooms in memory; with --nats, any number of serve processes share "
+                       "them through a NATS server with JetStream (nats-server -js), so a participant may join "
+                       "any of them and a process may be restarted without dropping the call.")
+    p.add_argument("--listen", default=DEFAULT_LISTEN, metavar="HOST:PORT",
+                   help=f"address to listen on (default {DEFAULT_LISTEN}: this machine only; 0.0.0.0:PORT for "
+                   "the LAN; port 0 picks a free one, printed on standard output)")
+    p.add_argument("--nats", metavar="URL", help="share the rooms through this NATS server (nats://HOST:4222)")
+    p.add_argument("--token", metavar="SECRET", help="joining and sending need this token (default: "
+                   "$MPEG4FACE_TOKEN if set)")
+    p.add_argument("--cert", metavar="CERT.pem", help="serve wss:// with this certificate chain")
+    p.add_argument("--key", metavar="KEY.pem", help="... and this private key (default: in --cert)")
+    p.add_argument("--exit-after", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--stats", metavar="STATS.json", help="write the server's counters here when it stops")
+    p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser("send", help="join a room and send a face (FDP) and a FAP stream, paced in real time",
+                       description="Connect to ws://HOST:PORT/ROOM/NAME, send the session header (the FDP, "
+                       "compressed, once) and then one access unit per frame at the stream's frame rate. "
+                       "A .fap stream or a spoken text is coded live; an .fba stream is sent plane by plane "
+                       "as it is. Reconnects by itself (to --fallback servers first).")
+    p.add_argument("url", metavar="ws://HOST:PORT/ROOM/NAME")
+    _add_source(p, required=True)
+    p.add_argument("--wav-out", metavar="W.wav", help="with --say: also write the speech audio")
+    p.add_argument("--loop", action="store_true", help="send the stream again and again")
+    p.add_argument("--as-fast-as-possible", dest="fast", action="store_true",
+                   help="do not pace the frames (tests)")
+    p.add_argument("--quant", type=int, default=1, metavar="Q", help="fap_quant 1..31 for live coding (default 1)")
+    p.add_argument("--intra-every", type=int, metavar="N", help="planes between intra planes (default: one "
+                   "second)")
+    p.add_argument("--start-delay", type=float, default=0.2, metavar="S",
+                   help="seconds between connecting and frame 0 (default 0.2)")
+    p.add_argument("--exit-after", type=float, metavar="S", help="stop after S seconds")
+    _add_connection(p)
+    p.set_defaults(func=cmd_send)
+
+    p = sub.add_parser("receive", help="join a room and show, record or measure the faces it receives",
+                       description="Connect to ws://HOST:PORT/ROOM and decode every participant's stream as it "
+                       "arrives. --window shows the room; --video renders one participant to MP4; --record "
+                       "writes one participant's decoded FAP stream; --stats writes health and latency.")
+    p.add_argument("url", metavar="ws://HOST:PORT/ROOM")
+    p.add_argument("--from", dest="source", metavar="NAME", help="the participant to --record or --video "
+                   "(default: the first to appear)")
+    out = p.add_mutually_exclusive_group()
+    out.add_argument("--window", action="store_true", help="show the room in a window")
+    out.add_argument("--video", metavar="OUT.mp4", help="render the participant's frames into an MP4")
+    out.add_argument("--record", metavar="OUT.fap", help="write the participant's decoded FAP stream")
+    p.add_argument("--exit-after", type=float, metavar="S", help="stop after S seconds (default: when the "
+                   "participant of --record/--video leaves)")
+    p.add_argument("--stats", metavar="STATS.json", help="write per-participant health and latency here")
+    p.add_argument("--delay", type=float, default=0.0, metavar="MS",
+                   help="jitter buffer: show frames this many milliseconds after they were sent (default 0)")
+    p.add_argument("--screenshot", metavar="PNG", help="with --window: save the last picture")
+    add_size(p, "640x480")
+    _add_connection(p)
+    p.set_defaults(func=cmd_receive)
+
+    p = sub.add_parser("room", help="the teleconference window: join a room, see everyone, send your face",
+                       description="Join ws://HOST:PORT/ROOM as NAME: every other participant's head in a tile "
+                       "(up to 9) with a name label, a talking indicator, the stream's bit rate, latency and "
+                       "drops, and 'connection lost' when its data stops. Sends your FDP and --say/--fap "
+                       "stream; without one, a neutral face with idle blinks and glances.")
+    p.add_argument("url", metavar="ws://HOST:PORT/ROOM")
+    p.add_argument("--name", required=True, help="your name in the room")
+    _add_source(p, required=False)
+    p.add_argument("--loop", action="store_true", help="send the stream again and again")
+    p.add_argument("--exit-after", type=float, metavar="S", help="close after S seconds")
+    p.add_argument("--screenshot", metavar="PNG", help="save the last picture of the window")
+    p.add_argument("--status", metavar="STATUS.json", help="write what the window showed")
+    p.add_argument("--stats", metavar="STATS.json", help="write per-participant health and latency here")
+    add_size(p, "960x720")
+    _add_connection(p)
+    p.set_defaults(func=cmd_room)
+
+
+def _add_source(p, required: bool) -> None:
+    p.add_argument("--fdp", metavar="FILE", help="your face: an FDP file (sent once, with its texture and "
+                   "calibration mesh)")
+    src = p.add_mutually_exclusive_group(required=required)
+    src.add_argument("--fap", metavar="FILE.fap", help="a FAP stream to send (coded live)")
+    src.add_argument("--fba", metavar="FILE.fba", help="an FBA stream to send plane by plane")
+    src.add_argument("--say", metavar="TEXT", help="speak TEXT (eSpeak NG) and send the lip-synchronised stream")
+
+
+def _add_connection(p) -> None:
+    p.add_argument("--token", metavar="T", help="the room server's token (default: $MPEG4FACE_TOKEN if set)")
+    p.add_argument("--fallback", action="append", default=[], metavar="ws://HOST:PORT",
+                   help="another server of the same NATS cluster to use when the first is away (repeatable)")
+    p.add_argument("--cafile", metavar="CA.pem", help="for wss://: trust this certificate (self-signed servers)")
+    p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
+                   help="give up if no server answers within S seconds (default 10)")
+
+
+# ---------------------------------------------------------------------- helpers
+def _token(args) -> str | None:
+    return args.token if args.token is not None else os.environ.get("MPEG4FACE_TOKEN")
+
+
+def _client_ssl(args):
+    if not getattr(args, "cafile", None):
+        return None
+    import ssl
+
+    from ..decoder.errors import InputError
+
+    try:
+        return ssl.create_default_context(cafile=args.cafile)
+    except (OSError, ssl.SSLError) as exc:
+        raise InputError(f"cannot use {args.cafile} as a certificate authority ({exc})", "--cafile") from None
+
+
+def _parse_listen(text: str) -> tuple[str, int]:
+    from ..decoder.errors import InputError
+
+    host, sep, port = text.rpartition(":")
+    if not sep or not host:
+        raise InputError(f"{text!r} is not HOST:PORT", "--listen")
+    try:
+        number = int(port)
+    except ValueError:
+        raise InputError(f"port {port!r} is not a number", "--listen") from None
+    if not 0 <= number <= 65535:
+        raise InputError(f"port {number} is out of range 0..65535", "--listen")
+    return host.strip("[]"), number
+
+
+def _check_positive(value, option: str, hi: float = 1e7) -> None:
+    from ..decoder.errors import InputError
+
+    if value is not None and not (0 < value <= hi):
+        raise InputError(f"{value:g} must be above 0 and at most {hi:g}", option)
+
+
+def _load_source(args, need: bool):
+    """(sequence or None, fba bytes or None, source name) of --fap/--fba/--say."""
+    from ..decoder.errors import InputError
+    from ..decoder.limits import MAX_FBA_FILE_BYTES
+    from ..decoder.reading import read_input_file
+    from ..decoder.stream.bitstream import is_fba
+    from .common import load_fap
+
+    if getattr(args, "fba", None):
+        data = read_input_file(args.fba, ".fba file", MAX_FBA_FILE_BYTES)
+        if not is_fba(data):
+            raise InputError("not an FBA stream (no fba_object_start_code)", args.fba)
+        return None, data, args.fba
+    if getattr(args, "fap", None):
+        data = read_input_file(args.fap, "FAP stream", MAX_FBA_FILE_BYTES * 2)
+        if is_fba(data):
+            return None, data, args.fap
+        seq = load_fap(args.fap)
+        if not len(seq):
+            raise InputError("the FAP stream has no frames", args.fap)
+        return seq, None, args.fap
+    if getattr(args, "say", None):
+        from ..encoder.espeak import synthesize
+        from ..encoder.lipsync import lipsync_sequence
+
+        speech = synthesize(args.say)
+        seq, _ = lipsync_sequence(speech.phonemes, speech.duration, 25.0)
+        if getattr(args, "wav_out", None):
+            from ..audio import write_wav
+
+            write_wav(args.wav_out, speech.samples, speech.rate)
+        return seq, None, "say"
+    if need:
+        raise InputError("give --fap, --fba or --say", "send")
+    return None, None, ""
+
+
+def _idle_sequence(seconds: float = 20.0, fps: float = 25.0):
+    """A neutral face with idle life (blinks, glances): what a participant without a
+    stream sends."""
+    import numpy as np
+
+    from ..decoder.face.idle import apply_idle
+    from ..decoder.stream.fap_file import FapSequence
+
+    n = int(seconds * fps)
+    seq = FapSequence.empty(fps, "idle", n)
+    values, _ = apply_idle(np.zeros((n, 68), np.float32), fps)
+    seq.values[:] = np.round(values).astype(np.int32)
+    moving = np.any(seq.values != 0, axis=0)
+    seq.masks[:, 2:] = moving[2:]
+    return seq
+
+
+def _fdp_blob(args) -> bytes:
+    if not getattr(args, "fdp", None):
+        return b""
+    from ..decoder.fdp.definition import read_fdp
+    from ..decoder.fdp.wire import pack_fdp
+
+    fdp = read_fdp(args.fdp)
+    for w in fdp.warnings:
+        tell(f"mpeg4face: warning: {args.fdp}: {w}")
+    return pack_fdp(fdp)
+
+
+class NetThread:
+    """An asyncio loop in a daemon thread (the main thread keeps the window)."""
+
+    def __init__(self):
+        self.loop = asyncio.new_event_loop()
+        self.thread = threading.Thread(target=self.loop.run_forever, name="mpeg4face-net", daemon=True)
+        self.thread.start()
+
+    def submit(self, coro):
+        return asyncio.run_coroutine_threadsafe(coro, self.loop)
+
+    def close(self, client=None, task=None) -> None:
+        """Close ``client`` (waiting for its ``task``), then stop the loop."""
+        if client is not None:
+            try:
+                self.submit(client.aclose(task)).result(timeout=5)
+            except Exception:                        # noqa: BLE001 - closing anyway
+                pass
+        pending = asyncio.run_coroutine_threadsafe(_cancel_all(), self.loop)
+        try:
+            pending.result(timeout=3)
+        except Exception:                            # noqa: BLE001
+            pass
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self.thread.join(timeout=3)
+        if not self.thread.is_alive():
+            self.loop.close()
+
+
+async def _cancel_all() -> None:
+    me = asyncio.current_task()
+    tasks = [t for t in asyncio.all_tasks() if t is not me]
+    for t in tasks:
+        t.cancel()
+    await asyncio.gather(*tasks, return_exceptions=True)
+
+
+async def _connected(client, task, timeout: float) -> None:
+    """Wait until ``client`` is connected (or its run task failed)."""
+    from ..decoder.errors import InputError
+
+    waiter = asyncio.ensure_future(client.connected.wait())
+    done, _ = await asyncio.wait({waiter, task}, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
+    if task in done:
+        waiter.cancel()
+        task.result()                      # raises the CallError
+        raise InputError("the connection ended before it was established", client.endpoint.url())
+    if waiter not in done:
+        waiter.cancel()
+        raise InputError(f"no room server answered within {timeout:g} s", client.endpoint.url())
+
+
+def _write_stats(path: str | None, receiver, extra: dict | None = None) -> None:
+    if not path:
+        return
+    from ..decoder.atomic import atomic_output
+
+    doc = {"participants": {}, **(extra or {})}
+    for name, h in receiver.health().items():
+        entry = h.to_json()
+        decode, presented = receiver.latency_samples(name)
+        if decode:
+            import numpy as np
+
+            entry["latency_all_p50_ms"] = float(np.percentile(decode, 50))
+            entry["latency_all_p95_ms"] = float(np.percentile(decode, 95))
+        if presented:
+            import numpy as np
+
+            entry["presented_all_p50_ms"] = float(np.percentile(presented, 50))
+            entry["presented_all_p95_ms"] = float(np.percentile(presented, 95))
+        doc["participants"][name] = entry
+    doc["rejected_messages"] = receiver.rejected
+    doc["errors"] = list(receiver.errors)
+    with atomic_output(path, "w") as fh:
+        json.dump(doc, fh, indent=1)
+
+
+# ---------------------------------------------------------------------- serve
+def cmd_serve(args) -> int:
+    from ..decoder.errors import InputError
+    from ..net.bus import LocalBus, NatsBus
+    from ..net.server import RoomServer
+
+    host, port = _parse_listen(args.listen)
+    _check_positive(args.exit_after, "--exit-after")
+    ssl_ctx = None
+    if args.cert:
+        import ssl
+
+        ssl_ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+        try:
+            ssl_ctx.load_cert_chain(args.cert, args.key)
+        except (OSError, ssl.SSLError) as exc:
+            raise InputError(f"cannot use the certificate ({exc})", "--cert") from None
+    elif args.key:
+        raise InputError("--key needs --cert", "serve")
+    token = _token(args)
+    if host not in ("127.0.0.1", "localhost", "::1") and not token:
+        tell(f"mpeg4face serve: warning: listening on {host} without --token: anyone who can reach it may join")
+    bus = NatsBus(args.nats) if args.nats else LocalBus()
+
+    async def main() -> int:
+        import signal
+
+        server = RoomServer(bus, token)
+        try:
+            actual = await server.start(host, port, ssl_ctx)
+        except OSError as exc:
+            raise InputError(f"cannot listen on {host}:{port} ({exc.strerror or exc})", "--listen") from None
+        except Exception as exc:                     # noqa: BLE001 - NATS unreachable, JetStream off
+            raise InputError(f"cannot use NATS at {args.nats} ({type(exc).__name__}: {exc}); is nats-server "
+                             "running with JetStream (nats-server -js)?", "--nats") from None
+        scheme = "wss" if ssl_ctx else "ws"
+        print(f"{scheme}://{host}:{actual}", flush=True)
+        tell(f"mpeg4face serve: listening on {scheme}://{host}:{actual} (server {server.id}; rooms "
+             + (f"shared on NATS {args.nats})" if args.nats else "in memory)"))
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, stop.set)
+            except (NotImplementedError, RuntimeError):
+                pass
+        try:
+            await asyncio.wait_for(stop.wait(), args.exit_after)
+        except asyncio.TimeoutError:
+            pass
+        summary = server.summary()
+        await server.close()
+        if args.stats:
+            from ..decoder.atomic import atomic_output
+
+            with atomic_output(args.stats, "w") as fh:
+                json.dump(summary, fh, indent=1)
+        return EXIT_OK
+
+    return asyncio.run(main())
+
+
+# ---------------------------------------------------------------------- send
+def cmd_send(args) -> int:
+    from ..decoder.stream import protocol as proto
+    from ..net.client import CallClient, Endpoint, plan_units, send_stream
+
+    endpoint = Endpoint.parse(args.url, need_name=True)
+    _check_positive(args.exit_after, "--exit-after")
+    _check_ranges(args)
+    seq, fba, source = _load_source(args, need=True)
+    blob = _fdp_blob(args)
+    fps, units, encoder = plan_units(seq, fba, source, args.quant, args.intra_every)
+
+    async def main() -> int:
+        meta = proto.SessionMeta(endpoint.name, fps, args.quant, encoder.intra_every if encoder else 25,
+                                 0.0, secrets.token_hex(8), {"client": "mpeg4face send"})
+        client = CallClient(endpoint, fallbacks=tuple(args.fallback), token=_token(args), send=True,
+                            receive=False, ssl=_client_ssl(args))
+        task = asyncio.ensure_future(client.run())
+        meta.start = time.time() + args.start_delay
+        client.header = proto.header(meta, blob)
+        await _connected(client, task, args.connect_timeout)
+        stop = asyncio.Event()
+        if args.exit_after:
+            asyncio.get_running_loop().call_later(args.exit_after, stop.set)
+        sending = asyncio.ensure_future(send_stream(client, meta, seq, units, encoder, loop=args.loop,
+                                                    fast=args.fast, stop=stop))
+        done, _ = await asyncio.wait({sending, task}, return_when=asyncio.FIRST_COMPLETED)
+        if task in done and not sending.done():
+            sending.cancel()
+            task.result()
+        report = sending.result()
+        await client.bye("done", task)
+        seconds = max(report.frames / fps, 1e-9)
+        tell(f"mpeg4face send: {report.sent}/{report.frames} frames to {endpoint.url()}: planes "
+             f"{report.payload_bytes * 8 / seconds / 1000:.2f} kbit/s, with framing "
+             f"{report.wire_bytes * 8 / seconds / 1000:.2f} kbit/s, {report.intra} intra; "
+             f"{client.stats.connects} connection(s)")
+        return EXIT_OK
+
+    return asyncio.run(main())
+
+
+def _check_ranges(args) -> None:
+    from ..decoder.errors import InputError
+
+    if not 1 <= args.quant <= 31:
+        raise InputError(f"fap_quant {args.quant} is out of range 1..31", "--quant")
+    if args.intra_every is not None and not 1 <= args.intra_every <= 100_000:
+        raise InputError(f"{args.intra_every} is out of range 1..100000", "--intra-every")
+    if not 0 <= args.start_delay <= 60:
+        raise InputError(f"{args.start_delay:g} is out of range 0..60", "--start-delay")
+
+
+# ---------------------------------------------------------------------- receive
+def cmd_receive(args) -> int:
+    from ..decoder.atomic import check_writable
+    from ..decoder.errors import InputError
+    from ..decoder.receiver import Receiver
+    from ..net.client import CallClient, Endpoint
+    from ..render.offscreen import parse_size
+
+    endpoint = Endpoint.parse(args.url, need_name=False)
+    _check_positive(args.exit_after, "--exit-after")
+    if not 0 <= args.delay <= 10_000:
+        raise InputError(f"{args.delay:g} ms is out of range 0..10000", "--delay")
+    size = parse_size(args.size)
+    for path, option in ((args.record, "--record"), (args.video, "--video"), (args.stats, "--stats"),
+                         (args.screenshot, "--screenshot")):
+        if path:
+            check_writable(path)
+    if args.record and not args.record.lower().endswith(".fap"):
+        raise InputError(f"{args.record!r}: the decoded stream is written as .fap", "--record")
+    if args.screenshot and not args.window:
+        raise InputError("--screenshot goes with --window", "receive")
+    receiver = Receiver(delay=args.delay / 1000.0, record=True if args.record else ())
+    net = NetThread()
+    client = CallClient(endpoint, fallbacks=tuple(args.fallback), token=_token(args), send=False, receive=True,
+                        on_message=receiver.feed, ssl=_client_ssl(args))
+
+    async def start():
+        task = asyncio.ensure_future(client.run())
+        await _connected(client, task, args.connect_timeout)
+        return task
+
+    task = None
+    try:
+        task = net.submit(start()).result()
+        started = time.monotonic()
+        deadline = started + args.exit_after if args.exit_after else None
+        chosen = [args.source]
+
+        def target() -> str | None:
+            if chosen[0] is None:
+                names = receiver.names()
+                if names:
+                    chosen[0] = names[0]
+            return chosen[0]
+
+        def finished() -> bool:
+            if deadline is not None and time.monotonic() >= deadline:
+                return True
+            if deadline is None and chosen[0] is not None and not (args.window):
+                h = receiver.health(chosen[0])
+                return h is not None and h.state in ("left", "timeout")
+            return False
+
+        if args.window:
+            from ..render.room import RoomWindow
+
+            window = RoomWindow(size, title=f"mpeg4face receive {endpoint.room}")
+            try:
+                window.run(receiver, exit_after=args.exit_after, screenshot=args.screenshot)
+            finally:
+                window.close()
+        elif args.video:
+            _receive_video(args, receiver, size, target, finished)
+        else:
+            while not finished():
+                target()
+                time.sleep(0.05)
+        if args.record:
+            name = target()
+            if name is None:
+                raise InputError("nobody sent anything to record", endpoint.url())
+            from ..decoder.stream.fap_file import write_fap
+
+            seq = receiver.recording(name)
+            write_fap(args.record, seq)
+            tell(f"mpeg4face receive: wrote {args.record}: {len(seq)} frames of {name}")
+        _write_stats(args.stats, receiver, {"room": endpoint.room, "connects": client.stats.connects})
+        for name, h in receiver.health().items():
+            lat = f"{h.latency_p50_ms:.1f}/{h.latency_p95_ms:.1f} ms" if h.latency_p50_ms is not None else "-"
+            tell(f"mpeg4face receive: {name}: {h.frames} frames, {h.lost} lost, {h.resyncs} resyncs, "
+                 f"{h.bit_rate / 1000:.2f} kbit/s, latency p50/p95 {lat} ({h.state})")
+        return EXIT_OK
+    finally:
+        net.close(client, task)
+        receiver.close()
+
+
+def _receive_video(args, receiver, size, target, finished) -> None:
+    """Render every decoded frame of the chosen participant (gaps repeat the frame before)."""
+    from ..render.embed import ParticipantRenderer
+    from ..render.context import create_headless_context
+    from ..render.target import RenderTarget
+    from ..render.video import VideoWriter
+
+    ctx = create_headless_context()
+    faces = ParticipantRenderer(ctx)
+    rt = RenderTarget(ctx, size, 4)
+    video = None
+    last = None
+    try:
+        while not finished():
+            name = target()
+            if name is None:
+                time.sleep(0.02)
+                continue
+            frames = receiver.take(name)
+            if not frames:
+                time.sleep(0.005)
+                continue
+            if video is None:
+                meta = receiver.meta(name)
+                video = VideoWriter(args.video, size, meta.fps if meta is not None else 25.0)
+            for number, sent, values in frames:
+                got = receiver.pose_of(name, values)
+                if got is None:
+                    continue
+                head, pose, key = got
+                view = _FrameView(name, head, pose, number, key)
+                faces.draw(view, (0, 0, *size), framebuffer=rt.multisampled)
+                if rt.samples:
+                    ctx.copy_framebuffer(rt.resolved, rt.multisampled)
+                rgb = rt.read()
+                repeat = 1 if last is None else max(1, min(number - last, 250))
+                for _ in range(repeat):
+                    video.write(rgb)
+                last = number
+                receiver.presented(name, number)
+        if video is not None:
+            video.close()
+    except BaseException:
+        if video is not None:
+            video.abort()
+        raise
+    finally:
+        faces.release()
+        rt.release()
+
+
+class _FrameView:
+    """The fields of a ParticipantView that drawing needs, for one decoded frame."""
+
+    def __init__(self, name, head, pose, frame, key):
+        self.name, self.head, self.pose, self.frame, self.key = name, head, pose, frame, key
+
+
+# ---------------------------------------------------------------------- room
+def cmd_room(args) -> int:
+    from ..decoder.atomic import check_writable
+    from ..decoder.errors import InputError
+    from ..decoder.receiver import Receiver
+    from ..decoder.stream import protocol as proto
+    from ..net.client import CallClient, Endpoint, plan_units, send_stream
+    from ..render.offscreen import parse_size
+    from ..render.room import RoomWindow
+
+    endpoint = Endpoint.parse(args.url, need_name=False)
+    try:
+        endpoint.name = proto.check_name(args.name, "--name")
+    except proto.ProtocolError as exc:
+        raise InputError(str(exc), "--name") from None
+    _check_positive(args.exit_after, "--exit-after")
+    size = parse_size(args.size)
+    for path in (args.screenshot, args.status, args.stats):
+        if path:
+            check_writable(path)
+    seq, fba, source = _load_source(args, need=False)
+    looping = args.loop
+    if seq is None and fba is None:
+        seq, looping = _idle_sequence(), True
+    blob = _fdp_blob(args)
+    fps, units, encoder = plan_units(seq, fba, source)
+    receiver = Receiver()
+    window = RoomWindow(size, title=f"mpeg4face room {endpoint.room}: {endpoint.name}")
+    net = NetThread()
+    meta = proto.SessionMeta(endpoint.name, fps, 1, encoder.intra_every if encoder else 25, 0.0,
+                             secrets.token_hex(8), {"client": "mpeg4face room"})
+    client = CallClient(endpoint, fallbacks=tuple(args.fallback), token=_token(args), send=True, receive=True,
+                        on_message=receiver.feed, ssl=_client_ssl(args))
+    stop = asyncio.Event()
+
+    async def start():
+        task = asyncio.ensure_future(client.run())
+        meta.start = time.time() + 0.2
+        client.header = proto.header(meta, blob)
+        await _connected(client, task, args.connect_timeout)
+        return task, asyncio.ensure_future(send_stream(client, meta, seq, units, encoder, loop=looping, stop=stop))
+
+    task = None
+    try:
+        task, sending = net.submit(start()).result()
+        status = window.run(receiver, exclude=endpoint.name, exit_after=args.exit_after,
+                            screenshot=args.screenshot, status_file=args.status)
+        net.loop.call_soon_threadsafe(stop.set)
+        net.loop.call_soon_threadsafe(sending.cancel)
+        _write_stats(args.stats, receiver, {"room": endpoint.room, "window": status})
+        net.submit(client.bye("left the room", task)).result(timeout=5)
+        return EXIT_OK
+    finally:
+        net.close(client, task)
+        window.close()
+        receiver.close()
+
