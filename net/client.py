@@ -14,13 +14,15 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 from ..decoder.errors import InputError
-from ..decoder.limits import MAX_MESSAGE_BYTES
+from ..decoder.limits import MAX_MESSAGE_BYTES, MAX_MESSAGES_PER_SECOND
 from ..decoder.stream import protocol as proto
 
 log = logging.getLogger("mpeg4face.call")
 
 #: seconds between keep-alives when nothing else is sent
 KEEPALIVE_EVERY = 0.5
+#: seconds between frames "as fast as possible": three quarters of the server's message rate
+FAST_GAP = 1.0 / (0.75 * MAX_MESSAGES_PER_SECOND)
 #: reconnection back-off (seconds): first, then doubling up to the last
 RETRY_FIRST, RETRY_MAX = 0.05, 0.5
 
@@ -294,10 +296,11 @@ async def send_stream(client: CallClient, meta: proto.SessionMeta, seq=None, uni
                 rep.seconds = time.monotonic() - t0
                 return rep
             number = f + lap * period
-            if not fast:
+            if fast:                                     # as fast as the server's rate limit lets through
+                delay = t0 + rep.frames * FAST_GAP - time.monotonic()
+            else:
                 delay = start_mono + number / fps - time.monotonic()
-                if delay > 0:
-                    await asyncio.sleep(delay)
+            await asyncio.sleep(max(0.0, delay))         # always yields: a fast sender never starves the loop
             if units is not None:
                 au = units[i]
                 if lap and i == 0 and not au.random_access:

@@ -32,6 +32,7 @@ import hashlib
 import hmac
 import logging
 import secrets
+import socket as _socket
 import time
 from dataclasses import dataclass, field
 
@@ -52,6 +53,9 @@ MAX_GOP = 4096
 #: queue cuts in a row (without the queue emptying) after which a receiver is dropped
 MAX_CUTS = 8
 MAX_CONNECTIONS = 4096
+#: the kernel's send buffer per connection (bytes): bounds what a receiver that stops
+#: reading holds in the kernel, and lets its queue fill (and be cut) soon
+SOCKET_SEND_BUFFER = 256 * 1024
 
 
 class TokenBucket:
@@ -316,6 +320,12 @@ class RoomServer:
         path = (ws.request.path if ws.request is not None else "/").split("?", 1)[0]
         parts = [p for p in path.split("/") if p]
         self.connections += 1
+        sock = ws.transport.get_extra_info("socket") if ws.transport is not None else None
+        if sock is not None:
+            try:
+                sock.setsockopt(_socket.SOL_SOCKET, _socket.SO_SNDBUF, SOCKET_SEND_BUFFER)
+            except OSError:
+                pass
         try:
             if self.connections > MAX_CONNECTIONS:
                 raise proto.ProtocolError("the server is full")

@@ -8,7 +8,7 @@ Layout (``docs/protocol.md``)::
     kind 1  the FDP as JSON (feature_points, texture coords, orthographic): parse_fdp
     kind 2  the texture image (PNG): decode_image
     kind 3  the calibration mesh: vertices u32, triangles u32, textured u8,
-            positions f32 x 3V, triangles u32 x 3T, [corner uv f32 x 6T]: check_surface
+            positions f64 x 3V, triangles u32 x 3T, [corner uv f32 x 6T]: check_surface
     kind 4  the calibration mesh's texture (PNG): decode_image
 
 Every declared length and count is checked against :mod:`..limits` before anything
@@ -32,7 +32,7 @@ __all__ = ["pack_fdp", "unpack_fdp"]
 
 FDP_JSON, TEXTURE, CALIBRATION_MESH, CALIBRATION_TEXTURE = 1, 2, 3, 4
 _PART_LIMITS = {FDP_JSON: MAX_FDP_FILE_BYTES, TEXTURE: MAX_IMAGE_FILE_BYTES,
-                CALIBRATION_MESH: 12 + 12 * MAX_MESH_VERTICES + 36 * MAX_MESH_TRIANGLES,
+                CALIBRATION_MESH: 9 + 24 * MAX_MESH_VERTICES + 36 * MAX_MESH_TRIANGLES,
                 CALIBRATION_TEXTURE: MAX_IMAGE_FILE_BYTES}
 
 
@@ -57,7 +57,7 @@ def pack_fdp(fdp: FaceDefinition) -> bytes:
     if surface is not None:
         uv = surface.corner_uv if surface.textured and fdp.calibration_texture is not None else None
         mesh = [struct.pack(">IIB", len(surface.positions), len(surface.triangles), uv is not None),
-                np.asarray(surface.positions, ">f4").tobytes(), np.asarray(surface.triangles, ">u4").tobytes()]
+                np.asarray(surface.positions, ">f8").tobytes(), np.asarray(surface.triangles, ">u4").tobytes()]
         if uv is not None:
             mesh.append(np.asarray(uv, ">f4").tobytes())
         parts.append((CALIBRATION_MESH, b"".join(mesh)))
@@ -132,13 +132,13 @@ def unpack_fdp(blob: bytes, source: str = "<network>") -> FaceDefinition:
                              f"{MAX_MESH_VERTICES:,} and {MAX_MESH_TRIANGLES:,})", source)
         if textured not in (0, 1):
             raise InputError("the calibration mesh's textured flag is not 0 or 1", source)
-        need = 9 + 12 * nv + 12 * nt + (24 * nt if textured else 0)
+        need = 9 + 24 * nv + 12 * nt + (24 * nt if textured else 0)
         if len(m) != need:
             raise InputError(f"the calibration mesh holds {len(m):,} bytes, not the {need:,} its counts give",
                              source)
-        p = np.frombuffer(m, ">f4", 3 * nv, 9).reshape(nv, 3).astype(np.float64)
-        t = np.frombuffer(m, ">u4", 3 * nt, 9 + 12 * nv).reshape(nt, 3).astype(np.int64)
-        uv = np.frombuffer(m, ">f4", 6 * nt, 9 + 12 * nv + 12 * nt).reshape(nt, 3, 2).astype(np.float64) \
+        p = np.frombuffer(m, ">f8", 3 * nv, 9).reshape(nv, 3).astype(np.float64)
+        t = np.frombuffer(m, ">u4", 3 * nt, 9 + 24 * nv).reshape(nt, 3).astype(np.int64)
+        uv = np.frombuffer(m, ">f4", 6 * nt, 9 + 24 * nv + 12 * nt).reshape(nt, 3, 2).astype(np.float64) \
             if textured else None
         if textured and CALIBRATION_TEXTURE not in parts:
             raise InputError("a textured calibration mesh without its texture image", source)

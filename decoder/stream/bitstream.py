@@ -305,7 +305,6 @@ class PlaneEncoder:
         ``new_ranges`` the new bounds ([i_max, i_min, p_max, p_min] -> {FAP index: m}
         or None; default: intra bounds where the values need them).  An inter plane
         codes the period's FAPs; ``mask`` must be the period's."""
-        fq = self.fq
         if skip < 0:
             raise ValueError("frame numbers must increase and start at 0 or later")
         if skip > MAX_PLANE_FRAMES_SKIP:
