@@ -190,9 +190,9 @@ class NatsBus:
                 (room, name), (header, gop) = next(iter(self._dirty.items()))
                 del self._dirty[(room, name)]
                 try:
-                    if header == b"":
-                        await self._kv.delete(f"{room}.{name}.header")
-                        await self._kv.delete(f"{room}.{name}.gop")
+                    if header == b"":                # the sender is gone: forget it everywhere
+                        for part in ("header", "gop", "owner"):
+                            await self._kv.delete(f"{room}.{name}.{part}")
                         continue
                     if header is not None:
                         await self._kv.put(f"{room}.{name}.header", header)
@@ -224,13 +224,7 @@ class NatsBus:
             return False
 
     async def release(self, room: str, name: str, key_hash: str) -> None:
-        try:
-            entry = await self._kv.get(f"{room}.{name}.owner")
-            if entry.value and json.loads(entry.value)["key"] == key_hash:
-                await self._kv.delete(f"{room}.{name}.owner")
-        except Exception:                            # noqa: BLE001 - gone already
-            pass
-        self.keep(room, name, b"", None)
+        self.keep(room, name, b"", None)             # header, planes and owner go
 
     async def close(self) -> None:
         if self._writer is not None:

@@ -24,7 +24,7 @@ KEEPALIVE_EVERY = 0.5
 #: seconds between frames "as fast as possible": three quarters of the server's message rate
 FAST_GAP = 1.0 / (0.75 * MAX_MESSAGES_PER_SECOND)
 #: reconnection back-off (seconds): first, then doubling up to the last
-RETRY_FIRST, RETRY_MAX = 0.05, 0.5
+RETRY_FIRST, RETRY_MAX = 0.05, 0.2
 
 
 class CallError(InputError):

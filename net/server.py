@@ -85,7 +85,6 @@ class _Sender:
     last_data: float = 0.0          # monotonic
     conn: "_Connection | None" = None
     version: int = 0                # bumped with each new header
-    timed_out: bool = False
 
 
 class _Connection:
@@ -227,7 +226,7 @@ class RoomServer:
         """Queue every sender's header (if ``c`` has not had it) and planes since the
         last intra plane."""
         for s in list(self.senders.get(c.room, {}).values()):
-            if s.name == c.name or s.timed_out:
+            if s.name == c.name:
                 continue
             slot = self._slot(c.room, s.name)
             mark = (s.name, s.version)
@@ -260,10 +259,12 @@ class RoomServer:
         slot = self.slots[room].pop(s.name, None)
         if slot is not None:
             self._announce(room, lambda c: proto.event(slot, s.name, event, detail), skip=s.conn)
-        if s.origin == self.id:
-            self.bus.keep(room, s.name, b"", None)
-            if event != "timeout":
-                self._spawn(self.bus.release(room, s.name, s.key_hash))
+        if s.origin == self.id and event == "left":
+            self._spawn(self.bus.publish(room, s.name, proto.bye(detail)))
+        if s.origin == self.id or event == "timeout":
+            # the sender's own server forgets it; a silence every server sees lets any
+            # of them clear the kept state (its server may have died)
+            self._spawn(self.bus.release(room, s.name, s.key_hash))
         self.stats[event] += 1
 
     def _access_unit(self, s: _Sender, message: bytes, stamp: float) -> None:

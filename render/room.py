@@ -90,7 +90,7 @@ class RoomCanvas:
             present.add(view.name)
             hl = view.health
             talking = hl.talking and hl.state == "live"
-            name = self._label((view.name, "name"), [("● " if talking else "") + view.name],
+            name = self._label((view.name, "name"), [view.name + ("  speaking" if talking else "")],
                                TALKING_BOX if talking else (0, 0, 0, 150), 16)
             name.draw((w, h), at=(x + 8, h - (y + th) + 8))
             stats = self._label((view.name, "stats"), [_health_line(hl)], (0, 0, 0, 120), 12)
