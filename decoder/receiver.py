@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures
+import dataclasses
 import hashlib
 import struct
 import threading
@@ -464,16 +465,20 @@ class Receiver:
         now = self.clock() if now is None else now
         with self._lock:
             p = self._by_name.get(name)
-            return None if p is None else self._view(p, now)
+            snap = None if p is None else self._snapshot(p, now)
+        return None if snap is None else self._finish_view(snap)
 
     def views(self, now: float | None = None) -> list[ParticipantView]:
         """Every participant present, by name."""
         now = self.clock() if now is None else now
         with self._lock:
-            return [self._view(self._by_name[n], now) for n in sorted(self._by_name)]
+            snaps = [self._snapshot(self._by_name[n], now) for n in sorted(self._by_name)]
+        return [self._finish_view(s) for s in snaps]
 
-    def _view(self, p: _Participant, now: float) -> ParticipantView:
-        h = self._health(p, now)
+    def _snapshot(self, p: _Participant, now: float) -> tuple:
+        """What a view needs, taken under the lock (the pose is computed outside it, so
+        the network thread is never held up by a render loop's deformation)."""
+        h = dataclasses.replace(self._health(p, now))
         frame = sent = None
         values = np.zeros(FAP_COUNT, np.float32)
         if p.frames:
@@ -492,10 +497,18 @@ class Receiver:
             x = min(1.0, (h.idle_s - LOST_AFTER) / NEUTRAL_RETURN)
             fade = 1.0 - x * x * (3.0 - 2.0 * x)
         key = (frame, fade, p.generation)
-        if p.pose_cache[0] != key:
-            p.pose_cache = (key, p.rig.pose(values * fade))
-        return ParticipantView(p.name, p.head, p.pose_cache[1], values * fade, frame, sent, h,
-                               (p.name, p.generation))
+        return p, p.head, p.rig, values * fade, frame, sent, h, key, p.pose_cache
+
+    def _finish_view(self, snap: tuple) -> ParticipantView:
+        p, head, rig, values, frame, sent, h, key, cache = snap
+        if cache[0] == key:
+            pose = cache[1]
+        else:
+            pose = rig.pose(values)
+            with self._lock:
+                if p.generation == key[2]:
+                    p.pose_cache = (key, pose)
+        return ParticipantView(p.name, head, pose, values, frame, sent, h, (p.name, key[2]))
 
     def wait_personalised(self, timeout: float = 30.0) -> bool:
         """Wait until every present participant's head is ready (tests, screenshots)."""

@@ -1,6 +1,6 @@
 """``mpeg4face bench``: the project's speed measurements (medians over repeated runs).
 
-Rows (later issues add theirs):
+Rows (later issues add theirs; the live-call rows are in :mod:`.bench_call`):
 
 * model load: reading the generic head from the package data (uncached);
 * first frame: creating an EGL context, the scene and the framebuffers, and rendering
@@ -613,6 +613,9 @@ def run_benchmarks(size=(512, 512), repeat: int = 5, frames: int = 120,
 
     # ---- window playback and video export (issue 4) ----------------------------------
     rows += _window_and_video_rows(stream, repeat)
+    from .bench_call import call_rows
+
+    rows += call_rows()
     renderer = r.ctx.info.get("GL_RENDERER", "?")
     rows.append({"metric": "OpenGL renderer", "median": renderer, "unit": "", "target": "", "runs": 0})
     r.release()
