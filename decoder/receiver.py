@@ -60,6 +60,8 @@ WINDOW = 5.0
 TALKING_JAW = 60.0
 #: frames kept for a jitter delay
 MAX_KEPT_FRAMES = 512
+#: names of departed participants whose health, head and recording are kept
+MAX_REMEMBERED = 64
 
 
 @dataclass
@@ -191,6 +193,8 @@ class Receiver:
         self._slots: dict[int, _Participant] = {}
         self._by_name: dict[str, _Participant] = {}
         self._gone: dict[str, StreamHealth] = {}
+        self._gone_samples: dict[str, tuple] = {}
+        self._gone_heads: dict[str, tuple] = {}          # name -> (head, rig, key) of the departed
         self._generation = 0
         self._fps: dict[str, float] = {}
         self.welcome: dict | None = None
@@ -275,6 +279,7 @@ class Receiver:
         self._gone.pop(meta.name, None)
         self.events.append((now, meta.name, "joined", ""))
         self._fps[meta.name] = meta.fps
+        self._forget_oldest()
         if digest and not ready and self.do_personalise:
             if self._pool is not None:
                 self._pool.submit(self._personalise, p, bytes(msg.payload), digest)
@@ -323,12 +328,22 @@ class Receiver:
                 self._generation += 1
                 p.generation = self._generation
 
+    def _forget_oldest(self) -> None:
+        """What is kept about departed names stays bounded (a hostile server could invent
+        names without end)."""
+        for table in (self._gone, self._gone_samples, self._gone_heads, self._fps, self._fresh, self._records):
+            while len(table) > MAX_REMEMBERED:
+                table.pop(next(iter(table)))
+
     def _drop(self, p: _Participant, detail: str) -> None:
         state = p.state
         self._health(p, self.clock())           # the last figures, kept with the name
         p.health.detail = detail
         p.health.state = state
         self._gone[p.name] = p.health
+        self._gone_samples[p.name] = (p.latency, p.presented)
+        self._gone_heads[p.name] = (p.head, p.rig, (p.name, p.generation))
+        self._forget_oldest()
         for s, q in list(self._slots.items()):
             if q is p:
                 del self._slots[s]
@@ -448,18 +463,21 @@ class Receiver:
         return sequence_of(frames, fps, f"live:{name}")
 
     def pose_of(self, name: str, values: np.ndarray):
-        """The pose of ``values`` on ``name``'s current head (for rendering every frame)."""
+        """``(head, pose, key)``: ``values`` on ``name``'s head (the last one it had, if it
+        has left): for rendering every frame of :meth:`take`."""
         with self._lock:
             p = self._by_name.get(name)
-            return None if p is None else (p.head, p.rig.pose(values), (p.name, p.generation))
+            got = (p.head, p.rig, (p.name, p.generation)) if p is not None else self._gone_heads.get(name)
+        if got is None:
+            return None
+        return got[0], got[1].pose(values), got[2]
 
     def latency_samples(self, name: str) -> tuple[list[float], list[float]]:
         """Every kept latency sample (ms) of ``name``: to decoding, to presentation."""
         with self._lock:
             p = self._by_name.get(name)
-            if p is None:
-                return [], []
-            return [v for _, v in p.latency], [v for _, v in p.presented]
+            latency, presented = (p.latency, p.presented) if p is not None else self._gone_samples.get(name, ((), ()))
+            return [v for _, v in latency], [v for _, v in presented]
 
     def view(self, name: str, now: float | None = None) -> ParticipantView | None:
         now = self.clock() if now is None else now

@@ -24,6 +24,8 @@ import time
 
 import numpy as np
 
+from .benchrows import row as _row
+
 
 def _median_time(fn, repeat: int) -> tuple[float, list[float]]:
     times = []
@@ -370,11 +372,6 @@ def _head_motion_poses(head, count: int) -> list[np.ndarray]:
     return poses
 
 
-def _row(name: str, value: float, unit: str, target: str = "", samples: list[float] | None = None) -> dict:
-    return {"metric": name, "median": value, "unit": unit, "target": target,
-            "runs": len(samples) if samples else 1}
-
-
 ERROR_TARGET_PERCENT = 0.1
 
 
@@ -615,7 +612,7 @@ def run_benchmarks(size=(512, 512), repeat: int = 5, frames: int = 120,
     rows += _window_and_video_rows(stream, repeat)
     from .bench_call import call_rows
 
-    rows += call_rows()
+    rows += call_rows(quick=repeat < 3)
     renderer = r.ctx.info.get("GL_RENDERER", "?")
     rows.append({"metric": "OpenGL renderer", "median": renderer, "unit": "", "target": "", "runs": 0})
     r.release()

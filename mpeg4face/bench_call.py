@@ -24,17 +24,14 @@ import time
 
 import numpy as np
 
+from .benchrows import row as _row
+
 SAMPLES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "samples")
 
 
-def _row(name, value, unit, target="", samples=None):
-    from .bench import _row as row
-
-    return row(name, value, unit, target, samples)
-
-
 def _serve(*extra) -> tuple[subprocess.Popen, str]:
-    proc = subprocess.Popen([sys.executable, "-m", "mpeg4face", "serve", "--listen", "127.0.0.1:0", *extra],
+    proc = subprocess.Popen([sys.executable, "-m", "mpeg4face", "serve", "--listen", "127.0.0.1:0", "--exit-after",
+                             "900", *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     url = proc.stdout.readline().strip()
     if not url.startswith("ws://"):
@@ -98,6 +95,10 @@ def latency_rows(seconds: float = 10.0, samples: int = 4, size: int = 320) -> li
         h = receiver.health("alice")
     finally:
         loop.call_soon_threadsafe(client.stop)
+        try:
+            task.result(timeout=3)
+        except Exception:                              # noqa: BLE001 - closing
+            pass
         if sender is not None:
             _stop(sender)
         _stop(server)
@@ -237,7 +238,7 @@ async def _room_load(urls: list[str], n: int, seconds: float, units: list[bytes]
             "p50": float(np.nanmedian(a)), "p95": float(np.nanpercentile(a, 95))}
 
 
-def relay_rows(sizes=(4, 8, 10, 12), seconds: float = 5.0) -> list[dict]:
+def relay_rows(sizes=(4, 8, 10, 12), seconds: float = 5.0, processes=(1, 2)) -> list[dict]:
     exe = _nats_binary()
     if not exe:
         return [{"metric": "relay on NATS", "median": "n/a (no nats-server)", "unit": "", "target": "", "runs": 0}]
@@ -250,23 +251,23 @@ def relay_rows(sizes=(4, 8, 10, 12), seconds: float = 5.0) -> list[dict]:
     units = _units()
     try:
         time.sleep(0.5)
-        for processes in (1, 2):
-            servers = [_serve("--nats", url) for _ in range(processes)]
+        for count in processes:
+            servers = [_serve("--nats", url) for _ in range(count)]
             try:
                 largest = 0
                 for n in sizes:
                     r = asyncio.run(_room_load([s[1] for s in servers], n, seconds, units))
                     ok = r["p95"] <= 10.0 and r["deliveries_per_s"] >= 0.95 * r["wanted"]
                     largest = n if ok else largest
-                    label = f"relay on NATS, {processes} serve process{'es' if processes > 1 else ''}, room of {n}"
+                    label = f"relay on NATS, {count} serve process{'es' if count > 1 else ''}, room of {n}"
                     rows.append(_row(f"{label}: deliveries/s (wanted {r['wanted']:,.0f})", r["deliveries_per_s"],
                                      "/s"))
                     rows.append(_row(f"{label}: send to receive p50", r["p50"], "ms"))
                     rows.append(_row(f"{label}: send to receive p95", r["p95"], "ms", "<= 10 ms"))
                     time.sleep(2.5)                    # the room's senders time out before the next size
-                rows.append(_row(f"relay on NATS, {processes} serve process{'es' if processes > 1 else ''}: "
+                rows.append(_row(f"relay on NATS, {count} serve process{'es' if count > 1 else ''}: "
                                  "largest room with p95 <= 10 ms and every delivery", float(largest), "people",
-                                 ">= 10" if processes == 1 else ""))
+                                 ">= 10" if count == 1 else ""))
             finally:
                 for proc, _ in servers:
                     _stop(proc)
@@ -319,9 +320,12 @@ def soak_rows(minutes: float = 30.0) -> list[dict]:
 
 
 def call_rows(quick: bool = False) -> list[dict]:
-    rows = latency_rows(6.0 if quick else 10.0)
-    rows += latency_rows(6.0 if quick else 10.0, samples=0)
-    rows += relay_rows((4, 10) if quick else (4, 10, 16, 20, 24))
-    rows += soak_rows(5.0 if quick else 30.0)
+    """Every live-call row; ``quick``: short runs that only show the rows work (tests)."""
+    if quick:
+        return latency_rows(4.0) + relay_rows((4,), 3.0, processes=(1,)) + soak_rows(1.0)
+    rows = latency_rows(10.0)
+    rows += latency_rows(10.0, samples=0)
+    rows += relay_rows((4, 10, 16, 20, 24))
+    rows += soak_rows(30.0)
     return rows
 

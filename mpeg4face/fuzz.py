@@ -16,7 +16,10 @@ resync), ``fba-stream`` (:class:`FbaStreamDecoder` at random chunkings, checked 
 the file decoder), ``fdp-text``, ``fdp-json``, ``fdp-vrml`` (:func:`parse_fdp`; the
 mutations cross the forms), ``fdp-files`` (:func:`read_fdp` on files that name a
 calibration mesh, a photo and a material library), ``obj`` and ``vrml-surface``
-(calibration meshes).
+(calibration meshes); and the network: ``net-client`` (what the room server parses
+from a peer), ``net-receiver`` (a :class:`~.decoder.receiver.Receiver` fed a
+length-prefixed stream of server messages: headers, access units, events; every view
+it then gives must be finite) and ``fdp-wire`` (an FDP blob from a session header).
 """
 from __future__ import annotations
 
@@ -32,7 +35,8 @@ import time
 
 import numpy as np
 
-PARSERS = ("fap", "fba-file", "fba-stream", "fdp-text", "fdp-json", "fdp-vrml", "fdp-files", "obj", "vrml-surface")
+PARSERS = ("fap", "fba-file", "fba-stream", "fdp-text", "fdp-json", "fdp-vrml", "fdp-files", "obj", "vrml-surface",
+           "net-client", "net-receiver", "fdp-wire")
 #: an input slower than this is a failure
 SLOW_S = 1.0
 #: text inputs are kept below this size (a megabyte line fits)
@@ -41,6 +45,8 @@ MAX_INPUT = 3 << 19
 #: decoder's cost is linear, about 12,000 frames a second, and each input is decoded by
 #: the file decoder and the streaming one)
 MAX_FBA_INPUT = 8 << 10
+#: network inputs below this (a session of a few hundred messages; a header's FDP)
+MAX_NET_INPUT = 64 << 10
 #: a live stream is fed in at most this many chunks (a million one-byte chunks would
 #: measure the Python call, not the decoder: a network reader hands over what arrived)
 MAX_CHUNKS = 20_000
@@ -86,6 +92,8 @@ def _corpus(parser: str) -> list[bytes]:
                 for quant, every in ((1, 10), (4, 5), (2, 25)):
                     out.append(encode_fba(short, quant=quant, intra_every=every).data)
         return out
+    if parser.startswith("net-") or parser == "fdp-wire":
+        return _net_corpus(parser)
     labels = tables.feature_point_labels()
     fps = {k: rng.normal(0, 50, 3) for k in labels[: 40]}
     fdp = FaceDefinition(fps)
@@ -124,6 +132,40 @@ def _corpus(parser: str) -> list[bytes]:
     return out
 
 
+def _net_corpus(parser: str) -> list[bytes]:
+    import struct
+    import zlib
+
+    from .decoder.receiver import MessageSplitter
+    from .decoder.stream import protocol as proto
+    from .decoder.stream.fap_file import read_fap
+    from .decoder.stream.live import LiveEncoder
+
+    seq = _head(read_fap(os.path.join(_ROOT, "samples", "speech.fap")), 30)
+    enc = LiveEncoder(seq.fps, intra_every=10)
+    units = [enc.encode(seq.frame_numbers[i], seq.masks[i], seq.values[i], seq.visemes[i], seq.expressions[i])[0]
+             for i in range(len(seq))]
+    meta = proto.SessionMeta("alice", seq.fps, 1, 10, 1.8e9, "s1")
+    points = json.dumps({"feature_points": {"2.1": [0, -1, 0], "3.5": [0.3, 0.5, 0], "3.6": [-0.3, 0.5, 0],
+                                            "9.3": [0, 0, 0.3], "11.1": [0, 1.2, 0.1]}}).encode()
+    raw = struct.pack(">BI", 1, len(points)) + points
+    if parser == "fdp-wire":
+        mesh = struct.pack(">IIB", 4, 2, 0) + np.array([0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1], ">f8").tobytes() \
+            + np.array([0, 1, 2, 0, 2, 3], ">u4").tobytes()
+        return [raw, raw + struct.pack(">BI", 3, len(mesh)) + mesh]
+    if parser == "net-client":
+        return [proto.hello("t", True, True, "k"), proto.header(meta, zlib.compress(raw)),
+                *(proto.au(u.frame, u.payload, u.random_access) for u in units[:12]), proto.keepalive(3),
+                proto.bye("x")]
+    session = [proto.welcome("r", None, "srv", {}), proto.joined(0, meta, b""),
+               proto.joined(1, proto.SessionMeta("bob", 25.0, 1, 10, 1.8e9, "s2"), b"")]
+    for u in units:
+        for slot in (0, 1):
+            session.append(proto.relayed_au(slot, proto.au(u.frame, u.payload, u.random_access)))
+    session += [proto.event(1, "bob", "left"), proto.keepalive(), proto.error("x", False)]
+    return [b"".join(MessageSplitter.frame(m) for m in session)]
+
+
 def _head(seq, n):
     from .decoder.stream.fap_file import FapSequence
 
@@ -157,12 +199,17 @@ _TOKENS = {
             b"\"", b"\\", b",", b"#", b"2.1", b"11.6", b" 2.1", b"12.1", b"NUL 3", b"NLL -5", b"1e999", b"nan",
             b"\"feature_points\"", b":", b"null", b"true", b"<xfdp>", b"<?xml version='1.0'?>", b"IndexedFaceSet {",
             b"coordIndex [", b"-1", b"Transform {", b"children [", b"Group {", b"Shape {", b"geometry"],
+    "net": [bytes([k]) for k in (1, 2, 4, 5, 0x11, 0x12, 0x13, 0x14, 0x15, 0x20, 0x21, 0x30, 0x31)]
+           + [b"\x00\x00\x00\x05", b"\xff\xff\xff\xff", b"\x00\x00\x10\x00", b'{"version": 1}', b'"fps": 1e999',
+              b'"name": "../x"', b"\x80\x7f", b"\x00" * 23],
     "obj": [b"v", b"vt", b"vn", b"f", b"g", b"o", b"mtllib", b"usemtl", b"/", b"//", b"-1", b"0", b"1e400", b"nan",
             b"\n", b"#", b"99999999999999999999", b"1/1/1"],
 }
 
 
 def _family(parser: str) -> str:
+    if parser.startswith("net-") or parser == "fdp-wire":
+        return "net"
     return "fba" if parser.startswith("fba") else "obj" if parser == "obj" else "fap" if parser == "fap" else "fdp"
 
 
@@ -226,7 +273,8 @@ def mutate(data: bytes, rng: random.Random, parser: str, corpus: list[bytes]) ->
             b[k:k + 30], b[j:j + 30] = c, a
         elif op == 15:                                      # quotes and escapes
             b[at:at] = rng.choice((b'"', b'\\"', b'"\\', b'"' * 1000, b'\\' * 1001 + b'"'))
-        limit = MAX_FBA_INPUT if parser.startswith("fba") else MAX_INPUT
+        limit = MAX_FBA_INPUT if parser.startswith("fba") else MAX_NET_INPUT if _family(parser) == "net" \
+            else MAX_INPUT
         if len(b) > limit:
             del b[limit:]
     return bytes(b)
@@ -363,8 +411,55 @@ def _surface(kind):
     return target
 
 
+def _net_client(data, rng):
+    from .decoder.stream import protocol as proto
+
+    m = proto.parse_client(data, "fuzz peer")
+    if m.meta is not None and not (np.isfinite(m.meta.fps) and np.isfinite(m.meta.start)):
+        raise Failure("a session header with a number that is not finite")
+
+
+def _net_receiver(data, rng):
+    """A receiver fed the stream in random chunks: malformed messages are counted, never
+    raised; the faces it shows stay finite."""
+    from .decoder.receiver import Receiver
+
+    clock = [1.8e9]
+    rx = Receiver(clock=lambda: clock[0], personalise=False)
+    i = 0
+    try:
+        while i < len(data):
+            k = rng.randrange(1, 4096)
+            rx.feed_bytes(data[i:i + k])
+            i += k
+            clock[0] += 0.04
+    finally:
+        views = rx.views()
+        rx.health()
+        rx.close()
+    for v in views:
+        if not np.all(np.isfinite(v.positions)):
+            raise Failure(f"participant {v.name}: a mesh with a coordinate that is not finite")
+
+
+def _fdp_wire(data, rng):
+    import zlib
+
+    from .decoder.fdp.wire import unpack_fdp
+
+    blob = zlib.compress(data) if rng.random() < 0.8 else data
+    fdp = unpack_fdp(blob, "fuzz FDP")
+    labels, pts = fdp.array()
+    if not np.all(np.isfinite(pts)):
+        raise Failure("feature points that are not finite")
+    s = fdp.calibration_surface()
+    if s is not None and (not np.all(np.isfinite(s.positions)) or s.triangles.max() >= len(s.positions)):
+        raise Failure("a calibration mesh that is not finite or has a bad index")
+
+
 _TARGETS = {"fap": _fap, "fba-file": _fba_file, "fba-stream": _fba_stream, "fdp-text": _fdp, "fdp-json": _fdp,
-            "fdp-vrml": _fdp, "fdp-files": _fdp_files, "obj": _surface(".obj"), "vrml-surface": _surface(".wrl")}
+            "fdp-vrml": _fdp, "fdp-files": _fdp_files, "obj": _surface(".obj"), "vrml-surface": _surface(".wrl"),
+            "net-client": _net_client, "net-receiver": _net_receiver, "fdp-wire": _fdp_wire}
 
 
 # ----------------------------------------------------------------------------- one parser

@@ -44,7 +44,7 @@ class Serve:
 
     def __init__(self, nats, port=0):
         self.proc = subprocess.Popen([sys.executable, "-m", "mpeg4face", "serve", "--listen", f"127.0.0.1:{port}",
-                                      "--nats", nats], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                      "--nats", nats, "--exit-after", "300"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         line = self.proc.stdout.readline().strip()
         assert line.startswith("ws://"), self.proc.stderr.read()
         self.url = line

@@ -104,7 +104,8 @@ def test_model_overlay_sheet(tmp_path):
 def test_bench_prints_its_table():
     r = run_cli("bench", "--repeat", "1", "--frames", "3", "--size", "128x128", timeout=300)
     assert r.returncode == 0, r.stderr
-    for words in ("model load", "first frame", "shell to neutral.png", "steady headless frames/s"):
+    for words in ("model load", "first frame", "shell to neutral.png", "steady headless frames/s",
+                  "loopback through serve", "relay on NATS", "receiver memory"):
         assert words in r.stdout
     _clean_error(run_cli("bench", "--repeat", "0"))
 

@@ -5,9 +5,7 @@ import json
 import os
 import subprocess
 import sys
-import time
 
-import numpy as np
 import pytest
 from conftest import load_png
 

@@ -510,7 +510,9 @@ def _receive_video(args, receiver, size, target, finished) -> None:
     video = None
     last = None
     try:
-        while not finished():
+        done = False
+        while not done:
+            done = finished()                      # then what has arrived is still rendered
             name = target()
             if name is None:
                 time.sleep(0.02)

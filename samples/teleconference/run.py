@@ -1,0 +1,110 @@
+"""The teleconference demo: a room server, three participants talking in turn, and the
+room window.
+
+    .venv/bin/python samples/teleconference/run.py [--port 8765] [--listen 0.0.0.0] [--exit-after S]
+                                                   [--screenshot PNG] [--video OUT.mp4]
+
+The participants are the bundled FDPs: "ann" (person.wrl: all 84 feature points),
+"bea" (person_partial.json: 59 points, the rest interpolated) and "cal" (astronaut.json:
+a photo texture).  Each says one sentence (eSpeak NG, lip-synchronised), then listens
+while the others speak; the conversation loops.  Every participant is a real
+`mpeg4face send` process on the WebSocket server, and the window is `mpeg4face room`,
+which joins as "you" (a neutral face with idle blinks that the others would see).
+Without a display (no $DISPLAY), `--video OUT.mp4` records the room instead through
+`mpeg4face receive --video` (one participant) - or run it under xvfb-run.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+SAMPLES = os.path.dirname(HERE)
+PEOPLE = [("ann", "person.wrl", "Hello everyone, thanks for joining the call."),
+          ("bea", "person_partial.json", "Hi Ann. The faces arrive at two kilobits a second."),
+          ("cal", "astronaut.json", "And I am speaking to you from orbit.")]
+PAUSE = 0.6          # seconds of listening between two turns
+
+
+def conversation(folder: str) -> list[str]:
+    """Write one .fap file per participant: silent (a neutral face) except in its turn;
+    all the same length, so that the turns stay in order when the streams loop."""
+    from mpeg4face.decoder.stream.fap_file import FapSequence, write_fap
+    from mpeg4face.encoder.espeak import synthesize
+    from mpeg4face.encoder.lipsync import lipsync_sequence
+
+    fps = 25.0
+    turns = []
+    for _, _, text in PEOPLE:
+        speech = synthesize(text)
+        seq, _ = lipsync_sequence(speech.phonemes, speech.duration, fps)
+        turns.append(seq)
+    pause = int(PAUSE * fps)
+    total = sum(len(s) + pause for s in turns)
+    paths, start = [], 0
+    for (name, _, _), seq in zip(PEOPLE, turns):
+        out = FapSequence.empty(fps, name, total)
+        out.masks[:] = seq.masks[0]                      # the same FAPs every frame: neutral outside the turn
+        k = slice(start, start + len(seq))
+        out.masks[k], out.values[k], out.visemes[k], out.expressions[k] = seq.masks, seq.values, seq.visemes, \
+            seq.expressions
+        out.visemes[:start, :] = 0
+        start += len(seq) + pause
+        path = os.path.join(folder, f"{name}.fap")
+        write_fap(path, out)
+        paths.append(path)
+    return paths
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--port", type=int, default=8765)
+    ap.add_argument("--listen", default="127.0.0.1", help="0.0.0.0 to let a second machine join (see README)")
+    ap.add_argument("--exit-after", type=float, help="stop after S seconds")
+    ap.add_argument("--screenshot", help="save the window's last picture")
+    ap.add_argument("--video", help="no window: record one participant (cal) into this MP4")
+    args = ap.parse_args(argv)
+    cli = [sys.executable, "-m", "mpeg4face"]
+    with tempfile.TemporaryDirectory(prefix="mpeg4face-call-") as folder:
+        streams = conversation(folder)
+        procs = []
+        try:
+            server = subprocess.Popen(cli + ["serve", "--listen", f"{args.listen}:{args.port}"],
+                                      stdout=subprocess.PIPE, text=True)
+            procs.append(server)
+            url = server.stdout.readline().strip().replace("0.0.0.0", "127.0.0.1")
+            if not url:
+                return 2
+            for (name, fdp, _), path in zip(PEOPLE, streams):
+                procs.append(subprocess.Popen(cli + ["send", f"{url}/demo/{name}", "--fdp",
+                                                     os.path.join(SAMPLES, fdp), "--fap", path, "--loop",
+                                                     "--quant", "2"]))
+            timing = ["--exit-after", str(args.exit_after)] if args.exit_after else []
+            if args.video or not os.environ.get("DISPLAY"):
+                out = args.video or "teleconference.mp4"
+                if not args.exit_after:
+                    timing = ["--exit-after", "20"]
+                rc = subprocess.call(cli + ["receive", f"{url}/demo", "--from", "cal", "--video", out,
+                                            "--size", "512x512", *timing])
+                print(f"teleconference: recorded cal into {out}", file=sys.stderr)
+                return rc
+            shot = ["--screenshot", args.screenshot] if args.screenshot else []
+            return subprocess.call(cli + ["room", f"{url}/demo", "--name", "you", *timing, *shot])
+        finally:
+            for p in reversed(procs):
+                p.terminate()
+            for p in procs:
+                try:
+                    p.wait(5)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+
+
+if __name__ == "__main__":
+    np.seterr(all="ignore")
+    sys.exit(main())

@@ -1,0 +1,108 @@
+"""The call commands as a user runs them: a loopback call through `serve` recorded and
+rendered by `receive`, and clear errors (exit status 2) for bad input."""
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from callkit import SAMPLES, free_port, reconstruction, speech
+from conftest import run_cli
+
+
+def _cli(*args):
+    return subprocess.Popen([sys.executable, "-m", "mpeg4face", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+@pytest.fixture()
+def server():
+    proc = _cli("serve", "--listen", "127.0.0.1:0", "--token", "tok", "--exit-after", "100")
+    url = proc.stdout.readline().strip()
+    assert url.startswith("ws://"), proc.stderr.read()
+    yield url
+    proc.terminate()
+    proc.wait(10)
+
+
+def test_send_and_receive_record_and_render_a_call(server, tmp_path):
+    from mpeg4face.decoder.stream.fap_file import read_fap
+    from mpeg4face.render.video import probe
+
+    rec, stats, video = tmp_path / "got.fap", tmp_path / "stats.json", tmp_path / "got.mp4"
+    rx = _cli("receive", f"{server}/room1", "--token", "tok", "--record", str(rec), "--stats", str(stats))
+    rv = _cli("receive", f"{server}/room1", "--token", "tok", "--from", "alice", "--video", str(video),
+              "--size", "128x128")
+    import time
+    time.sleep(1.5)
+    tx = run_cli("send", f"{server}/room1/alice", "--token", "tok", "--fdp", os.path.join(SAMPLES, "person.wrl"),
+                 "--fap", os.path.join(SAMPLES, "speech.fap"), "--as-fast-as-possible")
+    assert tx.returncode == 0, tx.stderr
+    assert "95/95 frames" in tx.stderr and "kbit/s" in tx.stderr
+    out, err = rx.communicate(timeout=60)
+    assert rx.returncode == 0, err
+    got = read_fap(rec)
+    assert np.array_equal(got.values, reconstruction(speech()))
+    doc = json.loads(stats.read_text())["participants"]["alice"]
+    assert doc["frames"] == 95 and doc["lost"] == 0 and doc["state"] == "left"
+    assert doc["latency_all_p50_ms"] is not None
+    out, err = rv.communicate(timeout=90)
+    assert rv.returncode == 0, err
+    v = [s for s in probe(str(video))["streams"] if s["codec_type"] == "video"][0]
+    assert int(v["nb_read_frames"]) == 95 and v["width"] == 128
+
+
+@pytest.mark.parametrize("args, words", [
+    (["send", "http://x/r/a", "--fap", "samples/speech.fap"], "not a ws://"),
+    (["send", "ws://127.0.0.1:9/r", "--fap", "samples/speech.fap"], "needs a name"),
+    (["send", "ws://127.0.0.1:9/r/a b", "--fap", "samples/speech.fap"], "participant name"),
+    (["send", "ws://127.0.0.1:9/r/a", "--fap", "no-such.fap"], "no-such.fap"),
+    (["send", "ws://127.0.0.1:9/r/a", "--fap", "samples/speech.fap", "--quant", "40"], "1..31"),
+    (["receive", "ws://127.0.0.1:9/r/a"], "--from"),
+    (["receive", "ws://127.0.0.1:9/r", "--record", "x.txt"], ".fap"),
+    (["serve", "--listen", "nowhere"], "HOST:PORT"),
+    (["serve", "--listen", "127.0.0.1:70000"], "out of range"),
+])
+def test_bad_call_arguments_exit_2(args, words):
+    r = run_cli(*args)
+    assert r.returncode == 2 and words in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_no_server_and_a_wrong_token_are_clear_errors(server):
+    dead = f"ws://127.0.0.1:{free_port()}/r/a"
+    r = run_cli("send", dead, "--fap", "samples/speech.fap", "--connect-timeout", "1")
+    assert r.returncode == 2 and "no room server answered" in r.stderr
+    r = run_cli("send", f"{server}/r/a", "--fap", "samples/speech.fap", "--token", "wrong")
+    assert r.returncode == 2 and "token" in r.stderr and "Traceback" not in r.stderr
+    r = run_cli("receive", f"{server}/r", "--exit-after", "1")
+    assert r.returncode == 2 and "token" in r.stderr
+
+
+def test_a_server_over_tls(tmp_path):
+    key, cert = tmp_path / "k.pem", tmp_path / "c.pem"
+    made = subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", str(key), "-out",
+                           str(cert), "-days", "1", "-subj", "/CN=localhost", "-addext",
+                           "subjectAltName=IP:127.0.0.1"], capture_output=True)
+    assert made.returncode == 0, made.stderr
+    proc = _cli("serve", "--listen", "127.0.0.1:0", "--cert", str(cert), "--key", str(key), "--exit-after", "60")
+    try:
+        url = proc.stdout.readline().strip()
+        assert url.startswith("wss://"), proc.stderr.read()
+        rec = tmp_path / "got.fap"
+        rx = _cli("receive", f"{url}/r", "--cafile", str(cert), "--record", str(rec))
+        import time
+        time.sleep(1.5)
+        tx = run_cli("send", f"{url}/r/alice", "--cafile", str(cert), "--fap", os.path.join(SAMPLES, "smile.fap"),
+                     "--as-fast-as-possible")
+        assert tx.returncode == 0, tx.stderr
+        out, err = rx.communicate(timeout=60)
+        assert rx.returncode == 0, err
+        assert rec.exists()
+        # a client that does not trust the certificate is refused with a clear error
+        r = run_cli("send", f"{url}/r/bob", "--fap", os.path.join(SAMPLES, "smile.fap"), "--connect-timeout", "3")
+        assert r.returncode == 2 and "Traceback" not in r.stderr
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
