@@ -57,7 +57,6 @@ def latency_rows(seconds: float = 10.0, samples: int = 4, size: int = 320) -> li
     from .decoder.receiver import Receiver
     from .decoder.stream.bitstream import encode_fba
     from .decoder.stream.fap_file import read_fap
-    from .decoder.stream.live import to_fba
     from .net.client import CallClient, Endpoint
     from .render.context import create_headless_context
     from .render.embed import ParticipantRenderer
@@ -119,11 +118,12 @@ def latency_rows(seconds: float = 10.0, samples: int = 4, size: int = 320) -> li
         return rows
     seq = read_fap(_speech_path())
     file_kbps = encode_fba(seq).bits / seq.duration / 1000
-    own_kbps = len(to_fba(u for u, _ in (_live_units(seq)))) * 8 / seq.duration / 1000
+    own_kbps = _file_bits(u for u, _ in _live_units(seq)) / seq.duration / 1000
     wire = h.payload_bit_rate / 1000
     rows.append(_row("live call: speech.fap by the file encoder (which sees each intra period ahead)", file_kbps,
                      "kbit/s"))
-    rows.append(_row("live call: the live-coded stream's own bitstream (to_fba of its planes)", own_kbps, "kbit/s"))
+    rows.append(_row("live call: the live-coded stream's own bitstream (its planes as a file: start codes before "
+                     "intra planes)", own_kbps, "kbit/s"))
     rows.append(_row("live call: live coding / file encoder (the cost of choosing causally)", own_kbps / file_kbps,
                      "x"))
     rows.append(_row("live call: planes on the wire (byte-aligned access units)", wire, "kbit/s"))
@@ -152,6 +152,20 @@ def _live_units(seq):
     enc = LiveEncoder(seq.fps)
     return [enc.encode(seq.frame_numbers[i], seq.masks[i], seq.values[i], seq.visemes[i], seq.expressions[i])
             for i in range(len(seq))]
+
+
+def _file_bits(units) -> int:
+    """The bits of access units as a file stream writes them: each plane's own bits (its
+    stuffing left out), a plane start code before each intra plane, the stuffing before
+    each start code, the object start and end codes."""
+    bits = 32                                          # the object start code
+    for u in units:
+        if u.random_access:
+            bits += 8 - bits % 8 + 32                  # stuffing to the byte boundary, a plane start code
+        b = np.unpackbits(np.frombuffer(u.payload, np.uint8))
+        zeros = np.flatnonzero(b == 0)
+        bits += int(zeros[-1]) if len(zeros) else len(b)      # the stuffing is the last 0 and the 1s after it
+    return bits + 8 - bits % 8 + 32                    # stuffing and the end code
 
 
 def _units(frames: int = 500) -> list[bytes]:

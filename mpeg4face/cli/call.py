@@ -71,6 +71,7 @@ def add_commands(sub) -> None:
     p.add_argument("--delay", type=float, default=0.0, metavar="MS",
                    help="jitter buffer: show frames this many milliseconds after they were sent (default 0)")
     p.add_argument("--screenshot", metavar="PNG", help="with --window: save the last picture")
+    _add_samples(p)
     add_size(p, "640x480")
     _add_connection(p)
     p.set_defaults(func=cmd_receive)
@@ -88,6 +89,7 @@ def add_commands(sub) -> None:
     p.add_argument("--screenshot", metavar="PNG", help="save the last picture of the window")
     p.add_argument("--status", metavar="STATUS.json", help="write what the window showed")
     p.add_argument("--stats", metavar="STATS.json", help="write per-participant health and latency here")
+    _add_samples(p)
     add_size(p, "960x720")
     _add_connection(p)
     p.set_defaults(func=cmd_room)
@@ -100,6 +102,12 @@ def _add_source(p, required: bool) -> None:
     src.add_argument("--fap", metavar="FILE.fap", help="a FAP stream to send (coded live)")
     src.add_argument("--fba", metavar="FILE.fba", help="an FBA stream to send plane by plane")
     src.add_argument("--say", metavar="TEXT", help="speak TEXT (eSpeak NG) and send the lip-synchronised stream")
+
+
+def _add_samples(p) -> None:
+    p.add_argument("--samples", type=int, default=4, choices=(0, 2, 4, 8),
+                   help="multisampling samples per pixel (default 4; 0 draws a tile in about two thirds of the time "
+                   "on a software renderer, for the lowest latency)")
 
 
 def _add_connection(p) -> None:
@@ -466,7 +474,7 @@ def cmd_receive(args) -> int:
         if args.window:
             from ..render.room import RoomWindow
 
-            window = RoomWindow(size, title=f"mpeg4face receive {endpoint.room}")
+            window = RoomWindow(size, args.samples, title=f"mpeg4face receive {endpoint.room}")
             try:
                 window.run(receiver, exit_after=args.exit_after, screenshot=args.screenshot)
             finally:
@@ -506,7 +514,7 @@ def _receive_video(args, receiver, size, target, finished) -> None:
 
     ctx = create_headless_context()
     faces = ParticipantRenderer(ctx)
-    rt = RenderTarget(ctx, size, 4)
+    rt = RenderTarget(ctx, size, args.samples)
     video = None
     last = None
     try:
@@ -584,7 +592,7 @@ def cmd_room(args) -> int:
     blob = _fdp_blob(args)
     fps, units, encoder = plan_units(seq, fba, source)
     receiver = Receiver()
-    window = RoomWindow(size, title=f"mpeg4face room {endpoint.room}: {endpoint.name}")
+    window = RoomWindow(size, args.samples, title=f"mpeg4face room {endpoint.room}: {endpoint.name}")
     net = NetThread()
     meta = proto.SessionMeta(endpoint.name, fps, 1, encoder.intra_every if encoder else 25, 0.0,
                              secrets.token_hex(8), {"client": "mpeg4face room"})
