@@ -53,6 +53,26 @@ def test_send_and_receive_record_and_render_a_call(server, tmp_path):
     assert int(v["nb_read_frames"]) == 95 and v["width"] == 128
 
 
+def test_an_fba_file_is_sent_plane_by_plane_as_it_is(server, tmp_path):
+    from mpeg4face.decoder.stream.bitstream import decode_fba, encode_fba
+    from mpeg4face.decoder.stream.fap_file import read_fap
+
+    fba = tmp_path / "s.fba"
+    data = encode_fba(speech(), quant=2).data
+    fba.write_bytes(data)
+    rec = tmp_path / "got.fap"
+    rx = _cli("receive", f"{server}/r2", "--token", "tok", "--record", str(rec))
+    import time
+    time.sleep(1.5)
+    tx = run_cli("send", f"{server}/r2/bob", "--token", "tok", "--fba", str(fba), "--as-fast-as-possible")
+    assert tx.returncode == 0, tx.stderr
+    out, err = rx.communicate(timeout=60)
+    assert rx.returncode == 0, err
+    want, _ = decode_fba(data)
+    got = read_fap(rec)
+    assert np.array_equal(got.values, want.values) and np.array_equal(got.frame_numbers, want.frame_numbers)
+
+
 @pytest.mark.parametrize("args, words", [
     (["send", "http://x/r/a", "--fap", "samples/speech.fap"], "not a ws://"),
     (["send", "ws://127.0.0.1:9/r", "--fap", "samples/speech.fap"], "needs a name"),
