@@ -58,8 +58,11 @@ NEUTRAL_RETURN = 0.5
 WINDOW = 5.0
 #: FAP 3 (open_jaw) beyond this (FAP units) counts as talking
 TALKING_JAW = 60.0
-#: frames kept for a jitter delay
-MAX_KEPT_FRAMES = 512
+#: frames kept for a jitter delay (and for take()): 10 s at 100 fps
+MAX_KEPT_FRAMES = 1024
+#: seconds without any data after which a participant is dropped here even if the
+#: server never says so (its "left" may have been lost with a connection)
+GONE_AFTER = 10.0
 #: names of departed participants whose health, head and recording are kept
 MAX_REMEMBERED = 64
 
@@ -122,7 +125,9 @@ class _Participant:
     decoder: LiveDecoder = field(default_factory=LiveDecoder)
     fapdec: HighLevelDecoder = field(default_factory=HighLevelDecoder)
     frames: collections.deque = field(default_factory=lambda: collections.deque(maxlen=MAX_KEPT_FRAMES))
-    last_frame: int | None = None
+    last_frame: int | None = None       # the last frame decoded
+    last_seen: int | None = None        # the last frame that arrived
+    failed: int = 0                     # frames that arrived since last_frame and could not be decoded
     last_data: float = 0.0
     state: str = "joining"
     health: StreamHealth | None = None
@@ -203,6 +208,7 @@ class Receiver:
         self.rejected = 0                                                 # malformed messages
         self._pool = concurrent.futures.ThreadPoolExecutor(1, "personalise") if background and personalise else None
         self._heads: dict[str, tuple] = {}                                # FDP digest -> (head, rig)
+        self._pending: set[str] = set()                                    # FDP digests being personalised
         self._splitter = MessageSplitter()
         self._record = record
         self._records: dict[str, list] = {}                               # name -> [LiveFrame]
@@ -280,7 +286,8 @@ class Receiver:
         self.events.append((now, meta.name, "joined", ""))
         self._fps[meta.name] = meta.fps
         self._forget_oldest()
-        if digest and not ready and self.do_personalise:
+        if digest and not ready and self.do_personalise and digest not in self._pending:
+            self._pending.add(digest)           # one job per face, however often it is announced
             if self._pool is not None:
                 self._pool.submit(self._personalise, p, bytes(msg.payload), digest)
             else:
@@ -310,18 +317,23 @@ class Receiver:
             rig = FaceRig(head, template=self._generic_rig())
         except InputError as exc:
             with self._lock:
+                self._pending.discard(digest)
+            with self._lock:
                 p.health.detail = f"FDP refused: {exc}"
                 self.events.append((self.clock(), p.name, "fdp-refused", str(exc)[:300]))
             return
         except Exception as exc:  # noqa: BLE001 - a hostile FDP must never stop the call
             with self._lock:
+                self._pending.discard(digest)
                 p.health.detail = f"FDP could not be used: {type(exc).__name__}"
             return
         with self._lock:
+            self._pending.discard(digest)
             self._heads[digest] = (head, rig)
             while len(self._heads) > 16:
                 self._heads.pop(next(iter(self._heads)))
-            if self._by_name.get(p.name) is p:
+            p = self._by_name.get(p.name, p)
+            if p.fdp_digest == digest and not p.personalised:
                 p.head, p.rig, p.personalised = head, rig, True
                 p.health.personalised = True
                 p.pose_cache = (None, None)
@@ -352,23 +364,28 @@ class Receiver:
 
     def _access_unit(self, p: _Participant, msg: proto.Message, size: int, now: float) -> None:
         h = p.health
-        expected = p.last_frame + 1 if p.last_frame is not None else \
+        expected = p.last_seen + 1 if p.last_seen is not None else \
             max(0, int(round((now - p.meta.start) * p.meta.fps)))
         number = proto.unwrap_frame(msg.frame, expected)
         p.last_data = now
         p.wire.append((now, size, len(msg.payload)))
-        if p.last_frame is not None and number <= p.last_frame:
-            return                          # cannot happen on one connection: ignored
+        while p.wire and p.wire[0][0] < now - WINDOW:
+            p.wire.popleft()
+        if p.last_seen is not None and number <= p.last_seen:
+            return                          # had it already (a catch-up after a cut sends it again)
+        p.last_seen = number
         was_synced = p.decoder.synchronised
         f = p.decoder.decode(msg.payload, number)
-        if f is None:
+        if f is None:                       # arrived, but cannot be shown: lost
             h.lost += 1
+            p.failed += 1
             h.damaged = p.decoder.damaged
             if was_synced:
                 h.resyncs += 1
             return
-        if p.last_frame is not None:
-            h.lost += max(0, number - p.last_frame - 1 - f.skipped)     # planes cut from a slow queue
+        if p.last_frame is not None:        # frames that never arrived (cut from a slow queue)
+            h.lost += max(0, number - p.last_frame - 1 - f.skipped - p.failed)
+        p.failed = 0
         p.last_frame = number
         values = p.fapdec.frame(f.values, f.mask, f.visemes, f.expressions).astype(np.float32)
         sent = p.meta.start + number / p.meta.fps
@@ -490,8 +507,15 @@ class Receiver:
         """Every participant present, by name."""
         now = self.clock() if now is None else now
         with self._lock:
+            self._expire(now)
             snaps = [self._snapshot(self._by_name[n], now) for n in sorted(self._by_name)]
         return [self._finish_view(s) for s in snaps]
+
+    def _expire(self, now: float) -> None:
+        for p in list(self._by_name.values()):
+            if now - p.last_data > GONE_AFTER:
+                p.state = "timeout"
+                self._drop(p, f"no data for {GONE_AFTER:g} s")
 
     def _snapshot(self, p: _Participant, now: float) -> tuple:
         """What a view needs, taken under the lock (the pose is computed outside it, so

@@ -44,12 +44,12 @@ def unpack_gop(data: bytes, limit: int) -> list[bytes]:
 
 
 class LocalBus:
-    """Rooms in this process only."""
+    """Rooms in this process only (the server's own table of names decides)."""
 
     kind = "memory"
+    max_message = None                               # no limit beyond the server's own
 
     def __init__(self):
-        self._owners: dict[tuple[str, str], str] = {}
         self.on_message: Callable | None = None      # (room, name, origin, message) for remote messages
 
     async def start(self, server_id: str, on_message: Callable) -> dict:
@@ -60,15 +60,13 @@ class LocalBus:
         pass                                         # nobody else to tell
 
     async def claim(self, room: str, name: str, key_hash: str, alive: bool) -> bool:
-        owner = self._owners.get((room, name))
-        if owner is None or owner == key_hash or not alive:
-            self._owners[(room, name)] = key_hash
-            return True
-        return False
+        return True
 
     async def release(self, room: str, name: str, key_hash: str) -> None:
-        if self._owners.get((room, name)) == key_hash:
-            del self._owners[(room, name)]
+        pass
+
+    async def release_owner(self, room: str, name: str, key_hash: str) -> None:
+        pass
 
     def keep(self, room: str, name: str, header: bytes | None, gop: list[bytes]) -> None:
         pass                                         # the server's own memory is the state
@@ -225,6 +223,22 @@ class NatsBus:
 
     async def release(self, room: str, name: str, key_hash: str) -> None:
         self.keep(room, name, b"", None)             # header, planes and owner go
+
+    async def release_owner(self, room: str, name: str, key_hash: str) -> None:
+        """Free the name if this key holds it (a connection that never sent a face)."""
+        try:
+            entry = await self._kv.get(f"{room}.{name}.owner")
+            if entry.value and json.loads(entry.value).get("key") == key_hash:
+                await self._kv.delete(f"{room}.{name}.owner")
+        except Exception:                            # noqa: BLE001 - gone already, or NATS away
+            pass
+
+    @property
+    def max_message(self) -> int | None:
+        """The largest message NATS carries (its max_payload), less our 9-byte prefix."""
+        if self._nc is None or not self._nc.is_connected:
+            return None
+        return int(self._nc.max_payload) - 9
 
     async def close(self) -> None:
         if self._writer is not None:

@@ -191,6 +191,8 @@ class CallClient:
         await ws.send(proto.hello(self.token, receive=self.receiving, send=self.sending, key=self.key))
         first = await asyncio.wait_for(ws.recv(), 5)
         msg = proto.parse_server(first) if isinstance(first, bytes) else None
+        if msg is not None and msg.kind == proto.ERROR and msg.doc.get("retry"):
+            raise ConnectionError(f"the server is busy: {msg.doc.get('error', '')}")     # tried again shortly
         if msg is None or msg.kind == proto.ERROR:
             why = msg.doc.get("error", "refused") if msg is not None else "not a mpeg4face server"
             raise CallError(f"the server refused the connection: {why}", self.endpoint.url())

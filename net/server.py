@@ -46,16 +46,26 @@ from .bus import LocalBus
 log = logging.getLogger("mpeg4face.serve")
 
 HELLO_TIMEOUT = 5.0
+#: seconds the bus may take to answer a name claim before this process decides alone
+BUS_TIMEOUT = 1.0
 #: seconds without data after which a sender is announced as timed out
 TIMEOUT = 2.0
-#: planes kept per sender since its last intra plane (then it is asked for one)
+#: planes kept per sender since its last intra plane, and their bytes (beyond either,
+#: the sender is asked for an intra plane and late joiners wait for it)
 MAX_GOP = 4096
+MAX_GOP_BYTES = 256 * 1024
 #: queue cuts in a row (without the queue emptying) after which a receiver is dropped
 MAX_CUTS = 8
-MAX_CONNECTIONS = 4096
+MAX_CONNECTIONS = 1024
+#: the slot byte of an event about a participant that has no slot (refused)
+NO_SLOT = 255
 #: the kernel's send buffer per connection (bytes): bounds what a receiver that stops
 #: reading holds in the kernel, and lets its queue fill (and be cut) soon
 SOCKET_SEND_BUFFER = 256 * 1024
+
+
+class Busy(proto.ProtocolError):
+    """A refusal worth trying again later (the server or room is full)."""
 
 
 class TokenBucket:
@@ -82,6 +92,7 @@ class _Sender:
     origin: str                     # the server the sender is connected to
     key_hash: str = ""
     gop: list = field(default_factory=list)     # AU messages (client form) since the last intra plane
+    gop_bytes: int = 0
     last_data: float = 0.0          # monotonic
     conn: "_Connection | None" = None
     version: int = 0                # bumped with each new header
@@ -115,9 +126,11 @@ class _Connection:
         self.wake.set()
 
     def cut(self) -> None:
-        """The receiver is too slow: drop its queue, queue what it needs to catch up."""
-        self.queue.clear()
-        self.queued_bytes = 0
+        """The receiver is too slow: drop the planes in its queue (events stay), then
+        queue what it needs to catch up."""
+        kept = [q for q in self.queue if q[0][0] not in (proto.RELAYED_AU, proto.RELAYED_AU_RAP)]
+        self.queue = collections.deque(kept)
+        self.queued_bytes = sum(len(q[0]) for q in kept)
         self.cuts += 1
         self.server.stats["cuts"] += 1
         if self.cuts > MAX_CUTS:
@@ -159,9 +172,12 @@ class RoomServer:
         self.relay_latency: collections.deque = collections.deque(maxlen=100_000)
         self.stats = collections.Counter()
         self._pool = concurrent.futures.ThreadPoolExecutor(2, "fdp-check")
-        self._check = asyncio.Semaphore(2)
+        self._check = asyncio.Semaphore(1)      # one FDP checked at a time (an image may take 200 MB)
         self._server = None
         self._tasks: set[asyncio.Task] = set()
+        self._versions = 0                      # header versions, server-wide
+        #: (room, name) -> [connection or None, key hash, monotonic time it was last held]
+        self.owners: dict[tuple[str, str], list] = {}
         self.port: int | None = None
         self.connections = 0
 
@@ -175,7 +191,7 @@ class RoomServer:
             if name not in self.senders[room]:
                 self.senders[room][name] = _Sender(room, name, header, "kept", gop=list(gop), last_data=now)
                 self._slot(room, name)
-        self._server = await serve(self._handle, host, port, ssl=ssl, max_size=MAX_MESSAGE_BYTES, max_queue=32,
+        self._server = await serve(self._handle, host, port, ssl=ssl, max_size=MAX_MESSAGE_BYTES, max_queue=4,
                                    compression=None, ping_interval=5, ping_timeout=10, close_timeout=2,
                                    write_limit=256 * 1024)
         self.port = self._server.sockets[0].getsockname()[1]
@@ -209,18 +225,30 @@ class RoomServer:
                         self._remove(s, "timeout", f"no data for {TIMEOUT:g} s")
 
     # ---------------------------------------------------------------- rooms
-    def _slot(self, room: str, name: str) -> int:
+    def _slot(self, room: str, name: str) -> int | None:
+        """The name's slot in the room (255 is never given: it means "no slot"), or None
+        when every slot is taken."""
         slots = self.slots[room]
         if name not in slots:
             used = set(slots.values())
-            slots[name] = next(i for i in range(256) if i not in used)
+            free = next((i for i in range(NO_SLOT) if i not in used), None)
+            if free is None:
+                return None
+            slots[name] = free
         return slots[name]
 
-    def _announce(self, room: str, message_for, skip: _Connection | None = None, stamp: float = 0.0,
+    def _announce(self, room: str, message: bytes, skip: _Connection | None = None, stamp: float = 0.0,
                   mark=None) -> None:
+        """Queue one message (the same bytes for everyone) for the room's receivers."""
         for c in list(self.conns.get(room, ())):
             if c is not skip and c.receive:
-                c.push(message_for(c), stamp, mark)
+                c.push(message, stamp, mark)
+
+    def _tidy(self, room: str) -> None:
+        """Forget a room nobody is in."""
+        if not self.conns.get(room) and not self.senders.get(room):
+            for table in (self.conns, self.senders, self.slots):
+                table.pop(room, None)
 
     def catch_up(self, c: _Connection) -> None:
         """Queue every sender's header (if ``c`` has not had it) and planes since the
@@ -228,7 +256,9 @@ class RoomServer:
         for s in list(self.senders.get(c.room, {}).values()):
             if s.name == c.name:
                 continue
-            slot = self._slot(c.room, s.name)
+            slot = self.slots[c.room].get(s.name)
+            if slot is None:
+                continue
             mark = (s.name, s.version)
             if mark not in c.headers_written:
                 c.queue.append((_joined(slot, s.header), 0.0, mark))
@@ -240,16 +270,19 @@ class RoomServer:
 
     def _put_sender(self, s: _Sender, event: str | None) -> None:
         room = s.room
-        old = self.senders[room].get(s.name)
-        s.version = (old.version + 1) if old is not None else 1
-        self.senders[room][s.name] = s
         slot = self._slot(room, s.name)
+        if slot is None:
+            if s.conn is not None:
+                self.drop(s.conn, "the room is full")
+            return
+        self._versions += 1
+        s.version = self._versions
+        self.senders[room][s.name] = s
         if event:
-            self._announce(room, lambda c: proto.event(slot, s.name, event), skip=s.conn)
-        mark = (s.name, s.version)
-        self._announce(room, lambda c: _joined(slot, s.header), skip=s.conn, mark=mark)
+            self._announce(room, proto.event(slot, s.name, event), skip=s.conn)
+        self._announce(room, _joined(slot, s.header), skip=s.conn, mark=(s.name, s.version))
         for m in s.gop:
-            self._announce(room, lambda c, m=m: proto.relayed_au(slot, m), skip=s.conn)
+            self._announce(room, proto.relayed_au(slot, m), skip=s.conn)
 
     def _remove(self, s: _Sender, event: str, detail: str = "") -> None:
         room = s.room
@@ -258,30 +291,36 @@ class RoomServer:
         del self.senders[room][s.name]
         slot = self.slots[room].pop(s.name, None)
         if slot is not None:
-            self._announce(room, lambda c: proto.event(slot, s.name, event, detail), skip=s.conn)
+            self._announce(room, proto.event(slot, s.name, event, detail), skip=s.conn)
         if s.origin == self.id and event == "left":
             self._spawn(self.bus.publish(room, s.name, proto.bye(detail)))
         if s.origin == self.id or event == "timeout":
             # the sender's own server forgets it; a silence every server sees lets any
             # of them clear the kept state (its server may have died)
             self._spawn(self.bus.release(room, s.name, s.key_hash))
+        owner = self.owners.get((room, s.name))
+        if owner is not None and (owner[0] is None or owner[0].closed) and event in ("left", "timeout"):
+            del self.owners[(room, s.name)]
         self.stats[event] += 1
+        self._tidy(room)
 
     def _access_unit(self, s: _Sender, message: bytes, stamp: float) -> None:
         s.last_data = time.monotonic()
         if message[0] == proto.AU_RAP:
-            s.gop = [message]
+            s.gop, s.gop_bytes = [message], len(message)
         elif s.gop:
-            if len(s.gop) >= MAX_GOP:
-                s.gop = []                      # nothing to join with until the next intra plane
+            if len(s.gop) >= MAX_GOP or s.gop_bytes + len(message) > MAX_GOP_BYTES:
+                s.gop, s.gop_bytes = [], 0      # nothing to join with until the next intra plane
                 if s.conn is not None:
                     s.conn.push(proto.intra_request())
             else:
                 s.gop.append(message)
+                s.gop_bytes += len(message)
         else:
             return                              # no intra plane yet: nobody could decode it
-        slot = self._slot(s.room, s.name)
-        self._announce(s.room, lambda c: proto.relayed_au(slot, message), skip=s.conn, stamp=stamp)
+        slot = self.slots[s.room].get(s.name)
+        if slot is not None:
+            self._announce(s.room, proto.relayed_au(slot, message), skip=s.conn, stamp=stamp)
 
     # ---------------------------------------------------------------- other processes
     def _on_bus(self, room: str, name: str, origin: str, message: bytes) -> None:
@@ -329,7 +368,7 @@ class RoomServer:
                 pass
         try:
             if self.connections > MAX_CONNECTIONS:
-                raise proto.ProtocolError("the server is full")
+                raise Busy("the server is full")
             if not 1 <= len(parts) <= 2:
                 raise proto.ProtocolError(f"the path must be /ROOM or /ROOM/NAME, not {path[:80]!r}")
             room = proto.check_name(parts[0], "room")
@@ -338,7 +377,7 @@ class RoomServer:
             await self._session(c)
         except proto.ProtocolError as exc:
             self.stats["refused"] += 1
-            await _close(ws, str(exc))
+            await _close(ws, str(exc), retry=isinstance(exc, Busy))
         except Exception as exc:                    # noqa: BLE001 - one peer never harms another
             if not _is_disconnect(exc):
                 log.warning("connection from %s failed: %s", peer, exc)
@@ -365,22 +404,10 @@ class RoomServer:
         if sending and c.name is None:
             raise proto.ProtocolError("sending needs a name: connect to /ROOM/NAME")
         if len(self.conns[c.room]) >= MAX_ROOM_CONNECTIONS:
-            raise proto.ProtocolError("the room is full")
+            raise Busy("the room is full")
         if sending:
             c.key_hash = hashlib.sha256(str(msg.doc.get("key", "")).encode()).hexdigest()
-            existing = self.senders[c.room].get(c.name)
-            alive = existing is not None and time.monotonic() - existing.last_data <= TIMEOUT
-            if existing is None and len(self.senders[c.room]) >= MAX_ROOM_SENDERS:
-                raise proto.ProtocolError("the room has as many senders as it takes")
-            same_key = existing is not None and hmac.compare_digest(existing.key_hash, c.key_hash)
-            if alive and existing.key_hash and not same_key:
-                self.stats["name_in_use"] += 1
-                raise proto.ProtocolError(f"the name {c.name!r} is in use in room {c.room!r}")
-            if not await self.bus.claim(c.room, c.name, c.key_hash, alive):
-                self.stats["name_in_use"] += 1
-                raise proto.ProtocolError(f"the name {c.name!r} is in use in room {c.room!r}")
-            if existing is not None and existing.conn is not None and existing.conn is not c:
-                self.drop(existing.conn, "replaced by a new connection")
+            await self._claim(c)
         else:
             c.name = None                       # a receiver only: its name plays no part
         await c.ws.send(proto.welcome(c.room, c.name if sending else None, self.id,
@@ -403,14 +430,55 @@ class RoomServer:
             c.closed = True
             c.wake.set()
             self.conns[c.room].discard(c)
-            if not self.conns[c.room]:
-                del self.conns[c.room]
             s = self.senders.get(c.room, {}).get(c.name) if c.name else None
             if s is not None and s.conn is c:
                 if left is not None:
                     self._remove(s, "left", left)
                 else:
                     s.conn = None               # a drop without a bye: times out unless it reconnects
+            owner = self.owners.get((c.room, c.name)) if c.name else None
+            if owner is not None and owner[0] is c:
+                owner[0], owner[2] = None, time.monotonic()
+                if left is not None or c.header is None:    # gone for good, or never sent a face
+                    self._release(c.room, c.name, c.key_hash)
+            self._tidy(c.room)
+
+    async def _claim(self, c: _Connection) -> None:
+        """Bind the name to this connection, or refuse it.  The name is free, or held by
+        a connection with the same key (a reconnection: that one is replaced), or it
+        has been silent for TIMEOUT seconds; across processes the bus decides too."""
+        room, name = c.room, c.name
+        now = time.monotonic()
+        owner = self.owners.get((room, name))
+        s = self.senders.get(room, {}).get(name)
+        alive = s is not None and now - s.last_data <= TIMEOUT
+        if owner is not None and not hmac.compare_digest(owner[1], c.key_hash):
+            held = owner[0] is not None and not owner[0].closed
+            if held or alive or now - owner[2] <= TIMEOUT:
+                self.stats["name_in_use"] += 1
+                raise proto.ProtocolError(f"the name {name!r} is in use in room {room!r}")
+        if owner is None and sum(1 for r, _ in self.owners if r == room) >= MAX_ROOM_SENDERS:
+            raise Busy("the room has as many senders as it takes")
+        try:
+            ok = await asyncio.wait_for(self.bus.claim(room, name, c.key_hash, alive), BUS_TIMEOUT)
+        except (asyncio.TimeoutError, Exception):      # noqa: BLE001 - the bus is away: this process decides
+            ok = True
+        if not ok:
+            self.stats["name_in_use"] += 1
+            raise proto.ProtocolError(f"the name {name!r} is in use in room {room!r}")
+        if owner is not None and owner[0] is not None and owner[0] is not c:
+            self.drop(owner[0], "replaced by a new connection")
+        self.owners[(room, name)] = [c, c.key_hash, now]
+
+    def _release(self, room: str, name: str, key_hash: str) -> None:
+        owner = self.owners.get((room, name))
+        if owner is not None and owner[1] == key_hash:
+            del self.owners[(room, name)]
+        self._spawn(self.bus.release_owner(room, name, key_hash))
+
+    def _owns(self, c: _Connection) -> bool:
+        owner = self.owners.get((c.room, c.name))
+        return owner is not None and owner[0] is c and not c.closed
 
     async def _message(self, c: _Connection, data, sending: bool) -> str | None:
         """Handle one message; returns the bye's reason when the peer says bye."""
@@ -441,6 +509,8 @@ class RoomServer:
             await self._header(c, msg)
             return None
         # an access unit
+        if not self._owns(c):
+            raise proto.ProtocolError(f"the name {c.name!r} now belongs to another connection")
         s = self.senders.get(c.room, {}).get(c.name)
         if s is None or s.conn is not c:
             if c.header is None:
@@ -460,22 +530,33 @@ class RoomServer:
         if len(c.header_times) >= MAX_HEADERS_PER_MINUTE:
             raise proto.ProtocolError(f"more than {MAX_HEADERS_PER_MINUTE} session headers a minute")
         c.header_times.append(now)
+        if not self._owns(c):
+            raise proto.ProtocolError(f"the name {c.name!r} now belongs to another connection")
         msg.meta.name = c.name                  # nobody can send as someone else
-        if msg.payload:
+        try:
+            body = proto.header(msg.meta, msg.payload)[1:]
+        except ValueError as exc:               # fields that do not survive being written again
+            raise proto.ProtocolError(f"session header: {exc}") from None
+        problem = ""
+        limit = getattr(self.bus, "max_message", None)
+        if limit is not None and len(body) + 32 > limit:
+            problem = (f"{len(body):,} bytes: more than this cluster's bus carries ({limit:,} bytes; raise "
+                       "max_payload in the NATS server's configuration, or send a smaller texture)")
+        elif msg.payload:
             async with self._check:
                 problem = await asyncio.get_running_loop().run_in_executor(self._pool, _check_fdp, msg.payload,
                                                                            f"the FDP of {c.name}")
-            if problem:
-                self.stats["fdp_refused"] += 1
-                c.header = None
-                await c.ws.send(proto.error(f"session header refused: {problem}", fatal=False))
-                slot = self._slot(c.room, c.name)
-                self._announce(c.room, lambda _c: proto.event(slot, c.name, "refused", problem[:300]), skip=c)
-                old = self.senders[c.room].get(c.name)
-                if old is not None and old.conn is c:
-                    self._remove(old, "left", "its new session header was refused")
+            if not self._owns(c):               # replaced or gone while the FDP was checked
                 return
-        body = proto.header(msg.meta, msg.payload)[1:]
+        if problem:
+            self.stats["fdp_refused"] += 1
+            c.header = None
+            await c.ws.send(proto.error(f"session header refused: {problem}", fatal=False))
+            self._announce(c.room, proto.event(NO_SLOT, c.name, "refused", problem[:300]), skip=c)
+            old = self.senders[c.room].get(c.name)
+            if old is not None and old.conn is c:
+                self._remove(old, "left", "its new session header was refused")
+            return
         c.header = body
         old = self.senders[c.room].get(c.name)
         s = _Sender(c.room, c.name, body, self.id, c.key_hash, conn=c, last_data=now)
@@ -512,9 +593,9 @@ def _warm_fdp_reader() -> None:
     from ..decoder.fdp import wire  # noqa: F401 - imported once, before the first header needs it
 
 
-async def _close(ws, why: str) -> None:
+async def _close(ws, why: str, retry: bool = False) -> None:
     try:
-        await ws.send(proto.error(why, fatal=True))
+        await ws.send(proto.error(why, fatal=True, retry=retry))
     except Exception:                               # noqa: BLE001
         pass
     try:

@@ -247,6 +247,15 @@ def test_bad_peers_are_refused_and_the_room_goes_on():
         # a message larger than the limit is refused by its declared length
         big_said, big_closed = await _raw(base, "/r/m9", [hello, b"\x02" + b"\x00" * (limits.MAX_MESSAGE_BYTES + 10)])
         assert big_closed
+        # a name is bound at the hello, before any header: a second key cannot take it
+        from websockets.asyncio.client import connect
+
+        first = await connect(base + "/r/zoe", compression=None)
+        await first.send(proto.hello("s3cret", send=True, key="one"))
+        await first.recv()
+        said, _ = await _raw(base, "/r/zoe", [proto.hello("s3cret", send=True, key="two")])
+        assert any("in use" in e for e in _errors(said))
+        await first.close()
         # a second, honest connection claiming alice's name is refused too
         other = CallClient(Endpoint.parse(f"{base}/r/alice"), token="s3cret", send=True, receive=False)
         with pytest.raises(CallError, match="in use"):
@@ -286,6 +295,39 @@ def test_a_hostile_fdp_is_refused_for_that_sender_only():
         assert srv.summary()["fdp_refused"] == 1
         await ear.close()
         await srv.close()
+    run(main())
+
+
+def test_refused_and_idle_senders_never_use_up_a_room():
+    async def main():
+        from websockets.asyncio.client import connect
+
+        srv, base = await _server()
+        hello = proto.hello(None, send=True, key="k")
+        for batch in range(2):                           # more than a room's senders, each refused
+            got = await asyncio.gather(*(_raw(base, f"/r/m{batch}x{k}", [hello, proto.header(
+                proto.SessionMeta(f"m{batch}x{k}", 25.0), b"junk")]) for k in range(20)))
+            assert all(any("refused" in e for e in _errors(said)) for said, _ in got)
+        # senders that only say hello hold a place each, up to the room's limit; then "try again"
+        held = []
+        for k in range(limits.MAX_ROOM_SENDERS):
+            ws = await connect(f"{base}/r/h{k}", compression=None)
+            await ws.send(hello)
+            await ws.recv()
+            held.append(ws)
+        said, _ = await _raw(base, "/r/late", [hello])
+        doc = [proto.parse_server(m).doc for m in said if m[:1] == bytes([proto.ERROR])]
+        assert doc and doc[0]["retry"] is True and "as many senders" in doc[0]["error"]
+        for ws in held:
+            await ws.close()
+        assert await until(lambda: not srv.owners)
+        ear = await Listener(base, "r").connected()
+        s = await Sender(base, "r", "alice", speech()).start(fast=True)
+        await s.finish()
+        assert await until(lambda: (ear.rx.health("alice") or 0) and ear.rx.health("alice").frames == 95)
+        await ear.close()
+        await srv.close()
+        assert not srv.senders and not srv.slots and not srv.conns        # empty rooms are forgotten
     run(main())
 
 

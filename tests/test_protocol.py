@@ -36,7 +36,8 @@ def test_every_message_round_trips():
     assert (s.kind, s.slot, s.frame, s.payload, s.random_access) == (proto.RELAYED_AU, 7, 5, b"\x01\x7f", False)
     s = proto.parse_server(proto.event(2, "bob", "timeout", "no data"))
     assert s.doc["event"] == "timeout" and s.slot == 2
-    assert proto.parse_server(proto.error("nope", fatal=False)).doc == {"error": "nope", "fatal": False}
+    assert proto.parse_server(proto.error("nope", fatal=False)).doc == {"error": "nope", "fatal": False,
+                                                                       "retry": False}
     assert proto.parse_server(proto.intra_request()).kind == proto.INTRA_REQUEST
 
 
@@ -60,6 +61,7 @@ def test_frame_numbers_unwrap_forward():
     (proto.header(proto.SessionMeta("a b", 25.0)), "name"),
     (bytes([proto.HEADER]) + struct.pack(">I", 24) + b'{"name":"a","fps":1e400}xx', "fps"),
     (proto.header(proto.SessionMeta("al", 0.5)), "fps"),
+    (bytes([proto.HEADER]) + struct.pack(">I", 419) + b'{"name":"a","fps":' + b"9" * 400 + b"}", "fps"),
     (proto.header(proto.SessionMeta("al", 25.0, quant=40)), "quant"),
     (proto.au(1, b"\x00" * (limits.MAX_AU_BYTES + 1), False), "access unit of"),
     (bytes([proto.AU, 0]), "truncated"),

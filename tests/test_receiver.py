@@ -99,3 +99,16 @@ def test_events_and_hostile_servers():
     h = rx.health("zed")
     assert h.frames == 0 and h.damaged == 1 and h.lost == 1
     rx.close()
+
+
+def test_a_lost_plane_counts_every_frame_not_shown_once():
+    clock = Clock()
+    rx = Receiver(clock=clock, personalise=False)
+    msgs = _call(40)
+    for k, m in enumerate(msgs):
+        if k == 1 + 10:                                # the plane of frame 10 never arrives
+            continue
+        clock.t = T0 + (k - 1) / 25
+        rx.feed(m)
+    h = rx.health("ann")
+    assert h.lost + h.frames == 40 and h.lost > 1 and h.resyncs == 1     # every frame counted once

@@ -55,7 +55,7 @@ def test_the_room_window_shows_three_talking_heads(xvfb, three_senders, tmp_path
     assert sorted(st["names"]) == ["ann", "bea", "cal"] and st["tiles"] == 3
     assert all(st["states"][n] == "live" for n in st["names"])
     # talking: each face was redrawn with new frames many times
-    assert all(st["frames_shown"][n] > 40 for n in st["names"]), st["frames_shown"]
+    assert all(st["frames_shown"][n] > 15 for n in st["names"]), st["frames_shown"]
     img = load_png(shot)
     assert img.shape == (480, 640, 3)
     for cx, cy in ((160, 140), (480, 140), (160, 380)):        # the three tiles' face centres

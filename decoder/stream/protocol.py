@@ -148,8 +148,9 @@ def event(slot: int, name: str, what: str, detail: str = "") -> bytes:
     return bytes([EVENT, slot]) + _json({"name": name, "event": what, "detail": detail[:300]})
 
 
-def error(message: str, fatal: bool = True) -> bytes:
-    return bytes([ERROR]) + _json({"error": message[:500], "fatal": bool(fatal)})
+def error(message: str, fatal: bool = True, retry: bool = False) -> bytes:
+    """``retry``: a refusal worth trying again later (the server or room is full)."""
+    return bytes([ERROR]) + _json({"error": message[:500], "fatal": bool(fatal), "retry": bool(retry)})
 
 
 def intra_request() -> bytes:
@@ -181,11 +182,19 @@ def _no_constant(name: str):
     raise ValueError(f"{name} is not a number")
 
 
+def _finite_number(v) -> bool:
+    """A JSON number that is finite and not absurd (integers of hundreds of digits too)."""
+    if isinstance(v, bool):
+        return False
+    if isinstance(v, int):
+        return abs(v) < 1 << 53
+    return isinstance(v, float) and math.isfinite(v)
+
+
 def _meta(doc: dict, source: str) -> SessionMeta:
     def number(key, lo, hi, default=None, integer=False):
         v = doc.get(key, default)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo <= v <= hi \
-                or (integer and v != int(v)):
+        if not _finite_number(v) or not lo <= v <= hi or (integer and v != int(v)):
             raise ProtocolError(f"session header: {key} {str(v)[:40]!r} must be a number from {lo} to {hi}", source)
         return int(v) if integer else float(v)
 
@@ -196,7 +205,7 @@ def _meta(doc: dict, source: str) -> SessionMeta:
         raise ProtocolError("session header: session must be a string of at most 64 characters", source)
     known = {"name", "fps", "quant", "intra_every", "start", "session"}
     extra = {k: v for k, v in doc.items() if k not in known and isinstance(k, str) and len(k) <= 40
-             and isinstance(v, (str, int, float, bool)) and (not isinstance(v, str) or len(v) <= 200)}
+             and (isinstance(v, bool) or _finite_number(v) or (isinstance(v, str) and len(v) <= 200))}
     return SessionMeta(name, number("fps", 1.0, 255.94), number("quant", 1, 31, 1, True),
                        number("intra_every", 1, 100_000, 25, True), number("start", 0.0, 1e11, 0.0),
                        session, extra)

@@ -428,8 +428,8 @@ def cmd_receive(args) -> int:
 
     endpoint = Endpoint.parse(args.url, need_name=False)
     _check_positive(args.exit_after, "--exit-after")
-    if not 0 <= args.delay <= 10_000:
-        raise InputError(f"{args.delay:g} ms is out of range 0..10000", "--delay")
+    if not 0 <= args.delay <= 5_000:
+        raise InputError(f"{args.delay:g} ms is out of range 0..5000", "--delay")
     size = parse_size(args.size)
     for path, option in ((args.record, "--record"), (args.video, "--video"), (args.stats, "--stats"),
                          (args.screenshot, "--screenshot")):
