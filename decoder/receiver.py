@@ -475,8 +475,7 @@ class Receiver:
 
         with self._lock:
             frames = list(self._records.get(name, ()))
-            p = self._by_name.get(name)
-            fps = p.meta.fps if p is not None else (frames and self._fps.get(name)) or 25.0
+            fps = self._fps.get(name, 25.0)
         return sequence_of(frames, fps, f"live:{name}")
 
     def pose_of(self, name: str, values: np.ndarray):

@@ -195,7 +195,6 @@ async def _room_load(urls: list[str], n: int, seconds: float, units: list[bytes]
     lat: list[float] = []
     delivered = [0]
     start = time.time() + 1.0
-    meta = {}
     conns = []
     for k in range(n):
         name = f"p{k}"
@@ -205,7 +204,6 @@ async def _room_load(urls: list[str], n: int, seconds: float, units: list[bytes]
         m = proto.SessionMeta(name, 25.0, 1, 25, start, name)
         await ws.send(proto.header(m))
         conns.append((name, ws))
-        meta[name] = m
 
     async def reader(ws):
         slots = {}

@@ -162,10 +162,10 @@ def _check_positive(value, option: str, hi: float = 1e7) -> None:
 def _load_source(args, need: bool):
     """(sequence or None, fba bytes or None, source name) of --fap/--fba/--say."""
     from ..decoder.errors import InputError
-    from ..decoder.limits import MAX_FBA_FILE_BYTES
+    from ..decoder.limits import MAX_FAP_FILE_BYTES, MAX_FBA_FILE_BYTES
     from ..decoder.reading import read_input_file
     from ..decoder.stream.bitstream import is_fba
-    from .common import load_fap
+    from ..decoder.stream.fap_file import parse_fap_bytes
 
     if getattr(args, "fba", None):
         data = read_input_file(args.fba, ".fba file", MAX_FBA_FILE_BYTES)
@@ -173,10 +173,12 @@ def _load_source(args, need: bool):
             raise InputError("not an FBA stream (no fba_object_start_code)", args.fba)
         return None, data, args.fba
     if getattr(args, "fap", None):
-        data = read_input_file(args.fap, "FAP stream", MAX_FBA_FILE_BYTES * 2)
-        if is_fba(data):
+        data = read_input_file(args.fap, "FAP stream", max(MAX_FAP_FILE_BYTES, MAX_FBA_FILE_BYTES))
+        if is_fba(data):                         # an FBA stream goes out plane by plane, as it is
             return None, data, args.fap
-        seq = load_fap(args.fap)
+        seq = parse_fap_bytes(data, args.fap)    # read once: the same bytes
+        for w in seq.warnings:
+            tell(f"mpeg4face: warning: {args.fap}: {w}")
         if not len(seq):
             raise InputError("the FAP stream has no frames", args.fap)
         return seq, None, args.fap
