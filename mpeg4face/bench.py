@@ -613,6 +613,9 @@ def run_benchmarks(size=(512, 512), repeat: int = 5, frames: int = 120,
     from .bench_call import call_rows
 
     rows += call_rows(quick=repeat < 3)
+    from .bench_track import track_rows
+
+    rows += track_rows(quick=repeat < 3)
     renderer = r.ctx.info.get("GL_RENDERER", "?")
     rows.append({"metric": "OpenGL renderer", "median": renderer, "unit": "", "target": "", "runs": 0})
     r.release()

@@ -45,7 +45,7 @@ want=$(cat pyproject.toml | sha256sum | cut -c1-16)
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ] || ! .venv/bin/python -c "import mpeg4face" 2>/dev/null; then
     echo "setup: installing mpeg4face into .venv" >&2
     log=.venv/install.log
-    if ! { .venv/bin/python -m pip install --upgrade pip && .venv/bin/python -m pip install -e '.[test]'; } >"$log" 2>&1; then
+    if ! { .venv/bin/python -m pip install --upgrade pip && .venv/bin/python -m pip install -e '.[test,track]'; } >"$log" 2>&1; then
         cat "$log" >&2
         echo "setup: installing mpeg4face failed (log above, also in $log)" >&2
         exit 1

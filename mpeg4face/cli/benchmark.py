@@ -21,7 +21,9 @@ def add_commands(sub) -> None:
     p.add_argument("--only-bitstream", action="store_true", help="run only the bitstream rows")
     p.add_argument("--only-call", action="store_true", help="run only the live-call rows (latency through serve, "
                    "relay load on NATS, receiver memory)")
-    p.add_argument("--quick", action="store_true", help="with --only-call: shorter runs")
+    p.add_argument("--only-track", action="store_true", help="run only the camera tracker's rows (needs the "
+                   "track extra)")
+    p.add_argument("--quick", action="store_true", help="with --only-call / --only-track: shorter runs")
     p.add_argument("--fuzz", type=int, metavar="N", help="instead: fuzz every parser with N hostile inputs each "
                    "(seeded, reproducible); exit status 1 if any input ends in anything but a result or a clean "
                    "error, or takes over a second")
@@ -49,6 +51,10 @@ def cmd_bench(args) -> int:
         from ..bench import bitstream_rows
 
         rows = bitstream_rows(args.repeat, tuple(args.bitstream_fap))
+    elif args.only_track:
+        from ..bench_track import track_rows
+
+        rows = track_rows(quick=args.quick)
     elif args.only_call:
         from ..bench_call import call_rows
 

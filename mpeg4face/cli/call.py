@@ -102,6 +102,11 @@ def _add_source(p, required: bool) -> None:
     src.add_argument("--fap", metavar="FILE.fap", help="a FAP stream to send (coded live)")
     src.add_argument("--fba", metavar="FILE.fba", help="an FBA stream to send plane by plane")
     src.add_argument("--say", metavar="TEXT", help="speak TEXT (eSpeak NG) and send the lip-synchronised stream")
+    if required:                                  # send only: a camera (or a video standing in for one)
+        src.add_argument("--track", metavar="VIDEO", help="track the face in VIDEO, paced as a live camera, and "
+                         "send it: the FDP from its first second (neutral, looking into the camera), then FAPs "
+                         "(needs the track extra)")
+        src.add_argument("--camera", type=int, metavar="N", help="the same from camera N (OpenCV capture)")
 
 
 def _add_samples(p) -> None:
@@ -375,6 +380,8 @@ def cmd_send(args) -> int:
     endpoint = Endpoint.parse(args.url, need_name=True)
     _check_positive(args.exit_after, "--exit-after")
     _check_ranges(args)
+    if getattr(args, "track", None) is not None or getattr(args, "camera", None) is not None:
+        return _send_tracked(args, endpoint)
     seq, fba, source = _load_source(args, need=True)
     blob = _fdp_blob(args)
     fps, units, encoder = plan_units(seq, fba, source, args.quant, args.intra_every)
@@ -407,6 +414,126 @@ def cmd_send(args) -> int:
         return EXIT_OK
 
     return asyncio.run(main())
+
+
+def _send_tracked(args, endpoint) -> int:
+    """``send --track VIDEO`` / ``--camera N``: frames are tracked as they are captured (a
+    video is paced at its frame rate, standing in for a camera); the first second with
+    a face calibrates the neutral face and makes the FDP (unless --fdp is given); then
+    every frame's FAPs are coded live and sent at once."""
+    import queue
+
+    import numpy as np
+
+    from ..decoder.errors import InputError
+    from ..decoder.fdp.wire import pack_fdp
+    from ..decoder.stream import protocol as proto
+    from ..decoder.stream.live import LiveEncoder
+    from ..encoder.camera_fdp import camera_fdp
+    from ..encoder.track import LiveTracker
+    from ..encoder.tracker import VideoSource, require_tracking
+    from ..encoder.tracking import TRACKED_FAPS
+    from ..net.client import CallClient
+
+    require_tracking("send --track")
+    video = VideoSource(args.track) if args.track is not None else VideoSource(camera=args.camera)
+    fps, size = video.info.fps, video.info.size
+    tracker = LiveTracker(fps, size)
+    frames = video.frames()
+    started = time.monotonic()
+    paced = args.track is not None and not args.fast
+
+    def capture():
+        """The next frame and the time it was captured (a video: its due time)."""
+        try:
+            rgb = next(frames)
+        except StopIteration:
+            return None, None
+        if paced:
+            due = started + capture.count / fps
+            time.sleep(max(0.0, due - time.monotonic()))
+        capture.count += 1
+        return rgb, time.monotonic()
+    capture.count = 0
+
+    # calibration: the first second with a face (at most 20 s of looking for one)
+    while not tracker.calibrated:
+        rgb, _ = capture()
+        if rgb is None or capture.count > 20 * fps:
+            video.close()
+            raise InputError("no neutral face found to calibrate on (the first second with a face must show it "
+                             "at rest, looking into the camera)", args.track or f"camera {args.camera}")
+        tracker.feed(rgb)
+    if args.fdp:
+        blob = _fdp_blob(args)
+    else:
+        blob = pack_fdp(camera_fdp(tracker.neutral, tracker.pick.image, tracker.pick.landmarks, size,
+                                   args.track or f"camera {args.camera}"))
+    encoder = LiveEncoder(fps, args.quant, args.intra_every)
+    mask = np.zeros(68, bool)
+    mask[[k - 1 for k in TRACKED_FAPS]] = True
+    no_vis, no_expr = np.zeros(4, np.int16), np.zeros(6, np.int16)
+    out: queue.Queue = queue.Queue(maxsize=8)
+    stop_flag = threading.Event()
+    latencies: list[float] = []
+
+    def track_loop():
+        number = 0
+        while not stop_flag.is_set():
+            rgb, captured = capture()
+            if rgb is None:
+                break
+            values = tracker.feed(rgb)
+            v = np.rint(np.clip(values, -(1 << 20), 1 << 20)).astype(np.int32)
+            try:
+                out.put((number, v, captured), timeout=1.0)
+            except queue.Full:
+                pass                                  # the network is behind: drop this frame
+            number += 1
+        out.put(None)
+
+    async def main() -> int:
+        meta = proto.SessionMeta(endpoint.name, fps, args.quant, encoder.intra_every, 0.0, secrets.token_hex(8),
+                                 {"client": "mpeg4face send --track"})
+        client = CallClient(endpoint, fallbacks=tuple(args.fallback), token=_token(args), send=True,
+                            receive=False, ssl=_client_ssl(args))
+        task = asyncio.ensure_future(client.run())
+        meta.start = time.time()
+        client.header = proto.header(meta, blob)
+        await _connected(client, task, args.connect_timeout)
+        client.on_intra_request = lambda: encoder.request_intra()
+        worker = threading.Thread(target=track_loop, name="mpeg4face-track", daemon=True)
+        worker.start()
+        deadline = time.monotonic() + args.exit_after if args.exit_after else None
+        sent = total = 0
+        try:
+            while True:
+                item = await asyncio.to_thread(out.get)
+                if item is None or (deadline is not None and time.monotonic() >= deadline):
+                    break
+                number, v, captured = item
+                au, _ = encoder.encode(number, mask, v, no_vis, no_expr)
+                total += 1
+                if await client.send(proto.au(number, au.payload, au.random_access)):
+                    sent += 1
+                latencies.append(time.monotonic() - captured)
+                if task.done():
+                    task.result()
+        finally:
+            stop_flag.set()
+        await client.bye("done", task)
+        worker.join(timeout=2.0)
+        lat = np.percentile(latencies, 95) * 1000 if latencies else float("nan")
+        tell(f"mpeg4face send: {sent}/{total} tracked frames to {endpoint.url()}; camera to network p95 "
+             f"{lat:.0f} ms; tracking {tracker.frames / max(tracker.seconds['landmarks'] + tracker.seconds['faps'], 1e-9):.0f} "
+             f"frames/s")
+        return EXIT_OK
+
+    try:
+        return asyncio.run(main())
+    finally:
+        video.close()
+        tracker.close()
 
 
 def _check_ranges(args) -> None:
@@ -509,8 +636,8 @@ def cmd_receive(args) -> int:
 
 def _receive_video(args, receiver, size, target, finished) -> None:
     """Render every decoded frame of the chosen participant (gaps repeat the frame before)."""
-    from ..render.embed import ParticipantRenderer
     from ..render.context import create_headless_context
+    from ..render.embed import ParticipantRenderer
     from ..render.target import RenderTarget
     from ..render.video import VideoWriter
 

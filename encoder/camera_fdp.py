@@ -1,0 +1,104 @@
+"""The sender's FDP from a camera: feature points, a photo texture and a calibration mesh.
+
+From the neutral frames that :mod:`.tracking` measured:
+
+* **feature points**: the neutral face's tracked points (``data/mediapipe_feature_points.csv``;
+  the points the camera cannot see, and those whose landmark is a poor stand-in
+  (``FDP_MAX_DISTANCE_ES0``), are left out, and the decoder interpolates them),
+  in millimetres: monocular landmarks have no absolute scale, so the eye separation
+  (pupil to pupil) is taken to be ``EYE_SEPARATION_MM``, the mean adult interpupillary
+  distance;
+* **texture**: the sharpest neutral frame (variance of the Laplacian over the face), with
+  every seen feature point's texture coordinate (u right, v up, in [0, 1]);
+* **calibration mesh**: the 468-point tracked face surface averaged over the neutral
+  frames (the neutral face's own frame and scale), triangulated as MediaPipe's
+  canonical mesh.  It is untextured: the photo reaches the head through the texture
+  coordinates, which also cover the parts the face-only mesh lacks.
+
+Together: feature points + texture + calibration mesh, the seed's fullest mode, read by
+the existing personalisation.  :func:`write_camera_fdp` writes it as an FDP JSON with the
+photo (PNG) and the mesh (OBJ) beside it.
+"""
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+
+from ..decoder.atomic import atomic_output
+from ..decoder.errors import InputError
+from ..decoder.face import tables
+from ..decoder.fdp.definition import FaceDefinition
+from ..decoder.fdp.surface import Surface
+from .tracking import SURFACE_LANDMARKS, Neutral, canonical_triangles, landmark_map
+
+__all__ = ["EYE_SEPARATION_MM", "camera_fdp", "write_camera_fdp"]
+
+#: Feature points whose landmark lies farther than this from the MPEG-4 point (ES0, on
+#: the canonical face aligned to the generic head: the table's distance column) are
+#: measured for FAPs (displacements) but not sent as FDP positions: the decoder
+#: interpolates them instead of taking a biased position.
+FDP_MAX_DISTANCE_ES0 = 0.1
+#: the assumed pupil-to-pupil distance: the mean adult interpupillary distance
+#: (about 63 mm; Dodgson 2004 measured a mean of 63.4 mm over 3976 adults)
+EYE_SEPARATION_MM = 63.0
+
+
+def camera_fdp(neutral: Neutral, photo: np.ndarray, photo_landmarks: np.ndarray, size: tuple[int, int],
+               source: str = "the camera") -> FaceDefinition:
+    """The FDP (complete, in memory: photo pixels and calibration surface included)."""
+    if photo is None or photo_landmarks is None:
+        raise InputError("no neutral frame with a face to take the texture from", source)
+    scale = EYE_SEPARATION_MM / neutral.fapu.ES0
+    m = landmark_map()
+    sent = [k for k in m.labels if not m.distance[k] > FDP_MAX_DISTANCE_ES0]
+    points = {label: np.asarray(neutral.points[label], float) * scale for label in sent}
+    coords = {}
+    for label in sent:
+        i = m.index(label)
+        x, y = float(photo_landmarks[i, 0]), float(photo_landmarks[i, 1])
+        coords[label] = np.array([np.clip(x, 0.0, 1.0), np.clip(1.0 - y, 0.0, 1.0)])
+    surface = Surface(np.asarray(neutral.reference[:SURFACE_LANDMARKS], float) * scale,
+                      canonical_triangles().copy(), source=f"{source} (tracked face surface)")
+    fdp = FaceDefinition(points, source, texture_coords=coords, texture_image="photo.png",
+                         calibration_mesh=None)
+    fdp.texture = np.ascontiguousarray(photo[..., :3], np.uint8)
+    fdp.calibration = surface
+    return fdp
+
+
+def _obj_text(surface: Surface) -> str:
+    lines = ["# the tracked neutral face (MediaPipe FaceMesh topology), millimetres; mpeg4face track"]
+    lines += [f"v {x:.4f} {y:.4f} {z:.4f}" for x, y, z in surface.positions]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in surface.triangles]
+    return "\n".join(lines) + "\n"
+
+
+def write_camera_fdp(fdp: FaceDefinition, path: str, about: str = "") -> list[str]:
+    """Write ``fdp`` as ``path`` (JSON) with ``<stem>_photo.png`` and
+    ``<stem>_calibration.obj`` beside it; returns the three paths.  Each is written
+    atomically (the JSON last, so that it never names a file that is not there)."""
+    from PIL import Image
+
+    stem = os.path.splitext(os.path.basename(path))[0]
+    folder = os.path.dirname(os.path.abspath(path))
+    photo_name, mesh_name = f"{stem}_photo.png", f"{stem}_calibration.obj"
+    order = tables.feature_point_labels()
+    doc = {
+        "about": about or f"made by mpeg4face track from {fdp.source}: feature points in mm (the eye "
+                          f"separation taken as {EYE_SEPARATION_MM:g} mm), photo texture, tracked face surface",
+        "feature_points": {k: [round(float(c), 4) for c in fdp.points[k]] for k in sorted(fdp.points, key=order.index)},
+        "texture": {"image": photo_name,
+                    "coords": {k: [round(float(c), 6) for c in fdp.texture_coords[k]]
+                               for k in sorted(fdp.texture_coords, key=order.index)}},
+        "calibration_mesh": mesh_name,
+    }
+    photo_path, mesh_path = os.path.join(folder, photo_name), os.path.join(folder, mesh_name)
+    with atomic_output(photo_path, "wb") as fh:
+        Image.fromarray(fdp.texture).save(fh, format="PNG", compress_level=6)
+    with atomic_output(mesh_path, "w") as fh:
+        fh.write(_obj_text(fdp.calibration))
+    with atomic_output(path, "w") as fh:
+        fh.write(json.dumps(doc, indent=1) + "\n")
+    return [path, photo_path, mesh_path]
