@@ -61,8 +61,7 @@ def camera_fdp(neutral: Neutral, photo: np.ndarray, photo_landmarks: np.ndarray,
         coords[label] = np.array([np.clip(x, 0.0, 1.0), np.clip(1.0 - y, 0.0, 1.0)])
     surface = Surface(np.asarray(neutral.reference[:SURFACE_LANDMARKS], float) * scale,
                       canonical_triangles().copy(), source=f"{source} (tracked face surface)")
-    fdp = FaceDefinition(points, source, texture_coords=coords, texture_image="photo.png",
-                         calibration_mesh=None)
+    fdp = FaceDefinition(points, source, texture_coords=coords, texture_image="photo.png")
     fdp.texture = np.ascontiguousarray(photo[..., :3], np.uint8)
     fdp.calibration = surface
     return fdp

@@ -27,6 +27,7 @@ from .tracking import (
     Neutral,
     calibrate,
     camera_points,
+    fap_units,
 )
 
 __all__ = [
@@ -105,17 +106,12 @@ class TrackResult:
     events: list[str] = field(default_factory=list)
     seconds: dict = field(default_factory=dict)
 
-    @property
-    def values(self) -> np.ndarray:
-        return self.sequence.values
-
 
 def _sequence(values: np.ndarray, fps: float, name: str) -> FapSequence:
     n = len(values)
     masks = np.zeros((n, tables.FAP_COUNT), bool)
     masks[:, [k - 1 for k in TRACKED_FAPS]] = True
-    v = np.rint(np.nan_to_num(values, nan=0.0)).astype(np.int64)
-    v = np.clip(v, -(1 << 20), 1 << 20).astype(np.int32)
+    v = fap_units(values)
     v[:, :2] = 0
     v[~masks] = 0
     return FapSequence("2.1", name, float(fps), masks, v, np.zeros((n, 4), np.int16),

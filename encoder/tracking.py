@@ -46,6 +46,7 @@ import numpy as np
 from ..decoder.errors import InputError
 from ..decoder.face import tables
 from ..decoder.face.fapu import Fapu, fapu_from_feature_points
+from ..decoder.personalise.feature_points import fit_similarity
 
 __all__ = [
     "EYE_RADIUS_ES0",
@@ -61,7 +62,7 @@ __all__ = [
     "camera_points",
     "canonical_triangles",
     "euler_angles",
-    "fit_similarity",
+    "fap_units",
     "landmark_map",
 ]
 
@@ -76,6 +77,7 @@ IRIS_CENTRES = {"left": 473, "right": 468}
 #: nose tip (it follows the upper lip).
 STABLE_LANDMARKS = (10, 151, 9, 8, 168, 6, 197, 195, 5, 109, 338, 67, 297, 108, 337, 69, 299,
                     104, 333, 71, 301, 54, 284, 21, 251, 33, 263, 133, 362)
+_STABLE = np.asarray(STABLE_LANDMARKS)
 #: The mandible below the lower lip: its mean vertical displacement is the jaw's (one
 #: chin landmark alone is noisy).
 JAW_LANDMARKS = (152, 175, 199, 148, 377, 176, 400, 200, 201, 421, 208, 428)
@@ -161,18 +163,6 @@ def camera_points(landmarks: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return np.stack([lm[..., 0] * w, -lm[..., 1] * h, -lm[..., 2] * w], axis=-1)
 
 
-def fit_similarity(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """Least-squares ``dst ~ s * R @ src + t`` (no reflection): ``(s, R, t)``."""
-    cs, cd = src.mean(0), dst.mean(0)
-    a, b = src - cs, dst - cd
-    u, sv, vt = np.linalg.svd(b.T @ a)
-    d = np.sign(np.linalg.det(u @ vt)) or 1.0
-    D = np.diag([1.0, 1.0, d])
-    R = u @ D @ vt
-    s = float((sv * np.diag(D)).sum() / max((a ** 2).sum(), 1e-30))
-    return s, R, cd - s * R @ cs
-
-
 def euler_angles(R: np.ndarray) -> tuple[float, float, float]:
     """``(pitch, yaw, roll)`` radians of ``R = Ry(yaw) @ Rx(pitch) @ Rz(roll)`` (the
     rig's order and senses: pitch nods down, yaw turns to the face's left, roll tilts
@@ -212,10 +202,9 @@ def _eye(q: np.ndarray, side: str) -> tuple[np.ndarray, float]:
 
 
 def _to_face_frame(points: np.ndarray, reference: np.ndarray):
-    stable = list(STABLE_LANDMARKS)
-    s, R, t = fit_similarity(reference[stable], points[stable])
-    q = ((points - t) @ R) / s              # R^T (p - t) / s, row-wise
-    return q, s, R, t
+    """``points`` in the neutral face's frame, and the fitted pose ``(s, R, t)``."""
+    fit = fit_similarity(reference[_STABLE], points[_STABLE])
+    return fit.inverse().apply(points), fit.scale, fit.rotation, fit.translation
 
 
 def calibrate(points: np.ndarray, frames: tuple[int, int] | None = None, source: str = "neutral frames") -> Neutral:
@@ -225,11 +214,11 @@ def calibrate(points: np.ndarray, frames: tuple[int, int] | None = None, source:
     pts = np.asarray(points, np.float64)
     if pts.ndim != 3 or pts.shape[1:] != (LANDMARKS, 3) or len(pts) == 0:
         raise InputError("no frame with a face to measure the neutral face on", source)
-    ref = pts[0] - pts[0][list(STABLE_LANDMARKS)].mean(0)
+    ref = pts[0] - pts[0][_STABLE].mean(0)
     for _ in range(2):
         aligned = np.stack([_to_face_frame(p, ref)[0] for p in pts])
         ref = aligned.mean(0)
-        ref = ref - ref[list(STABLE_LANDMARKS)].mean(0)
+        ref = ref - ref[_STABLE].mean(0)
     # "straight ahead" is the neutral frames' mean orientation, not the first frame's
     rotations = np.stack([_to_face_frame(p, ref)[2] for p in pts])
     u, _, vt = np.linalg.svd(rotations.mean(0))
@@ -285,20 +274,33 @@ class OneEuro:
         return self.x.copy()
 
 
-def _translational() -> list[tuple[int, int, np.ndarray, str]]:
-    """(FAP number, landmark, direction, FAPU name) of each tracked translational FAP
-    whose feature point the tracker sees."""
+def _translational(neutral: Neutral):
+    """The tracked translational FAPs the tracker sees, as arrays: FAP columns, their
+    landmarks, positive directions (rows), FAPU sizes and neutral positions.  The jaw
+    (3, 15: the mandible's mean) and the eyelids are measured apart."""
     m = landmark_map()
-    out = []
+    units = neutral.fapu.units()
+    cols, marks, dirs, size, rest = [], [], [], [], []
     for k in TRACKED_FAPS:
         fap = tables.fap(k)
-        if fap.is_rotation or k in EYELID_FAPS:
+        if fap.is_rotation or k in EYELID_FAPS or k in (3, 15):
             continue
         label = fap.feature_points[0]
-        direction = fap.direction_vector
-        if label in m.labels and direction is not None:
-            out.append((k, m.index(label), np.asarray(direction, float), fap.fapu))
-    return out
+        if label in m.labels and fap.direction_vector is not None:
+            cols.append(k - 1)
+            marks.append(m.index(label))
+            dirs.append(fap.direction_vector)
+            size.append(units[fap.fapu])
+            rest.append(neutral.points[label])
+    return (np.asarray(cols), np.asarray(marks), np.asarray(dirs, float), np.asarray(size, float),
+            np.asarray(rest, float))
+
+
+def fap_units(values: np.ndarray) -> np.ndarray:
+    """Measured FAP values -> the integers a stream carries (rounded; NaN as 0; bounded
+    far beyond any FAP range, which the decoder clamps)."""
+    v = np.rint(np.nan_to_num(np.asarray(values, float), nan=0.0))
+    return np.clip(v, -(1 << 20), 1 << 20).astype(np.int32)
 
 
 def _quant_steps() -> np.ndarray:
@@ -336,7 +338,7 @@ class FapExtractor:
         n = tables.FAP_COUNT
         # in quantiser steps: the filter's beta is per step/s
         self._filter = OneEuro(np.full(n, self.min_cutoff_hz), np.full(n, self.beta / 10.0))
-        self._trans = _translational()
+        self._trans = _translational(self.neutral)
         self._last = np.zeros(n)
         self.mask = np.zeros(n, bool)
         self.mask[[k - 1 for k in TRACKED_FAPS]] = True
@@ -350,10 +352,8 @@ class FapExtractor:
         q, s, R, _ = _to_face_frame(np.asarray(points, np.float64), nt.reference)
         v = np.zeros(tables.FAP_COUNT)
         units = nt.fapu.units()
-        for k, i, direction, unit in self._trans:
-            label = tables.fap(k).feature_points[0]
-            d = q[i] - nt.points[label]
-            v[k - 1] = float(d @ direction) / units[unit]
+        cols, marks, dirs, size, rest = self._trans
+        v[cols] = np.einsum("ij,ij->i", q[marks] - rest, dirs) / size
         jaw = list(JAW_LANDMARKS)
         mandible = (q[jaw] - nt.reference[jaw]).mean(0)
         v[2] = max(float(-mandible[1]) / units["MNS"], 0.0)   # open_jaw (unidirectional)

@@ -26,18 +26,13 @@ def track_rows(quick: bool = False) -> list[dict]:
     from .encoder.tracker import FaceMesh
     from .encoder.tracking import FapExtractor, calibrate, camera_points
     from .render.offscreen import OffscreenRenderer
-    from .render.scene import EyeState
 
     speech = synthesize("We promise to be there, my friend; the boat leaves at noon.")
     seq, _ = lipsync_sequence(speech.phonemes, speech.duration, 25.0)
     src = np.vstack([np.zeros((25, tables.FAP_COUNT)), resolve_sequence(seq, True)])
     head, rig = load_generic_head(), generic_rig()
     r = OffscreenRenderer((512, 512), samples=0, head=head)
-    cam = r.camera("front")
-    frames = []
-    for v in src:
-        pose = rig.pose(v)
-        frames.append(r.render(positions=pose.positions, camera=cam, eyes=EyeState(*pose.pupil_scale)))
+    frames = list(r.render_values(src, rig))
     r.release()
     rates, outs = [], None
     for _ in range(1 if quick else 3):

@@ -64,6 +64,15 @@ class OffscreenRenderer:
         check_gl_error(self.ctx, "rendering")
         return img
 
+    def render_values(self, values, rig, camera: Camera | None = None):
+        """Frames of FAP values: for each ``(68,)`` row of ``values`` (FAP units, as
+        resolved), ``rig`` poses the head and the frame is rendered; yields ``(H, W, 3)``
+        uint8 arrays."""
+        camera = camera or self.camera()
+        for v in values:
+            pose = rig.pose(v)
+            yield self.render(positions=pose.positions, camera=camera, eyes=EyeState(*pose.pupil_scale))
+
     def read_depth(self) -> np.ndarray:
         """Window depth of the last frame, ``(H, W)`` float32 in [0, 1], row 0 at the top."""
         return self.target.read_depth()

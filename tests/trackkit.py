@@ -29,16 +29,11 @@ def render_frames(values: np.ndarray, head=None, size=(512, 512)):
     from mpeg4face.decoder.face.head import load_generic_head
     from mpeg4face.decoder.face.rig import FaceRig, generic_rig
     from mpeg4face.render.offscreen import OffscreenRenderer
-    from mpeg4face.render.scene import EyeState
 
     head = head or load_generic_head()
     rig = generic_rig() if head is load_generic_head() else FaceRig(head, template=generic_rig())
     r = OffscreenRenderer(size, samples=0, head=head)
-    cam = r.camera("front")
-    out = []
-    for v in values:
-        pose = rig.pose(v)
-        out.append(r.render(positions=pose.positions, camera=cam, eyes=EyeState(*pose.pupil_scale)))
+    out = list(r.render_values(values, rig))
     r.release()
     return out
 

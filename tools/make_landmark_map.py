@@ -67,27 +67,18 @@ def read_canonical() -> np.ndarray:
     return np.asarray(pts)
 
 
-def similarity(src: np.ndarray, dst: np.ndarray):
-    cs, cd = src.mean(0), dst.mean(0)
-    a, b = src - cs, dst - cd
-    u, s, vt = np.linalg.svd(a.T @ b)
-    d = np.sign(np.linalg.det(u @ vt))
-    r = (u @ np.diag([1, 1, d]) @ vt).T
-    scale = (s * [1, 1, d]).sum() / (a ** 2).sum()
-    return lambda p: scale * (p - cs) @ r.T + cd
-
-
 def main() -> int:
     from mpeg4face.decoder.face import tables
     from mpeg4face.decoder.face.head import load_generic_head
+    from mpeg4face.decoder.personalise.feature_points import fit_similarity
 
     head = load_generic_head()
     labels = tables.feature_point_labels()
     generic = dict(zip(labels, head.feature_points.positions(head.positions)))
     es = abs(generic["3.5"][0] - generic["3.6"][0])
     canon = read_canonical()
-    fit = similarity(canon[list(ANCHORS.values())], np.array([generic[k] for k in ANCHORS]))
-    aligned = fit(canon)
+    fit = fit_similarity(canon[list(ANCHORS.values())], np.array([generic[k] for k in ANCHORS]))
+    aligned = fit.apply(canon)
     residual = np.linalg.norm(aligned[list(ANCHORS.values())] - np.array([generic[k] for k in ANCHORS]), axis=1)
     print(f"alignment residual on the anchors: median {np.median(residual) / es:.3f} ES0, "
           f"max {residual.max() / es:.3f} ES0", file=sys.stderr)

@@ -432,7 +432,7 @@ def _send_tracked(args, endpoint) -> int:
     from ..encoder.camera_fdp import camera_fdp
     from ..encoder.track import LiveTracker
     from ..encoder.tracker import VideoSource, require_tracking
-    from ..encoder.tracking import TRACKED_FAPS
+    from ..encoder.tracking import TRACKED_FAPS, fap_units
     from ..net.client import CallClient
 
     require_tracking("send --track")
@@ -483,8 +483,7 @@ def _send_tracked(args, endpoint) -> int:
             rgb, captured = capture()
             if rgb is None:
                 break
-            values = tracker.feed(rgb)
-            v = np.rint(np.clip(values, -(1 << 20), 1 << 20)).astype(np.int32)
+            v = fap_units(tracker.feed(rgb))
             try:
                 out.put((number, v, captured), timeout=1.0)
             except queue.Full:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+
 def tell(text: str) -> None:
     """One line on stderr, control characters escaped (file names and messages may come
     from a hostile input)."""
@@ -77,6 +78,17 @@ def check_png_name(path: str, option: str) -> None:
 
     if not path.lower().endswith(".png"):
         raise InputError(f"{path!r}: only PNG output is supported here (use a .png name)", option)
+
+
+def check_output(path: str, suffix: str, what: str, option: str) -> None:
+    """An output file's name ends with ``suffix`` and it can be written (checked before
+    any long work): "``path``: ``what`` is written as ``suffix``" otherwise."""
+    from ..decoder.atomic import check_writable
+    from ..decoder.errors import InputError
+
+    if not path.lower().endswith(suffix):
+        raise InputError(f"{path!r}: {what} is written as {suffix}", option)
+    check_writable(path)
 
 
 def load_fap(path: str):

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import sys
 
-from .common import EXIT_OK
+from .common import EXIT_OK, check_output
 
 
 def add_commands(sub) -> None:
@@ -55,14 +55,11 @@ def _parse_expressions(text: str | None) -> list[tuple[int, int]]:
 def cmd_say(args) -> int:
     import time
 
-    from ..decoder.atomic import check_writable
+    from ..audio import write_wav
     from ..decoder.errors import InputError
     from ..decoder.stream.fap_file import write_fap
-    from ..audio import write_wav
-    from ..encoder.espeak import synthesize
+    from ..encoder.espeak import MAX_TEXT, synthesize
     from ..encoder.lipsync import lipsync_sequence
-
-    from ..encoder.espeak import MAX_TEXT
 
     # standard input may be endless (a pipe from /dev/zero): read one character past the limit
     try:
@@ -70,13 +67,9 @@ def cmd_say(args) -> int:
         text.encode("utf-8")
     except UnicodeError:
         raise InputError("the text is not valid UTF-8", "say") from None
-    if not args.out.lower().endswith(".fap"):
-        raise InputError(f"{args.out!r}: the FAP stream is written as .fap", "--out")
-    check_writable(args.out)
+    check_output(args.out, ".fap", "the FAP stream", "--out")
     if args.wav:
-        if not args.wav.lower().endswith(".wav"):
-            raise InputError(f"{args.wav!r}: the audio is written as .wav", "--wav")
-        check_writable(args.wav)
+        check_output(args.wav, ".wav", "the audio", "--wav")
     if not (1.0 <= args.fps <= 120.0):
         raise InputError(f"frame rate {args.fps:g} is out of range 1..120", "--fps")
     expressions = _parse_expressions(args.expression)

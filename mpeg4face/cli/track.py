@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import sys
 
-from .common import EXIT_OK, tell
+from .common import EXIT_OK, check_output, tell
 
 
 def add_commands(sub) -> None:
@@ -29,25 +29,17 @@ def add_commands(sub) -> None:
 
 
 def cmd_track(args) -> int:
-    from ..decoder.atomic import check_writable
-    from ..decoder.errors import InputError
     from ..decoder.stream.fap_file import write_fap
     from ..encoder.track import parse_neutral_frames, track_video
     from ..encoder.tracker import require_tracking
 
     require_tracking("mpeg4face track")
     out = args.out or os.path.splitext(args.video)[0] + ".fap"
-    if not out.lower().endswith(".fap"):
-        raise InputError(f"{out!r}: the FAP stream is written as .fap", "--out")
-    check_writable(out)
+    check_output(out, ".fap", "the FAP stream", "--out")
     if args.fdp_out:
-        if not args.fdp_out.lower().endswith(".json"):
-            raise InputError(f"{args.fdp_out!r}: the FDP is written as .json", "--fdp-out")
-        check_writable(args.fdp_out)
+        check_output(args.fdp_out, ".json", "the FDP", "--fdp-out")
     if args.preview:
-        if not args.preview.lower().endswith(".mp4"):
-            raise InputError(f"{args.preview!r}: the preview is written as .mp4", "--preview")
-        check_writable(args.preview)
+        check_output(args.preview, ".mp4", "the preview", "--preview")
         from ..render.video import ffmpeg_executable
 
         ffmpeg_executable()
@@ -95,38 +87,33 @@ def _write_preview(path: str, video_path: str, result, fdp) -> None:
     from ..decoder.face.head import load_generic_head
     from ..decoder.face.rig import FaceRig, generic_rig
     from ..decoder.personalise.pipeline import personalise
-    from ..decoder.session import PoseSource
+    from ..decoder.stream.high_level import resolve_sequence
     from ..encoder.tracker import VideoSource
     from ..encoder.tracking import landmark_map
     from ..render.offscreen import OffscreenRenderer
-    from ..render.scene import EyeState
     from ..render.video import VideoWriter
 
     head = personalise(load_generic_head(), fdp).head
     rig = FaceRig(head, template=generic_rig())
-    poses = PoseSource(result.sequence, rig)
     w, h = result.size
     side = h - (h % 2)
     out_w = (w + side) - ((w + side) % 2)
     renderer = OffscreenRenderer((side, side), samples=0, head=head)
-    camera = renderer.camera("front")
-    fp_marks = {int(i) for i in landmark_map().landmarks}
+    faces = renderer.render_values(resolve_sequence(result.sequence, True), rig)
+    fp_marks = landmark_map().landmarks
+    others = np.setdiff1d(np.arange(len(result.landmarks[0])), fp_marks)
     with VideoSource(video_path) as video, VideoWriter(path, (out_w, side), result.fps) as writer:
-        for i, rgb in enumerate(video.frames()):
-            if i >= len(result.found):
-                break
+        for i, (rgb, face) in enumerate(zip(video.frames(), faces)):
             frame = np.zeros((side, out_w, 3), np.uint8)
             img = rgb[:side].copy()
             if result.found[i]:
                 lm = result.landmarks[i]
                 xs = np.clip((lm[:, 0] * w).astype(int), 0, w - 1)
                 ys = np.clip((lm[:, 1] * h).astype(int), 0, side - 1)
-                for j, (x, y) in enumerate(zip(xs, ys)):
-                    colour = (255, 40, 40) if j in fp_marks else (40, 220, 90)
-                    r = 2 if j in fp_marks else 1
-                    img[max(y - r, 0):y + r, max(x - r, 0):x + r] = colour
+                for marks, colour, r in ((others, (40, 220, 90), 1), (fp_marks, (255, 40, 40), 2)):
+                    for dy in range(-r, r):
+                        for dx in range(-r, r):
+                            img[np.clip(ys[marks] + dy, 0, side - 1), np.clip(xs[marks] + dx, 0, w - 1)] = colour
             frame[:, :min(w, out_w)] = img[:, :min(w, out_w)]
-            pose = poses.pose(i)
-            face = renderer.render(positions=pose.positions, camera=camera, eyes=EyeState(*pose.pupil_scale))
             frame[:, w:w + side] = face[:, :max(0, min(side, out_w - w))]
             writer.write(frame)

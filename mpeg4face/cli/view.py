@@ -115,7 +115,6 @@ def cmd_render(args) -> int:
     from ..decoder.errors import InputError, OutputError
     from ..render.image_io import save_png
     from ..render.offscreen import OffscreenRenderer, parse_size
-    from ..render.scene import EyeState
 
     size = parse_size(args.size)
     if args.video:
@@ -162,9 +161,7 @@ def cmd_render(args) -> int:
         except OSError as exc:
             raise OutputError(f"{args.out_dir}: cannot create the folder ({exc.strerror})") from None
         check_folder_writable(args.out_dir)
-    for i, v in enumerate(values):
-        pose = rig.pose(v)
-        img = renderer.render(positions=pose.positions, camera=camera, eyes=EyeState(*pose.pupil_scale))
+    for i, img in enumerate(renderer.render_values(values, rig, camera)):
         save_png(os.path.join(args.out_dir, f"frame_{i:05d}.png") if args.all_frames else args.out, img)
     if args.all_frames:
         print(f"mpeg4face: wrote {len(values)} frames to {args.out_dir}", file=sys.stderr)
