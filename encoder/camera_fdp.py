@@ -2,9 +2,10 @@
 
 From the neutral frames that :mod:`.tracking` measured:
 
-* **feature points**: the neutral face's tracked points (``data/mediapipe_feature_points.csv``;
-  the points the camera cannot see, and those whose landmark is a poor stand-in
-  (``FDP_MAX_DISTANCE_ES0``), are left out, and the decoder interpolates them),
+* **feature points**: the neutral face's tracked points (``data/mediapipe_feature_points.csv``),
+  each moved by its landmark's offset to the MPEG-4 point (``data/mediapipe_offsets.csv``,
+  measured on the generic head); the points the camera cannot see are left out, and the
+  decoder interpolates them,
   in millimetres: monocular landmarks have no absolute scale, so the eye separation
   (pupil to pupil) is taken to be ``EYE_SEPARATION_MM``, the mean adult interpupillary
   distance;
@@ -31,15 +32,16 @@ from ..decoder.errors import InputError
 from ..decoder.face import tables
 from ..decoder.fdp.definition import FaceDefinition
 from ..decoder.fdp.surface import Surface
-from .tracking import SURFACE_LANDMARKS, Neutral, canonical_triangles, landmark_map
+from .tracking import (
+    SURFACE_LANDMARKS,
+    Neutral,
+    camera_points,
+    canonical_triangles,
+    head_pose,
+)
 
 __all__ = ["EYE_SEPARATION_MM", "camera_fdp", "write_camera_fdp"]
 
-#: Feature points whose landmark lies farther than this from the MPEG-4 point (ES0, on
-#: the canonical face aligned to the generic head: the table's distance column) are
-#: measured for FAPs (displacements) but not sent as FDP positions: the decoder
-#: interpolates them instead of taking a biased position.
-FDP_MAX_DISTANCE_ES0 = 0.1
 #: the assumed pupil-to-pupil distance: the mean adult interpupillary distance
 #: (about 63 mm; Dodgson 2004 measured a mean of 63.4 mm over 3976 adults)
 EYE_SEPARATION_MM = 63.0
@@ -51,16 +53,17 @@ def camera_fdp(neutral: Neutral, photo: np.ndarray, photo_landmarks: np.ndarray,
     if photo is None or photo_landmarks is None:
         raise InputError("no neutral frame with a face to take the texture from", source)
     scale = EYE_SEPARATION_MM / neutral.fapu.ES0
-    m = landmark_map()
-    sent = [k for k in m.labels if not m.distance[k] > FDP_MAX_DISTANCE_ES0]
-    points = {label: np.asarray(neutral.points[label], float) * scale for label in sent}
-    coords = {}
-    for label in sent:
-        i = m.index(label)
-        x, y = float(photo_landmarks[i, 0]), float(photo_landmarks[i, 1])
-        coords[label] = np.array([np.clip(x, 0.0, 1.0), np.clip(1.0 - y, 0.0, 1.0)])
-    surface = Surface(np.asarray(neutral.reference[:SURFACE_LANDMARKS], float) * scale,
-                      canonical_triangles().copy(), source=f"{source} (tracked face surface)")
+    labels = list(neutral.fdp_points)
+    points = {k: np.asarray(neutral.fdp_points[k], float) * scale for k in labels}
+    # each point's texture coordinate: where it lies in the photo (its landmark, moved by
+    # the same offset, under the photo frame's head pose)
+    w, h = size
+    pose = head_pose(neutral, camera_points(photo_landmarks, size))
+    xy = pose.apply(np.array([neutral.fdp_points[k] for k in labels]))
+    uv = np.clip(np.c_[xy[:, 0] / w, 1.0 + xy[:, 1] / h], 0.0, 1.0)
+    coords = dict(zip(labels, uv))
+    surface = Surface(np.asarray(neutral.reference[:SURFACE_LANDMARKS], float) * scale, canonical_triangles().copy(),
+                      source=f"{source} (tracked face surface)")
     fdp = FaceDefinition(points, source, texture_coords=coords, texture_image="photo.png")
     fdp.texture = np.ascontiguousarray(photo[..., :3], np.uint8)
     fdp.calibration = surface

@@ -154,9 +154,14 @@ def track_video(path: str, neutral_frames: tuple[int, int] | None = None, smooth
                         pick.offer(i, rgb, lm, size)
             if on_progress is not None:
                 on_progress(i + 1, video.info.frames)
+        announced = video.info.frames
     t1 = time.perf_counter()
     if not marks:
         raise InputError("the video has no frames (or none could be decoded)", path)
+    events = _events(np.array([m is not None for m in marks]), fps)
+    if announced and len(marks) < announced - 1:       # (containers round the count)
+        events.append(f"the video ends at frame {len(marks)} of the {announced} its header announces "
+                      "(damaged or cut short)")
     found = np.array([m is not None for m in marks])
     if not found.any():
         raise InputError(f"no face was found in any of the {len(marks)} frames", path)
@@ -183,7 +188,7 @@ def track_video(path: str, neutral_frames: tuple[int, int] | None = None, smooth
     name = "mpeg4face track"
     seq = _sequence(values, fps, name)
     seq.source = path
-    return TrackResult(seq, neutral, fps, size, lms, found, pick, _events(found, fps),
+    return TrackResult(seq, neutral, fps, size, lms, found, pick, events,
                        {"landmarks": t1 - t0, "faps": t2 - t1, "frames": len(marks)})
 
 
@@ -211,7 +216,9 @@ class LiveTracker:
     def calibrated(self) -> bool:
         return self.extractor is not None
 
-    def feed(self, rgb: np.ndarray) -> np.ndarray | None:
+    def feed(self, rgb: np.ndarray, dt: float | None = None) -> np.ndarray | None:
+        """The FAPs of the next frame, ``dt`` seconds after the previous one (default one
+        frame period; more when frames were dropped)."""
         t0 = time.perf_counter()
         lm = self.mesh.process(rgb)
         t1 = time.perf_counter()
@@ -230,7 +237,7 @@ class LiveTracker:
                     self.extractor = FapExtractor(self.neutral, smoothing=self.smoothing)
                     self._neutral_pts = []
         else:
-            out = self.extractor.step(pts, 1.0 / self.fps)
+            out = self.extractor.step(pts, dt if dt is not None else 1.0 / self.fps)
         self.seconds["landmarks"] += t1 - t0
         self.seconds["faps"] += time.perf_counter() - t1
         return out

@@ -7,7 +7,9 @@ raises an error that says how to install it.  Everything after the landmarks is
 """
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -27,7 +29,7 @@ def require_tracking(what: str = "tracking"):
     """``(mediapipe, cv2)``, or an error naming the extra to install."""
     os.environ.setdefault("GLOG_minloglevel", "2")             # MediaPipe's C++ log lines
     os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "FATAL")           # our own message names a bad file
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")      # no FFmpeg chatter on bad files
     try:
         import cv2
@@ -39,6 +41,36 @@ def require_tracking(what: str = "tracking"):
     return mediapipe, cv2
 
 
+def _flush_c_stdio() -> None:
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):
+        pass
+
+
+@contextlib.contextmanager
+def _quiet_stderr():
+    """Standard error (the file descriptor, where MediaPipe's C++ logs its start-up lines)
+    to /dev/null for the duration; the CLI prints its own messages."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        _flush_c_stdio()                            # what the C++ side buffered goes to /dev/null too
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
+
+
 class FaceMesh:
     """FaceMesh in video mode (the previous frame's landmarks seed the next crop; the
     face detector runs only when the face is lost): ``process(rgb)`` -> ``(478, 3)``
@@ -46,16 +78,26 @@ class FaceMesh:
 
     def __init__(self, static: bool = False, min_detection: float = 0.5, min_tracking: float = 0.5):
         mp, _ = require_tracking()
-        self._mesh = mp.solutions.face_mesh.FaceMesh(static_image_mode=static, max_num_faces=1,
-                                                     refine_landmarks=True,
-                                                     min_detection_confidence=min_detection,
-                                                     min_tracking_confidence=min_tracking)
+        with _quiet_stderr():
+            self._mesh = mp.solutions.face_mesh.FaceMesh(static_image_mode=static, max_num_faces=1,
+                                                         refine_landmarks=True,
+                                                         min_detection_confidence=min_detection,
+                                                         min_tracking_confidence=min_tracking)
+            # the graph loads its models in its own threads once started: one empty frame
+            # waits for that, so that their log lines fall in this window too
+            self._mesh.process(np.zeros((32, 32, 3), np.uint8))
+        self._found = False
 
     def process(self, rgb: np.ndarray) -> np.ndarray | None:
         rgb = np.ascontiguousarray(rgb[..., :3], np.uint8)
-        result = self._mesh.process(rgb)
+        if self._found:
+            result = self._mesh.process(rgb)
+        else:                                       # the landmark branch logs when it first runs
+            with _quiet_stderr():
+                result = self._mesh.process(rgb)
         if not result.multi_face_landmarks:
             return None
+        self._found = True
         lm = result.multi_face_landmarks[0].landmark
         out = np.array([(p.x, p.y, p.z) for p in lm], np.float64)
         if out.shape != (478, 3) or not np.all(np.isfinite(out)):
@@ -63,7 +105,8 @@ class FaceMesh:
         return out
 
     def close(self) -> None:
-        self._mesh.close()
+        with _quiet_stderr():                       # closing a graph that never ran starts it
+            self._mesh.close()
 
     def __enter__(self):
         return self

@@ -62,7 +62,7 @@ __all__ = [
     "camera_points",
     "canonical_triangles",
     "euler_angles",
-    "fap_units",
+    "fap_units", "head_pose", "landmark_offsets",
     "landmark_map",
 ]
 
@@ -137,6 +137,17 @@ def landmark_map() -> LandmarkMap:
 
 
 @functools.cache
+def landmark_offsets() -> dict[str, np.ndarray]:
+    """``data/mediapipe_offsets.csv``, read once: per seen feature point, the offset
+    (ES0 of the neutral face's frame) from its landmark to the MPEG-4 point, measured on
+    the generic head (``tools/make_landmark_offsets.py``)."""
+    with open(os.path.join(_DATA, "mediapipe_offsets.csv"), newline="") as fh:
+        return {tables.feature_point(row["feature_point"]).label:
+                np.array([float(row["dx"]), float(row["dy"]), float(row["dz"])])
+                for row in csv.DictReader(line for line in fh if not line.startswith("#"))}
+
+
+@functools.cache
 def canonical_triangles() -> np.ndarray:
     """``(898, 3)`` triangles of MediaPipe's canonical face mesh over landmarks 0..467,
     wound counter-clockwise seen from the front (+z)."""
@@ -179,12 +190,14 @@ class Neutral:
     axes of the neutral pose, pixels, centred on the stable landmarks)."""
 
     reference: np.ndarray                   # (478, 3) mean neutral landmarks
-    points: dict[str, np.ndarray]           # feature point -> (3,) neutral position
-    fapu: Fapu
+    points: dict[str, np.ndarray]           # feature point -> (3,) its landmark's neutral position
+    fapu: Fapu                              # measured on fdp_points
     lid_gap: np.ndarray                     # (2,) left, right: 3.1-3.3, 3.2-3.4 gaps
     iris_offset: np.ndarray                 # (2, 3) left, right iris centre - eye centre
     frames: tuple[int, int] = (0, 0)        # the frames it was measured on, [a, b)
     spread: float = 0.0                     # RMS scatter of the frames about the mean / ES0
+    #: the MPEG-4 points: the landmarks moved by their offsets (data/mediapipe_offsets.csv)
+    fdp_points: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 def _eye(q: np.ndarray, side: str) -> tuple[np.ndarray, float]:
@@ -201,16 +214,25 @@ def _eye(q: np.ndarray, side: str) -> tuple[np.ndarray, float]:
     return offset, gap
 
 
+def head_pose(neutral: "Neutral", points: np.ndarray):
+    """The similarity (:class:`~mpeg4face.decoder.personalise.feature_points.Similarity`)
+    from the neutral face's frame to these camera points, fitted on the stable landmarks."""
+    return fit_similarity(neutral.reference[_STABLE], np.asarray(points, np.float64)[_STABLE])
+
+
 def _to_face_frame(points: np.ndarray, reference: np.ndarray):
     """``points`` in the neutral face's frame, and the fitted pose ``(s, R, t)``."""
     fit = fit_similarity(reference[_STABLE], points[_STABLE])
     return fit.inverse().apply(points), fit.scale, fit.rotation, fit.translation
 
 
-def calibrate(points: np.ndarray, frames: tuple[int, int] | None = None, source: str = "neutral frames") -> Neutral:
+def calibrate(points: np.ndarray, frames: tuple[int, int] | None = None, source: str = "neutral frames",
+              raw: bool = False) -> Neutral:
     """Measure the neutral face on camera points ``(F, 478, 3)`` (the frames of the
     neutral range that have a face).  Frames are aligned on the stable landmarks
-    (generalised Procrustes, two rounds) and averaged."""
+    (generalised Procrustes, two rounds) and averaged.  The FAPUs are measured on the
+    MPEG-4 points, the landmarks plus their offsets (``raw``: without the offsets, as
+    ``tools/make_landmark_offsets.py`` measures them)."""
     pts = np.asarray(points, np.float64)
     if pts.ndim != 3 or pts.shape[1:] != (LANDMARKS, 3) or len(pts) == 0:
         raise InputError("no frame with a face to measure the neutral face on", source)
@@ -227,7 +249,10 @@ def calibrate(points: np.ndarray, frames: tuple[int, int] | None = None, source:
     aligned = np.stack([_to_face_frame(p, ref)[0] for p in pts])
     m = landmark_map()
     fp = {label: ref[i] for label, i in zip(m.labels, m.landmarks)}
-    fapu = fapu_from_feature_points(fp, source)
+    es0 = fapu_from_feature_points(fp, source).ES0
+    offsets = {} if raw else landmark_offsets()
+    fdp_points = {k: v + offsets.get(k, 0.0) * es0 for k, v in fp.items()}
+    fapu = fapu_from_feature_points(fdp_points, source)
     left, gl = _eye(ref, "left")
     right, gr = _eye(ref, "right")
     if min(gl, gr) <= 0.05 * fapu.ES0:
@@ -235,7 +260,8 @@ def calibrate(points: np.ndarray, frames: tuple[int, int] | None = None, source:
                          "--neutral-frames A:B)", source)
     spread = float(np.sqrt(((aligned - ref) ** 2).sum(-1).mean()) / fapu.ES0)
     a, b = frames if frames is not None else (0, len(pts))
-    return Neutral(ref, fp, fapu, np.array([gl, gr]), np.stack([left, right]), (int(a), int(b)), spread)
+    return Neutral(ref, fp, fapu, np.array([gl, gr]), np.stack([left, right]), (int(a), int(b)), spread,
+                   fdp_points)
 
 
 class OneEuro:
@@ -326,7 +352,7 @@ class FapExtractor:
     neutral: Neutral
     smoothing: bool = True
     min_cutoff_hz: float = 2.0
-    beta: float = 0.4
+    beta: float = 0.1                # Hz of cut-off per quantiser step/s of speed
     _filter: OneEuro = field(init=False, repr=False)
     _last: np.ndarray = field(init=False, repr=False)
     _missing_s: float = field(init=False, default=0.0)
@@ -337,7 +363,7 @@ class FapExtractor:
         self._steps = steps
         n = tables.FAP_COUNT
         # in quantiser steps: the filter's beta is per step/s
-        self._filter = OneEuro(np.full(n, self.min_cutoff_hz), np.full(n, self.beta / 10.0))
+        self._filter = OneEuro(np.full(n, self.min_cutoff_hz), np.full(n, self.beta))
         self._trans = _translational(self.neutral)
         self._last = np.zeros(n)
         self.mask = np.zeros(n, bool)
@@ -356,7 +382,7 @@ class FapExtractor:
         v[cols] = np.einsum("ij,ij->i", q[marks] - rest, dirs) / size
         jaw = list(JAW_LANDMARKS)
         mandible = (q[jaw] - nt.reference[jaw]).mean(0)
-        v[2] = max(float(-mandible[1]) / units["MNS"], 0.0)   # open_jaw (unidirectional)
+        v[2] = float(-mandible[1]) / units["MNS"]           # open_jaw (clipped at 0 after filtering)
         v[14] = float(mandible @ np.asarray(tables.fap(15).direction_vector, float)) / units["MW"]
         pitch, yaw, roll = euler_angles(R)
         v[47], v[48], v[49] = pitch / tables.AU, yaw / tables.AU, roll / tables.AU
@@ -414,6 +440,7 @@ class FapExtractor:
             self._had_face = True
         self._missing_s = 0.0
         out = (self._filter(x, dt) if self.smoothing else x) * self._steps
+        out[2] = max(out[2], 0.0)                       # open_jaw is unidirectional
         lids = np.array([18, 20]), np.array([19, 21])
         for e in range(2):
             closing = meas.closure[e] > BLINK_CLOSURE

@@ -53,7 +53,11 @@ def _speech_path() -> str:
 
 
 # ---------------------------------------------------------------------- latency and bit rate
-def latency_rows(seconds: float = 10.0, samples: int = 4, size: int = 320) -> list[dict]:
+def latency_rows(seconds: float = 10.0, samples: int = 4, size: int = 320, source: list[str] | None = None,
+                 label: str = "sender frame time", target: str = "<= 40 ms") -> list[dict]:
+    """Latency of a loopback call through ``serve``: the sender's frame time to decoded
+    and to pixels in this process.  ``source``: the sender's source options (default:
+    a face and the speech sample, looped); the bit rate rows come with the default."""
     from .decoder.receiver import Receiver
     from .decoder.stream.bitstream import encode_fba
     from .decoder.stream.fap_file import read_fap
@@ -73,8 +77,8 @@ def latency_rows(seconds: float = 10.0, samples: int = 4, size: int = 320) -> li
         ctx = create_headless_context()
         faces = ParticipantRenderer(ctx)
         rt = RenderTarget(ctx, (size, size), samples)
-        sender = subprocess.Popen([sys.executable, "-m", "mpeg4face", "send", f"{url}/bench/alice", "--fdp",
-                                   os.path.join(SAMPLES, "person.wrl"), "--fap", _speech_path(), "--loop",
+        what_sent = source or ["--fdp", os.path.join(SAMPLES, "person.wrl"), "--fap", _speech_path(), "--loop"]
+        sender = subprocess.Popen([sys.executable, "-m", "mpeg4face", "send", f"{url}/bench/alice", *what_sent,
                                    "--exit-after", str(seconds + 3)], stdout=subprocess.DEVNULL,
                                   stderr=subprocess.PIPE)
         end = time.monotonic() + seconds + 1.5
@@ -105,16 +109,16 @@ def latency_rows(seconds: float = 10.0, samples: int = 4, size: int = 320) -> li
     skip = 50                                        # the first two seconds: the head being personalised
     d, p = decode[skip:], presented[skip:]
     if d:
-        rows.append(_row("live call, loopback through serve: sender frame time to decoded, p50", float(np.median(d)),
+        rows.append(_row(f"live call, loopback through serve: {label} to decoded, p50", float(np.median(d)),
                          "ms"))
-        rows.append(_row("live call, loopback through serve: sender frame time to decoded, p95",
+        rows.append(_row(f"live call, loopback through serve: {label} to decoded, p95",
                          float(np.percentile(d, 95)), "ms"))
     if p:
-        what = f"sender frame time to pixels ({size}x{size}, {f'{samples}x MSAA' if samples else 'no MSAA'})"
+        what = f"{label} to pixels ({size}x{size}, {f'{samples}x MSAA' if samples else 'no MSAA'})"
         rows.append(_row(f"live call, loopback through serve: {what}, p50", float(np.median(p)), "ms"))
         rows.append(_row(f"live call, loopback through serve: {what}, p95", float(np.percentile(p, 95)), "ms",
-                         "<= 40 ms"))
-    if samples != 4:
+                         target))
+    if samples != 4 or source is not None:
         return rows
     seq = read_fap(_speech_path())
     file_kbps = encode_fba(seq).bits / seq.duration / 1000

@@ -53,4 +53,26 @@ def track_rows(quick: bool = False) -> list[dict]:
     lips = [r_(k) for k in (*range(4, 14), *range(51, 61)) if np.ptp(s[:, k - 1])]
     rows.append(row("closed loop, say on the generic head: open_jaw r", r_(3), "", ">= 0.95"))
     rows.append(row("closed loop, say on the generic head: lip FAPs median r", float(np.median(lips)), "", ">= 0.85"))
+    rows += _latency_rows(frames if not quick else frames[:150], quick)
     return rows
+
+
+def _latency_rows(frames: list[np.ndarray], quick: bool) -> list[dict]:
+    """Camera to pixels: ``send --track`` on a video of the renders (paced as a camera:
+    the first second calibrates), through a loopback ``serve``, decoded and drawn here."""
+    import os
+    import tempfile
+
+    from .bench_call import latency_rows
+    from .render.video import VideoWriter
+
+    seconds = 4.0 if quick else 10.0
+    want = int((seconds + 5.0) * 25)                 # the calibration second, the run, slack
+    loop = (frames * (want // len(frames) + 1))[:want]
+    with tempfile.TemporaryDirectory() as folder:
+        path = os.path.join(folder, "camera.mp4")
+        with VideoWriter(path, (512, 512), 25.0) as v:
+            for f in loop:
+                v.write(f)
+        return latency_rows(seconds, samples=0, source=["--track", path],
+                            label="camera (a video paced as one) through tracking", target="<= 80 ms")

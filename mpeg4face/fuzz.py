@@ -19,7 +19,9 @@ calibration mesh, a photo and a material library), ``obj`` and ``vrml-surface``
 (calibration meshes); and the network: ``net-client`` (what the room server parses
 from a peer), ``net-receiver`` (a :class:`~.decoder.receiver.Receiver` fed a
 length-prefixed stream of server messages: headers, access units, events; every view
-it then gives must be finite) and ``fdp-wire`` (an FDP blob from a session header).
+it then gives must be finite) and ``fdp-wire`` (an FDP blob from a session header);
+with the track extra, ``video`` (a video file tracked by :func:`~.encoder.track.track_video`:
+damaged MP4 boxes, frames and headers must give a clean error or finite FAPs).
 """
 from __future__ import annotations
 
@@ -31,12 +33,16 @@ import signal
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
 
 PARSERS = ("fap", "fba-file", "fba-stream", "fdp-text", "fdp-json", "fdp-vrml", "fdp-files", "obj", "vrml-surface",
            "net-client", "net-receiver", "fdp-wire")
+# the tracker's video input, with the track extra (MediaPipe, OpenCV)
+if __import__("importlib").util.find_spec("mediapipe") is not None:
+    PARSERS += ("video",)
 #: an input slower than this is a failure
 SLOW_S = 1.0
 #: text inputs are kept below this size (a megabyte line fits)
@@ -47,6 +53,8 @@ MAX_INPUT = 3 << 19
 MAX_FBA_INPUT = 8 << 10
 #: network inputs below this (a session of a few hundred messages; a header's FDP)
 MAX_NET_INPUT = 64 << 10
+#: video inputs below this (a few frames of a small MP4)
+MAX_VIDEO_INPUT = 128 << 10
 #: a live stream is fed in at most this many chunks (a million one-byte chunks would
 #: measure the Python call, not the decoder: a network reader hands over what arrived)
 MAX_CHUNKS = 20_000
@@ -94,6 +102,8 @@ def _corpus(parser: str) -> list[bytes]:
         return out
     if parser.startswith("net-") or parser == "fdp-wire":
         return _net_corpus(parser)
+    if parser == "video":
+        return _video_corpus()
     labels = tables.feature_point_labels()
     fps = {k: rng.normal(0, 50, 3) for k in labels[: 40]}
     fdp = FaceDefinition(fps)
@@ -166,6 +176,27 @@ def _net_corpus(parser: str) -> list[bytes]:
     return [b"".join(MessageSplitter.frame(m) for m in session)]
 
 
+def _video_corpus() -> list[bytes]:
+    """Two short MP4s: the astronaut photo (a face: tracked) and a grey one (no face)."""
+    import tempfile
+
+    from PIL import Image
+
+    from .render.video import VideoWriter
+
+    face = np.asarray(Image.open(os.path.join(_ROOT, "samples", "astronaut.png")).convert("RGB").resize((160, 160)))
+    out = []
+    with tempfile.TemporaryDirectory() as folder:
+        for frames in ([face] * 6, [np.full((64, 64, 3), 120, np.uint8)] * 3):
+            path = os.path.join(folder, "v.mp4")
+            with VideoWriter(path, frames[0].shape[1::-1], 25.0) as v:
+                for f in frames:
+                    v.write(f)
+            with open(path, "rb") as fh:
+                out.append(fh.read())
+    return out
+
+
 def _head(seq, n):
     from .decoder.stream.fap_file import FapSequence
 
@@ -202,6 +233,8 @@ _TOKENS = {
     "net": [bytes([k]) for k in (1, 2, 4, 5, 0x11, 0x12, 0x13, 0x14, 0x15, 0x20, 0x21, 0x30, 0x31)]
            + [b"\x00\x00\x00\x05", b"\xff\xff\xff\xff", b"\x00\x00\x10\x00", b'{"version": 1}', b'"fps": 1e999',
               b'"name": "../x"', b"\x80\x7f", b"\x00" * 23],
+    "video": [b"ftyp", b"moov", b"mdat", b"trak", b"stsz", b"avc1", b"\x00\x00\x00\x00", b"\xff\xff\xff\xff",
+              b"\x00\x00\x00\x01", b"\x00\x00\x01"],
     "obj": [b"v", b"vt", b"vn", b"f", b"g", b"o", b"mtllib", b"usemtl", b"/", b"//", b"-1", b"0", b"1e400", b"nan",
             b"\n", b"#", b"99999999999999999999", b"1/1/1"],
 }
@@ -210,6 +243,8 @@ _TOKENS = {
 def _family(parser: str) -> str:
     if parser.startswith("net-") or parser == "fdp-wire":
         return "net"
+    if parser == "video":
+        return "video"
     return "fba" if parser.startswith("fba") else "obj" if parser == "obj" else "fap" if parser == "fap" else "fdp"
 
 
@@ -274,7 +309,7 @@ def mutate(data: bytes, rng: random.Random, parser: str, corpus: list[bytes]) ->
         elif op == 15:                                      # quotes and escapes
             b[at:at] = rng.choice((b'"', b'\\"', b'"\\', b'"' * 1000, b'\\' * 1001 + b'"'))
         limit = MAX_FBA_INPUT if parser.startswith("fba") else MAX_NET_INPUT if _family(parser) == "net" \
-            else MAX_INPUT
+            else MAX_VIDEO_INPUT if parser == "video" else MAX_INPUT
         if len(b) > limit:
             del b[limit:]
     return bytes(b)
@@ -457,9 +492,27 @@ def _fdp_wire(data, rng):
         raise Failure("a calibration mesh that is not finite or has a bad index")
 
 
+def _video(data, rng):
+    import tempfile
+
+    from .encoder.track import track_video
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = os.path.join(folder, "fuzz.mp4")
+        with open(path, "wb") as fh:
+            fh.write(data)
+        result = track_video(path)
+    if not np.all(np.isfinite(result.sequence.values)) or not np.all(np.isfinite(result.neutral.reference)):
+        raise Failure("FAPs or a neutral face that are not finite")
+
+
 _TARGETS = {"fap": _fap, "fba-file": _fba_file, "fba-stream": _fba_stream, "fdp-text": _fdp, "fdp-json": _fdp,
             "fdp-vrml": _fdp, "fdp-files": _fdp_files, "obj": _surface(".obj"), "vrml-surface": _surface(".wrl"),
-            "net-client": _net_client, "net-receiver": _net_receiver, "fdp-wire": _fdp_wire}
+            "net-client": _net_client, "net-receiver": _net_receiver, "fdp-wire": _fdp_wire, "video": _video}
+
+
+#: targets whose first call loads models: called once before the inputs are timed
+_WARM_UP = ("video",)
 
 
 # ----------------------------------------------------------------------------- one parser
@@ -485,6 +538,10 @@ def fuzz_parser(parser: str, n: int, seed: int, save_dir: str | None = None) -> 
     use_alarm = hasattr(signal, "SIGALRM")
     if use_alarm:
         signal.signal(signal.SIGALRM, _alarm)
+    if parser in _WARM_UP:
+        # a one-off start-up cost (loading FaceMesh's models: about a second) is not the
+        # input's: pay it before the clock runs
+        _TARGETS[parser](corpus[0], random.Random(0))
     started = time.perf_counter()
     for i in range(n):
         data = corpus[i % len(corpus)] if i < len(corpus) else mutate(rng.choice(corpus), rng, parser, corpus)
@@ -544,7 +601,7 @@ def replay(parser: str, path: str) -> str:
 def fuzz_rows(n: int, seed: int = 0, parsers: tuple[str, ...] = PARSERS, jobs: int = 2,
               save_dir: str | None = None) -> list[dict]:
     """Every parser in its own process (``jobs`` at a time); one row each."""
-    procs: list[tuple[str, subprocess.Popen]] = []
+    procs: list[tuple[str, subprocess.Popen, object]] = []
     rows: dict[str, dict] = {}
     todo = list(parsers)
     env = dict(os.environ)
@@ -554,13 +611,19 @@ def fuzz_rows(n: int, seed: int = 0, parsers: tuple[str, ...] = PARSERS, jobs: i
             p = todo.pop(0)
             cmd = [sys.executable, "-c", "import json, sys; from mpeg4face.fuzz import fuzz_parser; "
                    f"print(json.dumps(fuzz_parser({p!r}, {int(n)}, {int(seed)}, {save_dir!r})))"]
-            procs.append((p, subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)))
+            # stderr to a file, not a pipe: a child that logs a lot (FaceMesh, FFmpeg) would
+            # block on a full pipe that is read only when it ends
+            log = tempfile.TemporaryFile()
+            procs.append((p, subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log, env=env), log))
         time.sleep(0.2)
-        for p, proc in list(procs):
+        for p, proc, log in list(procs):
             if proc.poll() is None:
                 continue
-            out, err = proc.communicate()
-            procs.remove((p, proc))
+            out, _ = proc.communicate()
+            log.seek(0)
+            err = log.read()
+            log.close()
+            procs.remove((p, proc, log))
             try:
                 rows[p] = json.loads(out.decode().strip().splitlines()[-1])
             except (ValueError, IndexError):

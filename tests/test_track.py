@@ -201,7 +201,7 @@ def test_the_camera_fdp_brings_the_head_closer_to_the_person(identity_video, tmp
         return _surface_distance(sim.apply(pos[face]), truth)
 
     before, after = dist(generic.positions), dist(result.head.positions)
-    assert after < before, (before, after)          # measured: 0.0265 vs 0.0275 dm (docs/tracking.md)
+    assert after < before, (before, after)          # measured: 0.0261 vs 0.0275 dm (docs/tracking.md)
 
 
 @mp_needed
@@ -239,6 +239,11 @@ def test_no_face_a_face_that_leaves_and_corrupt_files(tmp_path, identity_video):
     assert r.returncode == 2 and "bad.mp4" in r.stderr and "Traceback" not in r.stderr
     r = run_cli("track", str(tmp_path / "missing.mp4"))
     assert r.returncode == 2 and "no such file" in r.stderr
+    path, _ = identity_video
+    data = open(path, "rb").read()
+    (tmp_path / "cut.mp4").write_bytes(data[: len(data) * 2 // 3])         # cut short: the frames up to there
+    r = run_cli("track", str(tmp_path / "cut.mp4"), "--out", str(tmp_path / "cut.fap"))
+    assert r.returncode == 0 and "of the 60 its header announces" in r.stderr, r.stderr
     # the face leaves for 40 frames (1.6 s) and comes back
     path, _ = identity_video
     cap = cv2.VideoCapture(path)

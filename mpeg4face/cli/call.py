@@ -440,26 +440,34 @@ def _send_tracked(args, endpoint) -> int:
     fps, size = video.info.fps, video.info.size
     tracker = LiveTracker(fps, size)
     frames = video.frames()
-    started = time.monotonic()
     paced = args.track is not None and not args.fast
+    # a video is paced as a camera: frame `count` is captured at `base + count / fps`
+    pace = {"base": time.monotonic(), "count": 0}
 
     def capture():
-        """The next frame and the time it was captured (a video: its due time)."""
-        try:
-            rgb = next(frames)
-        except StopIteration:
-            return None, None
-        if paced:
-            due = started + capture.count / fps
-            time.sleep(max(0.0, due - time.monotonic()))
-        capture.count += 1
-        return rgb, time.monotonic()
-    capture.count = 0
+        """The next frame, its number since the last re-base and the time it was captured.
+        A video stands in for a camera: when tracking falls behind, a frame whose
+        successor is already due is dropped, as a camera drops it."""
+        while True:
+            try:
+                rgb = next(frames)
+            except StopIteration:
+                return None, None, None
+            index = pace["count"]
+            pace["count"] += 1
+            if not paced:
+                return rgb, index, time.monotonic()
+            due = pace["base"] + index / fps
+            now = time.monotonic()
+            if now > due + 1.0 / fps:
+                continue
+            time.sleep(max(0.0, due - now))
+            return rgb, index, time.monotonic()
 
     # calibration: the first second with a face (at most 20 s of looking for one)
     while not tracker.calibrated:
-        rgb, _ = capture()
-        if rgb is None or capture.count > 20 * fps:
+        rgb, _, _ = capture()
+        if rgb is None or pace["count"] > 20 * fps:
             video.close()
             raise InputError("no neutral face found to calibrate on (the first second with a face must show it "
                              "at rest, looking into the camera)", args.track or f"camera {args.camera}")
@@ -478,17 +486,22 @@ def _send_tracked(args, endpoint) -> int:
     latencies: list[float] = []
 
     def track_loop():
-        number = 0
+        last = -1
         while not stop_flag.is_set():
-            rgb, captured = capture()
+            rgb, number, captured = capture()
             if rgb is None:
                 break
-            v = fap_units(tracker.feed(rgb))
-            try:
-                out.put((number, v, captured), timeout=1.0)
-            except queue.Full:
-                pass                                  # the network is behind: drop this frame
-            number += 1
+            v = fap_units(tracker.feed(rgb, (number - last) / fps if last >= 0 else None))
+            last = number
+            while True:
+                try:
+                    out.put_nowait((number, v, captured))
+                    break
+                except queue.Full:                    # the network is behind: the oldest frame goes
+                    try:
+                        out.get_nowait()
+                    except queue.Empty:
+                        pass
         out.put(None)
 
     async def main() -> int:
@@ -497,7 +510,10 @@ def _send_tracked(args, endpoint) -> int:
         client = CallClient(endpoint, fallbacks=tuple(args.fallback), token=_token(args), send=True,
                             receive=False, ssl=_client_ssl(args))
         task = asyncio.ensure_future(client.run())
-        meta.start = time.time()
+        # frame 0 after the calibration is captured at meta.start (receivers measure
+        # their latency from it: camera to pixels)
+        meta.start = time.time() + args.start_delay
+        pace["base"], pace["count"] = time.monotonic() + args.start_delay, 0
         client.header = proto.header(meta, blob)
         await _connected(client, task, args.connect_timeout)
         client.on_intra_request = lambda: encoder.request_intra()
