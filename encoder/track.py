@@ -158,11 +158,11 @@ def track_video(path: str, neutral_frames: tuple[int, int] | None = None, smooth
     t1 = time.perf_counter()
     if not marks:
         raise InputError("the video has no frames (or none could be decoded)", path)
-    events = _events(np.array([m is not None for m in marks]), fps)
+    found = np.array([m is not None for m in marks])
+    events = _events(found, fps)
     if announced and len(marks) < announced - 1:       # (containers round the count)
         events.append(f"the video ends at frame {len(marks)} of the {announced} its header announces "
                       "(damaged or cut short)")
-    found = np.array([m is not None for m in marks])
     if not found.any():
         raise InputError(f"no face was found in any of the {len(marks)} frames", path)
     lms = np.full((len(marks), LANDMARKS, 3), np.nan, np.float32)

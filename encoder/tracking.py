@@ -16,7 +16,8 @@ How a frame becomes FAPs (:class:`FapExtractor`):
    The neutral frames define "straight ahead".
 2. **The face in its own frame.**  The inverse transform brings every landmark back into
    the neutral face's frame and scale, so that what remains is expression.  The feature
-   points are the landmarks named by ``data/mediapipe_feature_points.csv``.
+   points are the landmarks named by ``data/mediapipe_feature_points.csv``; the FAPUs
+   are measured on the MPEG-4 points, the landmarks moved by ``data/mediapipe_offsets.csv``.
 3. **Translational FAPs** (jaw, lips, brows, cheeks): the feature point's displacement
    from neutral along the FAP's positive direction, divided by its FAPU measured on the
    neutral face -- exactly what the decoder's rig undoes (its skin FAPs move their
@@ -25,8 +26,9 @@ How a frame becomes FAPs (:class:`FapExtractor`):
    stretched so that the tracker's "closed" (``CLOSED_GAP`` of the neutral gap: the
    landmarks never quite meet) is fully closed, is ``c * 1024`` IRISD units (the lids
    meet), shared between the upper and the lower lid as their own displacements are.
-5. **Eyeballs** (23-26) from the iris centre's offset to the eye corners' midpoint,
-   relative to neutral: ``asin(offset / r)``, ``r = EYE_RADIUS_ES0 * ES0``.
+5. **Eyeballs** (23-26) from the iris centre's image position against where the neutral
+   gaze would put it under this head pose (FaceMesh's iris depth is poor):
+   ``asin(offset / r)``, ``r = EYE_RADIUS_ES0 * ES0``; held while the eye is closed.
 6. **Filtering**: a One-Euro filter (Casiez, Roussel & Vogel 2012) per FAP, in the FAP's
    quantiser steps, so that still faces are steady and fast motion is not lagged.  The
    eyelids bypass it while the eye is closing or closed, so a blink is never smoothed
@@ -112,7 +114,6 @@ class LandmarkMap:
     landmarks: np.ndarray               # (len(labels),) landmark index of each
     unseen: dict[str, str]              # label -> why the tracker cannot see it
     how: dict[str, str]                 # label -> how its landmark was chosen
-    distance: dict[str, float]          # label -> canonical landmark to generic point, ES0 (NaN: iris)
 
     def index(self, label: str) -> int:
         return int(self.landmarks[self.labels.index(label)])
@@ -121,7 +122,7 @@ class LandmarkMap:
 @functools.cache
 def landmark_map() -> LandmarkMap:
     """``data/mediapipe_feature_points.csv``, read once."""
-    labels, marks, unseen, how, distance = [], [], {}, {}, {}
+    labels, marks, unseen, how = [], [], {}, {}
     with open(os.path.join(_DATA, "mediapipe_feature_points.csv"), newline="") as fh:
         rows = csv.DictReader(line for line in fh if not line.startswith("#"))
         for row in rows:
@@ -130,10 +131,9 @@ def landmark_map() -> LandmarkMap:
                 labels.append(label)
                 marks.append(int(row["landmarks"]))
                 how[label] = row["how"]
-                distance[label] = float(row["distance_es0"]) if row["distance_es0"].strip() else float("nan")
             else:
                 unseen[label] = row["how"].removeprefix("unseen: ")
-    return LandmarkMap(tuple(labels), np.asarray(marks, np.int64), unseen, how, distance)
+    return LandmarkMap(tuple(labels), np.asarray(marks, np.int64), unseen, how)
 
 
 @functools.cache
@@ -217,12 +217,16 @@ def _eye(q: np.ndarray, side: str) -> tuple[np.ndarray, float]:
 def head_pose(neutral: "Neutral", points: np.ndarray):
     """The similarity (:class:`~mpeg4face.decoder.personalise.feature_points.Similarity`)
     from the neutral face's frame to these camera points, fitted on the stable landmarks."""
-    return fit_similarity(neutral.reference[_STABLE], np.asarray(points, np.float64)[_STABLE])
+    return _pose(neutral.reference, np.asarray(points, np.float64))
+
+
+def _pose(reference: np.ndarray, points: np.ndarray):
+    return fit_similarity(reference[_STABLE], points[_STABLE])
 
 
 def _to_face_frame(points: np.ndarray, reference: np.ndarray):
     """``points`` in the neutral face's frame, and the fitted pose ``(s, R, t)``."""
-    fit = fit_similarity(reference[_STABLE], points[_STABLE])
+    fit = _pose(reference, points)
     return fit.inverse().apply(points), fit.scale, fit.rotation, fit.translation
 
 
