@@ -590,8 +590,10 @@ def _save(folder: str | None, parser: str, seed: int, i: int, data: bytes, why: 
 
 def replay(parser: str, path: str) -> str:
     """Run one saved input again (``--fuzz-replay``); returns what happened."""
-    with open(path, "rb") as fh:
-        data = fh.read()
+    from .decoder.limits import MAX_FDP_FILE_BYTES
+    from .decoder.reading import read_input_file
+
+    data = read_input_file(path, "saved fuzzing input", MAX_FDP_FILE_BYTES)
     t0 = time.perf_counter()
     result = run_one(parser, data, random.Random(0))
     return f"{result} in {time.perf_counter() - t0:.3f} s"
