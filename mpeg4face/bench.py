@@ -452,6 +452,20 @@ def bitstream_rows(repeat: int = 3, extra: tuple[str, ...] = (), quants=(1, 2, 4
             kbps, err, _ = results[q]
             rows.append(_row(f"bitstream {name}, fap_quant {q}: kbit/s at 25 fps (worst feature-point error "
                              f"{err:.3f} % of head height)", kbps, "kbit/s", "", None))
+        from .decoder.stream.rate import encode_rd, stream_error
+
+        for label, period in (("1 s", 25), ("4 s", 100)):
+            t0 = time.perf_counter()
+            rd = encode_rd(seq, ERROR_TARGET_PERCENT, max_intra_period=int(round(period * seq.fps / 25)))
+            dt = time.perf_counter() - t0
+            dec, _ = decode_fba(rd.data)
+            e = stream_error(seq, dec)
+            rows.append(_row(f"bitstream {name}: --max-error {ERROR_TARGET_PERCENT} (worst {e.max():.3f} %, mean "
+                             f"{e.mean():.3f} % of head height), intra at most every {label}: kbit/s at 25 fps",
+                             rd.bits / frames * 25 / 1000, "kbit/s", "<= 2.0" if period == 25 else "<= 1.5", None))
+            if period == 25:
+                rows.append(_row(f"bitstream {name}: --max-error encoding speed", frames / dt, "frames/s",
+                                 ">= 2000", None))
         ok = [q for q, (_, e, _) in results.items() if e < ERROR_TARGET_PERCENT]
         if ok:
             q = max(ok)

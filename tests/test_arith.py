@@ -80,17 +80,34 @@ def test_long_zero_runs_never_emulate_a_start_code():
     assert data[4:-5].find(b"\x00\x00\x01") < 0
 
 
-def test_writer_inserts_and_reader_drops_the_emulation_bit():
+def test_emulation_prevention_counts_only_coded_bits_and_stuffs_before_the_next():
+    # the reference lineage: 22 coded zeros, then a stuffed 1 before the next coded bit
+    w = BitWriter()
+    for _ in range(22):
+        w.coded_bit(0)
+    assert len(w) == 22                     # nothing stuffed yet: no coded bit follows
+    w.coded_bit(0)
+    assert len(w) == 24                     # the 1 went in before the 23rd zero
+    r = BitReader(w.to_bytes())
+    r.begin_block()
+    assert [r.coded_bit() for _ in range(23)] == [0] * 23 and r.pos == 24
+    # raw bits are never counted, and a flush starts the count again
     w = BitWriter()
     w.bits(0, 30)
-    w.bit(1)
-    assert len(w) == 32                     # one 1 inserted after 22 zeros
-    r = BitReader(w.to_bytes())
-    assert r.bits(30) == 0 and r.bit() == 1
-    broken = np.zeros(40, np.uint8)
-    r = BitReader(np.packbits(broken).tobytes())
-    with pytest.raises(BitstreamError, match="23 zero bits"):
-        r.bits(30)
+    assert len(w) == 30
+    for _ in range(20):
+        w.coded_bit(0)
+    w.end_block()
+    for _ in range(20):
+        w.coded_bit(0)
+    assert len(w) == 70
+    # a coded zero where the stuffed 1 must be: the block ran into a start code
+    r = BitReader(bytes(8))
+    r.begin_block()
+    for _ in range(30):
+        r.coded_bit()
+    with pytest.raises(BitstreamError, match="start code"):
+        r.rewind(0)
 
 
 def test_truncated_input_is_a_clear_error():

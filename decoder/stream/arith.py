@@ -14,6 +14,8 @@ with adaptive frequency models.
   ``low < Q1``).  The encoder has then written two bits more than the renormalisation
   shifts, the decoder has read sixteen more, so :meth:`ArithmeticDecoder.finish` gives
   back fourteen bits and the next field is read where the encoder wrote it.
+* Emulation prevention (:mod:`.bits`) applies to the coded bits only, its zero count
+  starting again at every block's start and flush.
 """
 from __future__ import annotations
 
@@ -67,9 +69,10 @@ class ArithmeticEncoder:
         self.low, self.high, self.pending = 0, TOP, 0
 
     def _emit(self, b: int) -> None:
-        self.out.bit(b)
+        out = self.out.coded_bit
+        out(b)
         for _ in range(self.pending):
-            self.out.bit(1 - b)
+            out(1 - b)
         self.pending = 0
 
     def encode(self, s: int, model: AdaptiveModel) -> None:
@@ -102,6 +105,7 @@ class ArithmeticEncoder:
         self.pending += 1
         self._emit(0 if self.low < Q1 else 1)
         self.low, self.high, self.pending = 0, TOP, 0
+        self.out.end_block()
 
 
 class ArithmeticDecoder:
@@ -110,10 +114,10 @@ class ArithmeticDecoder:
         self.low, self.high, self.code = 0, TOP, 0
 
     def start(self) -> None:
-        self.src.record()
+        self.src.begin_block()
         self.low, self.high, self.code = 0, TOP, 0
         for _ in range(16):
-            self.code = 2 * self.code + self.src.bit(lookahead=True)
+            self.code = 2 * self.code + self.src.coded_bit()
 
     def decode(self, model: AdaptiveModel) -> int:
         neg = model.neg
@@ -128,7 +132,7 @@ class ArithmeticDecoder:
         c0, c1 = neg[k - 1:k + 1].tolist()
         high = low - 1 + (length * -c0) // total
         low = low + (length * -c1) // total
-        bit = self.src.bit
+        bit = self.src.coded_bit
         while True:
             if high < Q2:
                 pass
@@ -144,7 +148,7 @@ class ArithmeticDecoder:
                 break
             low = 2 * low
             high = 2 * high + 1
-            code = 2 * code + bit(True)
+            code = 2 * code + bit()
         self.low, self.high, self.code = low, high, code
         return k - 1
 

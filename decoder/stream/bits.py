@@ -1,13 +1,13 @@
 """Bit-level reading and writing for the FBA bitstream, with MPEG start codes and the
 start-code emulation prevention of the arithmetic-coded data.
 
-Every bit between two start codes goes through the 22-zero rule: after 22 consecutive
-zero bits the writer inserts a ``1``, and the reader checks that bit and drops it.  So
-the payload can never contain the 23 zeros and a one that begin a start code
-(``0x000001``), and a decoder that lost its place can always find the next start code.
-(The reference coders apply the rule to the arithmetic-coded data; this project applies
-it to every payload bit, raw fields included, so that no combination of raw and coded
-bits can emulate a start code either.  Encoder and decoder agree.)
+Emulation prevention follows the reference FAP codec's lineage (Visage SDK's
+``bit_in_psc_layer`` / ``bit_out_psc_layer``): only the bits of an arithmetic-coded
+block count.  The count of consecutive zeros starts at 0 at every block's start (the
+decoder's reset) and after every block's flush (the encoder's); when 22 zeros have gone
+by, the *next* coded bit is preceded by a stuffed ``1``, which the reader checks and
+drops.  Raw fields (headers, masks, ``viseme_def``) are written as they are and never
+counted.
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["BitWriter", "BitReader", "BitstreamError", "NeedMoreData", "START_CODE_PREFIX", "MAX_ZEROS"]
+__all__ = ["MAX_ZEROS", "START_CODE_PREFIX", "BitReader", "BitWriter", "BitstreamError", "NeedMoreData"]
 
 START_CODE_PREFIX = b"\x00\x00\x01"
 MAX_ZEROS = 22
@@ -45,16 +45,32 @@ class BitWriter:
         return len(self._bits)
 
     def bit(self, b: int) -> None:
-        """One payload bit (emulation prevention applied)."""
-        b = 1 if b else 0
-        self._bits.append(b)
+        """One raw payload bit (a header or mask field: not counted for emulation
+        prevention)."""
+        self._bits.append(1 if b else 0)
+
+    def coded_bit(self, b: int) -> None:
+        """One bit of an arithmetic-coded block: a ``1`` is stuffed first when the 22
+        coded bits before it were zeros."""
+        if self._zeros == MAX_ZEROS:
+            self._bits.append(1)
+            self._zeros = 0
         if b:
+            self._bits.append(1)
             self._zeros = 0
         else:
+            self._bits.append(0)
             self._zeros += 1
-            if self._zeros == MAX_ZEROS:
-                self._bits.append(1)
-                self._zeros = 0
+
+    def extend(self, other: BitWriter, start: int = 0) -> None:
+        """Append ``other``'s bits from bit ``start`` (a stretch coded apart, which
+        begins after a start code or a flush, so its stuffing is its own)."""
+        self._bits.extend(other._bits[start:])
+        self._zeros = other._zeros
+
+    def end_block(self) -> None:
+        """An arithmetic-coded block was flushed: the zero count starts again."""
+        self._zeros = 0
 
     def bits(self, value: int, n: int) -> None:
         """``value`` as ``n`` bits, most significant first."""
@@ -152,43 +168,62 @@ class BitReader:
         return self.n - self.pos < 8 and all(self._bits[self.pos:])
 
     # ---------------------------------------------------------------- payload bits
-    def bit(self, lookahead: bool = False) -> int:
-        if self._recording:
-            self._history.append(self.pos * 32 + self._zeros)
+    def bit(self) -> int:
+        """One raw payload bit."""
         if self.pos >= self.n:
             if not self.complete:
                 raise NeedMoreData("more data needed", self.source, self.pos)
-            if lookahead and self._padded < LOOKAHEAD_PAD:
-                self._padded += 1
-                self.pos += 1
-                return 0
             raise self.error("the stream ends in the middle of a plane (truncated)")
+        b = self._bits[self.pos]
+        self.pos += 1
+        return b
+
+    def begin_block(self) -> None:
+        """An arithmetic-coded block starts here (the decoder's reset): the zero count
+        starts again, and the bits read from here on are recorded (see :meth:`rewind`)."""
+        self._zeros = 0
+        self.record()
+
+    def coded_bit(self) -> int:
+        """One bit of an arithmetic-coded block, the stuffed ``1`` after 22 coded zeros
+        checked and dropped.  The arithmetic decoder reads ahead of its block's end (and
+        gives those bits back), so past the end of the data it reads zeros, and a
+        missing stuffed bit there (the zeros of a start code) is noted, not an error:
+        :meth:`rewind` decides whether the block really ran into it."""
+        if self._recording:
+            self._history.append(self.pos * 32 + self._zeros)
+        if self._zeros == MAX_ZEROS:
+            if self.pos >= self.n:
+                if not self.complete:
+                    raise NeedMoreData("more data needed", self.source, self.pos)
+                self._zeros = 0
+                return self._pad()
+            if self._bits[self.pos] != 1:
+                if self._start_code_at is None:
+                    self._start_code_at = self.pos
+                self._zeros = 0
+            else:
+                self.pos += 1                      # the stuffed 1
+                self._zeros = 0
+        if self.pos >= self.n:
+            if not self.complete:
+                raise NeedMoreData("more data needed", self.source, self.pos)
+            return self._pad()
         b = self._bits[self.pos]
         self.pos += 1
         if b:
             self._zeros = 0
             return 1
         self._zeros += 1
-        if self._zeros == MAX_ZEROS:
-            if self.pos >= self.n:
-                if not self.complete:
-                    raise NeedMoreData("more data needed", self.source, self.pos)
-                if lookahead:
-                    self._zeros = 0
-                    return 0
-                raise self.error("the stream ends in the middle of a plane (truncated)")
-            if self._bits[self.pos] != 1:
-                if lookahead:
-                    # an arithmetic decoder reading ahead past the end of its block into
-                    # a start code: those bits are given back, and never change a symbol
-                    # (rewind() checks that they were)
-                    self._zeros = 0
-                    if self._start_code_at is None:
-                        self._start_code_at = self.pos
-                    return 0
-                raise self.error("23 zero bits inside a plane: a start code where data was expected, or damage")
-            self.pos += 1
-            self._zeros = 0
+        return 0
+
+    def _pad(self) -> int:
+        """A zero past the end of complete data, for an arithmetic decoder's read-ahead
+        (at most LOOKAHEAD_PAD of them)."""
+        if self._padded >= LOOKAHEAD_PAD:
+            raise self.error("the stream ends in the middle of a plane (truncated)")
+        self._padded += 1
+        self.pos += 1
         return 0
 
     def bits(self, n: int) -> int:

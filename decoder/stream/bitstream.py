@@ -53,11 +53,18 @@ from .bits import BitReader, BitstreamError, BitWriter, NeedMoreData
 from .fap_file import EXPRESSION_FIELDS, FAP_COUNT, VISEME_FIELDS, FapSequence
 
 __all__ = ["encode_fba", "decode_fba", "FbaStreamDecoder", "EncodeResult", "DecodeReport", "BitstreamError",
-           "FBA_OBJECT_START_CODE", "FBA_PLANE_START_CODE", "END_CODE", "GROUP_BOUNDS"]
+           "FBA_OBJECT_START_CODE", "FBA_PLANE_START_CODE", "FBA_OBJECT_START_CODE_OLD", "FBA_PLANE_START_CODE_OLD",
+           "OBJECT_START_CODES", "PLANE_START_CODES", "END_CODE", "GROUP_BOUNDS", "range_bound", "blend_max"]
 
 FBA_OBJECT_START_CODE = 0xBA
 FBA_PLANE_START_CODE = 0xBB
 END_CODE = 0xB1
+#: the pre-standard object and plane start codes (0x00000101, 0x00000103) that the
+#: reference lineage's decoder still accepts
+FBA_OBJECT_START_CODE_OLD = 0x01
+FBA_PLANE_START_CODE_OLD = 0x03
+OBJECT_START_CODES = (FBA_OBJECT_START_CODE, FBA_OBJECT_START_CODE_OLD)
+PLANE_START_CODES = (FBA_PLANE_START_CODE, FBA_PLANE_START_CODE_OLD)
 #: FAP groups 1..10 as 0-based FAP index ranges [GROUP_BOUNDS[g], GROUP_BOUNDS[g+1])
 GROUP_BOUNDS = (0, 2, 18, 30, 38, 42, 47, 50, 60, 64, 68)
 RANGE_DELTA = 60
@@ -121,6 +128,25 @@ def _ceil_div(a, b):
     return -(-a // b)
 
 
+def range_bound(units, fq: int):
+    """A range bound in coded levels from one in ``fap_quant`` 1 levels (a multiple of
+    ``RANGE_DELTA``): divided by ``fap_quant`` rounding down; unscaled at
+    ``fap_quant`` 0 (no quantisation).  Works on arrays."""
+    return units // fq if fq else units
+
+
+def blend_max(fq: int) -> int:
+    """The largest coded viseme blend / expression intensity at ``fap_quant``:
+    ``(63 + fap_quant // 2) // fap_quant`` (the quantised 63), 63 unquantised."""
+    return (BLEND_MAX + fq // 2) // fq if fq else BLEND_MAX
+
+
+def blend_value(level: int, fq: int) -> int:
+    """A coded blend / intensity level as a value 0..63 (the top level at an even
+    ``fap_quant`` reads 64: shown as 63)."""
+    return min(level * fq, BLEND_MAX) if fq else level
+
+
 def quantise(v: np.ndarray, q: np.ndarray) -> np.ndarray:
     """The reference encoder's quantiser: ``0`` within ``q/2``, else ``(|v| + q/2) // q``."""
     v = np.asarray(v, np.int64)
@@ -148,7 +174,7 @@ class _Models:
         self.inter = {}
         self.plans = {}
         self.ranges = ranges
-        blend = _ceil_div(BLEND_MAX, fq)
+        blend = blend_max(fq)
         self.fields = {  # name: (intra lo, hi, inter lo, hi)
             "vs1": (0, VISEME_SELECT_MAX, -VISEME_SELECT_MAX, VISEME_SELECT_MAX),
             "vs2": (0, VISEME_SELECT_MAX, -VISEME_SELECT_MAX, VISEME_SELECT_MAX),
@@ -179,9 +205,12 @@ class _Models:
 
 
 def _default_ranges(fq: int):
+    """The default ranges at ``fap_quant``: each default (``fap_quant`` 1 levels) rounded
+    up to a multiple of ``RANGE_DELTA``, then :func:`range_bound` (FAP 63's 680 becomes
+    720)."""
     qp, imax, pmax = default_quantisation()
-    i = _ceil_div(imax, fq)
-    p = _ceil_div(pmax, fq)
+    i = range_bound(_ceil_div(imax, RANGE_DELTA) * RANGE_DELTA, fq)
+    p = range_bound(_ceil_div(pmax, RANGE_DELTA) * RANGE_DELTA, fq)
     return [-i.copy(), i.copy(), -p.copy(), p.copy(), fq]
 
 
@@ -347,7 +376,7 @@ class PlaneEncoder:
             exp[4], exp[5] = int(expressions[4] != 0), int(expressions[5] != 0)
             w.bit(int(exp[4]))
             w.bit(int(exp[5]))
-        # ---- FAPs 3..68
+        # ---- FAPs 3..68: the block is always coded, even empty (its flush: 2 bits)
         if len(low):
             prev_vals, qstep = self.prev_vals, self.qstep
             for k in low.tolist():
@@ -371,7 +400,7 @@ class PlaneEncoder:
                     m.update(dq - lo)
                     prev_vals[k] += dq * qstep[k]
                 out[k] = min(max(prev_vals[k], -2**31 + 1), 2**31 - 1)   # as the decoder stores it
-            enc.flush()
+        enc.flush()
         for dst, src in self.fill:
             out[dst] = out[src]
         if mask[0]:
@@ -413,7 +442,7 @@ class PlaneEncoder:
             if flags[which]:
                 _write_new_range(w, tx, new[which])
                 for k, m_ in new[which].items():
-                    bound = _ceil_div(m_ * RANGE_DELTA, fq)
+                    bound = range_bound(m_ * RANGE_DELTA, fq)
                     ranges[NEW_RANGE_SLOT[which]][k] = -bound if which in (1, 3) else bound
         self.models = _Models(_ranges_tuple(ranges))
 
@@ -443,7 +472,7 @@ class PlaneEncoder:
                 enc.encode(dv - lo, m)
                 m.update(dv - lo)
             prev_fields[j] = v
-            out.append(min(v * fq, BLEND_MAX) if quantised else v)   # 63 at fap_quant 2 is 32 steps: 64, shown as 63
+            out.append(blend_value(v, fq) if quantised else v)
         return out
 
 
@@ -522,11 +551,11 @@ def _needed_ranges(values: np.ndarray, low: np.ndarray, qstep: np.ndarray, range
     if len(values) > 1:
         top, bottom = imax[low].astype(np.int64), imin[low].astype(np.int64)
         if out[0] is not None:
-            top = np.array([_ceil_div(out[0][int(k)] * RANGE_DELTA, fq) for k in low], np.int64)
+            top = np.array([range_bound(out[0][int(k)] * RANGE_DELTA, fq) for k in low], np.int64)
         if out[1] is not None:
-            bottom = -np.array([_ceil_div(out[1][int(k)] * RANGE_DELTA, fq) for k in low], np.int64)
+            bottom = -np.array([range_bound(out[1][int(k)] * RANGE_DELTA, fq) for k in low], np.int64)
         rec = np.clip(first, bottom, top) * q  # the intra reconstruction (clipped like the encoder)
-        widest = _ceil_div(31 * RANGE_DELTA, fq)
+        widest = range_bound(31 * RANGE_DELTA, fq)
         up = np.zeros(len(low), np.int64)
         down = np.zeros(len(low), np.int64)
         for row in values[1:, low].astype(np.int64):
@@ -663,9 +692,7 @@ def decode_plane(r: BitReader, st: PlaneState, need_intra: bool):
             if skip > MAX_PLANE_FRAMES_SKIP:
                 raise r.error("absurd number of frames to skip")
     if intra:
-        fq = r.bits(5)
-        if fq == 0:
-            raise r.error("fap_quant 0 (unquantised FAPs) is not supported")
+        fq = r.bits(5)                                        # 0: no quantisation
         mask = np.zeros(FAP_COUNT, bool)
         types = [0] * 10
         for g in range(10):
@@ -691,14 +718,14 @@ def decode_plane(r: BitReader, st: PlaneState, need_intra: bool):
                             raise r.error("marker bit in the new ranges is 0")
                         if mask[k]:
                             m = r.bits(5)
-                            bound = _ceil_div(m * RANGE_DELTA, fq)
+                            bound = range_bound(m * RANGE_DELTA, fq)
                             ranges[NEW_RANGE_SLOT[which]][k] = -bound if which in (1, 3) else bound
         st.mask, st.fq = mask, fq
         st.fill = _lr_fill(types, mask)
         st.models = _Models(_ranges_tuple(ranges))
     mask, fq, models = st.mask, st.fq, st.models
     qp, _, _ = default_quantisation()
-    qstep = qp * fq
+    qstep = qp * fq if fq else np.ones_like(qp)              # fap_quant 0: the value is the level
     imin, imax, pmin, pmax, _ = models.ranges
     dec = ArithmeticDecoder(r)
     vis = np.zeros(VISEME_FIELDS, np.int64)
@@ -708,20 +735,20 @@ def decode_plane(r: BitReader, st: PlaneState, need_intra: bool):
         _decode_fields(dec, models, intra, st, ("vs1", "vs2", "vb"), (0, 1, 2), r)
         dec.finish()
         vis[:3] = st.fields[:3]
-        vis[2] = min(vis[2] * fq, BLEND_MAX)
+        vis[2] = blend_value(int(vis[2]), fq)
         vis[3] = r.bit()
     if mask[1]:
         dec.start()
         _decode_fields(dec, models, intra, st, ("es1", "ei1", "es2", "ei2"), (3, 4, 5, 6), r)
         dec.finish()
         exp[:4] = st.fields[3:7]
-        exp[1] = min(exp[1] * fq, BLEND_MAX)
-        exp[3] = min(exp[3] * fq, BLEND_MAX)
+        exp[1] = blend_value(int(exp[1]), fq)
+        exp[3] = blend_value(int(exp[3]), fq)
         exp[4], exp[5] = r.bit(), r.bit()
     low = np.flatnonzero(mask[2:]) + 2
     vals = st.vals
+    dec.start()                              # the FAP 3..68 block is always there, even empty
     if len(low):
-        dec.start()
         decode = dec.decode
         plan = models.plans.get(intra)
         if plan is None:          # (fap index, model, lowest symbol value, step) once per intra period
@@ -737,7 +764,7 @@ def decode_plane(r: BitReader, st: PlaneState, need_intra: bool):
                     journal.append((m, s, (m.neg.copy(), m.total) if m.total + 1 >= MAX_FREQUENCY else None))
                 m.update(s)
                 vals[k] += (s + lo) * step
-        dec.finish()
+    dec.finish()
     st.frame = st.frame + 1 + skip
     out = np.zeros(FAP_COUNT, np.int64)
     out[low] = vals[low]
@@ -764,7 +791,7 @@ def _decode_fields(dec, models, intra, st, names, idx, r):
             m.update(s)
             v = int(st.fields[j]) + s + lo
         top = (VISEME_SELECT_MAX if name[0] == "v" else EXPRESSION_SELECT_MAX) if name in ("vs1", "vs2", "es1", "es2") \
-            else _ceil_div(BLEND_MAX, st.fq)
+            else blend_max(st.fq)
         if not 0 <= v <= top:
             raise r.error(f"{name} decodes to {v}, outside 0..{top}")
         st.fields[j] = v
@@ -853,7 +880,7 @@ def write_fba(path, data: bytes) -> None:
 
 
 def is_fba(data: bytes) -> bool:
-    return data[:4] == b"\x00\x00\x01" + bytes([FBA_OBJECT_START_CODE])
+    return data[:3] == b"\x00\x00\x01" and len(data) > 3 and data[3] in OBJECT_START_CODES
 
 
 class _TooManyFrames(Exception):
@@ -986,7 +1013,7 @@ class FbaStreamDecoder:
                         raise BitstreamError("not an FBA object stream (it does not begin with "
                                              "fba_object_start_code 0x000001BA)", self.source, 0)
                     break
-                if bytes(r.data[:4]) != b"\x00\x00\x01" + bytes([FBA_OBJECT_START_CODE]):
+                if bytes(r.data[:3]) != b"\x00\x00\x01" or r.data[3] not in OBJECT_START_CODES:
                     raise BitstreamError("not an FBA object stream (it does not begin with fba_object_start_code "
                                          "0x000001BA)", self.source, 0)
                 r.pos = 32
@@ -995,8 +1022,8 @@ class FbaStreamDecoder:
             if not self.started or self._seeking:
                 # the object start code or, for a receiver joining late, a plane start
                 # code; after damage, the next plane start code (or the end)
-                codes = (FBA_PLANE_START_CODE, END_CODE) if self.started else \
-                    (FBA_OBJECT_START_CODE, FBA_PLANE_START_CODE)
+                codes = PLANE_START_CODES + (END_CODE,) if self.started else \
+                    OBJECT_START_CODES + PLANE_START_CODES
                 end_after = self._seek_end_after - r.origin if self._seeking else None
                 code = r.seek_start_code(codes, max(0, self._seek_from - r.origin), end_after=end_after)
                 if code is None:
@@ -1007,7 +1034,7 @@ class FbaStreamDecoder:
                 if not self.started and r.origin + r.pos != 32:
                     self._note(f"{self.source}: {(r.origin + r.pos) // 8 - 4} bytes before the first start code "
                                f"skipped")
-                self._renumber = self._renumber or self._seeking or code == FBA_PLANE_START_CODE
+                self._renumber = self._renumber or self._seeking or code in PLANE_START_CODES
                 self.started = True
                 self._seeking = False
                 self.ended = code == END_CODE
@@ -1021,7 +1048,7 @@ class FbaStreamDecoder:
                 self._commit()
                 if sc == END_CODE:
                     self.ended = True
-                elif sc not in (FBA_OBJECT_START_CODE, FBA_PLANE_START_CODE):
+                elif sc not in OBJECT_START_CODES + PLANE_START_CODES:
                     self._damage(r.error(f"unexpected start code 0x000001{sc:02X}"))
                     self._need_intra = True
                     self._renumber = True

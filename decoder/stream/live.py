@@ -32,7 +32,8 @@ import numpy as np
 from ..face.tables import FAP_COUNT
 from ..limits import MAX_AU_BYTES
 from .bits import BitReader, BitstreamError, BitWriter
-from .bitstream import (END_CODE, FBA_OBJECT_START_CODE, FBA_PLANE_START_CODE, RANGE_DELTA, PlaneEncoder,
+from .bitstream import (END_CODE, FBA_OBJECT_START_CODE, FBA_PLANE_START_CODE, OBJECT_START_CODES,
+                        PLANE_START_CODES, RANGE_DELTA, PlaneEncoder,
                         PlaneState, decode_plane, lr_pairs, transmitted_mask)
 from .fap_file import EXPRESSION_FIELDS, VISEME_FIELDS, FapSequence
 
@@ -264,7 +265,7 @@ def split_fba(data: bytes, source: str = "<bytes>") -> tuple[float, list[AccessU
     copied, not re-coded).  Returns ``(frames/s, units)``; damage raises
     :class:`BitstreamError` naming the bit."""
     r = BitReader(data, source, complete=True)
-    if bytes(data[:4]) != _START + bytes([FBA_OBJECT_START_CODE]):
+    if bytes(data[:3]) != _START or len(data) < 4 or data[3] not in OBJECT_START_CODES:
         raise BitstreamError("not an FBA object stream (it does not begin with fba_object_start_code 0x000001BA)",
                              source, 0)
     r.pos = 32
@@ -279,7 +280,7 @@ def split_fba(data: bytes, source: str = "<bytes>") -> tuple[float, list[AccessU
             r.take_start_code()
             if code == END_CODE:
                 break
-            if code not in (FBA_PLANE_START_CODE, FBA_OBJECT_START_CODE):
+            if code not in PLANE_START_CODES + OBJECT_START_CODES:
                 raise r.error(f"unexpected start code 0x000001{code:02X}")
             continue
         where = r.state()

@@ -14,11 +14,20 @@ def add_commands(sub) -> None:
                        "per FAP.")
     p.add_argument("input", metavar="IN.fap")
     p.add_argument("output", metavar="OUT.fba")
-    p.add_argument("--quant", type=int, default=1, metavar="Q", help="fap_quant 1..31 (default 1, the finest)")
-    p.add_argument("--intra-every", type=int, metavar="N", help="frames between intra planes (default: one "
-                   "second of frames); an intra plane also starts at every change of the transmitted FAPs")
+    p.add_argument("--max-error", type=float, default=None, metavar="E",
+                   help="rate-distortion control (the default): the smallest stream whose decoded feature points "
+                   "stay within E %% of the head's height of the source's (default 0.1); fap_quant, the "
+                   "reconstructed values, masks and twins are chosen per intra period")
+    p.add_argument("--max-intra-period", type=float, default=1.0, metavar="S",
+                   help="with --max-error: seconds between intra planes at most (default 1: a receiver joins "
+                   "within a second)")
+    p.add_argument("--quant", type=int, default=None, metavar="Q",
+                   help="instead of --max-error: code every value as close as fap_quant Q (1..31) allows")
+    p.add_argument("--intra-every", type=int, metavar="N", help="with --quant: frames between intra planes "
+                   "(default: one second of frames); an intra plane also starts at every change of the "
+                   "transmitted FAPs")
     p.add_argument("--no-lr-interpolation", action="store_true",
-                   help="send right-side FAPs even where they equal their left twins for a whole intra period "
+                   help="with --quant: send right-side FAPs even where they equal their left twins for a whole intra period "
                    "(by default they are left to the decoder's left/right interpolation, fap_mask_type 2)")
     p.set_defaults(func=cmd_encode)
 
@@ -40,6 +49,10 @@ def cmd_encode(args) -> int:
     from ..decoder.face import tables
     from ..decoder.stream.bitstream import encode_fba, write_fba
 
+    if args.quant is not None and args.max_error is not None:
+        raise InputError("--quant and --max-error are two ways of choosing the quality: give one", "--quant")
+    if args.quant is None:
+        return _encode_rd(args)
     if not 1 <= args.quant <= 31:
         raise InputError(f"--quant {args.quant} is out of range 1..31", "--quant")
     if args.intra_every is not None and not 1 <= args.intra_every <= 100000:
@@ -69,6 +82,58 @@ def cmd_encode(args) -> int:
                 np.abs(rec.expressions[:, 1].astype(int) - seq.expressions[:, 1])
             lines.insert(0, f"  {field} ({k + 1}): {int(e[seq.masks[:, k]].max())}")
     print("mpeg4face: largest reconstruction error per FAP:\n" + "\n".join(lines), file=sys.stderr)
+    if res.clipped:
+        print("mpeg4face: warning: values beyond the codable range were clipped: "
+              + ", ".join(f"FAP {k} x{n}" for k, n in sorted(res.clipped.items())), file=sys.stderr)
+    return EXIT_OK
+
+
+def _encode_rd(args) -> int:
+    import math
+
+    import numpy as np
+
+    from ..decoder.atomic import check_writable
+    from ..decoder.errors import InputError
+    from ..decoder.stream.bitstream import decode_fba, write_fba
+    from ..decoder.stream.rate import DEFAULT_MAX_ERROR, encode_rd, head_height, stream_error
+
+    e = DEFAULT_MAX_ERROR if args.max_error is None else args.max_error
+    if not (math.isfinite(e) and 0.001 <= e <= 100):
+        raise InputError(f"--max-error {e:g} is out of range 0.001..100 (% of the head's height)", "--max-error")
+    if args.no_lr_interpolation:
+        raise InputError("--no-lr-interpolation goes with --quant (--max-error chooses the twins itself)",
+                         "--no-lr-interpolation")
+    if args.intra_every is not None:
+        raise InputError("--intra-every goes with --quant; with --max-error, say --max-intra-period (seconds)",
+                         "--intra-every")
+    period = args.max_intra_period
+    if not (math.isfinite(period) and 0.04 <= period <= 3600):
+        raise InputError(f"--max-intra-period {period:g} is out of range 0.04..3600 s", "--max-intra-period")
+    check_writable(args.output)
+    seq = load_fap(args.input)
+    if len(seq) == 0:
+        raise InputError("the FAP stream has no frames", args.input)
+    try:
+        res = encode_rd(seq, e, max_intra_period=max(1, int(round(period * seq.fps))))
+    except ValueError as exc:          # a frame rate or a frame gap the syntax cannot carry
+        raise InputError(f"cannot be encoded: {exc}", args.input) from None
+    decoded, _ = decode_fba(res.data, args.output)
+    err = stream_error(seq, decoded)
+    write_fba(args.output, res.data)
+    seconds = seq.duration
+    kbps = res.bits / max(seconds, 1e-9) / 1000.0
+    mm = head_height() * 100.0 / 100.0          # % of the head's height -> mm (model units are dm)
+    q = np.asarray(res.quants)
+    print(f"mpeg4face: wrote {args.output}: {len(res.data)} bytes, {len(seq)} frames, {seconds:.2f} s at "
+          f"{seq.fps:g} fps: {kbps:.3f} kbit/s ({res.bits / len(seq):.1f} bits/frame), {res.intra_planes} intra "
+          f"planes, fap_quant {int(q.min())}..{int(q.max())}", file=sys.stderr)
+    print(f"mpeg4face: feature-point error on the generic head: worst {err.max():.4f} % of the head's height "
+          f"({err.max() * mm:.3f} mm), mean {err.mean():.4f} % ({err.mean() * mm:.3f} mm); budget {e:g} %",
+          file=sys.stderr)
+    if e < res.error_floor:
+        print(f"mpeg4face: warning: the budget is below what the syntax can reach for this stream: half the "
+              f"finest quantiser step of its FAPs is {res.error_floor:.4f} % of the head's height", file=sys.stderr)
     if res.clipped:
         print("mpeg4face: warning: values beyond the codable range were clipped: "
               + ", ".join(f"FAP {k} x{n}" for k, n in sorted(res.clipped.items())), file=sys.stderr)

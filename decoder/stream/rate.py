@@ -1,0 +1,343 @@
+"""Rate-distortion control of the FBA encoder: the smallest stream whose decoded feature
+points stay within a budget of where the source puts them.
+
+The decoder is fixed by the standard; everything below is an encoder's free choice
+within the syntax of :mod:`.bitstream`.
+
+**The error measure** (on the generic head; :func:`error_weights`): a translational
+FAP's value error times its FAPU; a rotation's angle error times the largest distance,
+from the rotation's pivot, of a feature point it moves (measured on the rig: the head
+turns about 7.1, the eyeballs about their centres).  A frame's error is the largest over
+its FAPs, of the *resolved* values (holds, interpolation, visemes and expressions
+applied, as the player shows them), in % of the generic head's height
+(:func:`stream_error`, which knows nothing of the encoder).
+
+**The levers** (:func:`encode_rd`), per intra period (at most ``max_intra_period``
+frames; a new one also where the source sets a FAP for the first time):
+
+* ``fap_quant``: the coarsest that keeps every FAP's quantiser step within twice its
+  budget (and the viseme blends within theirs), and two finer ones; the one whose period
+  codes smallest is kept (each is coded in full to count its bits);
+* the reconstructed values: for each FAP, the levels that stay within the budget are a
+  band per frame; the path holds one level as long as the band allows (the "stabbing"
+  of the bands: the fewest changes), and a change moves to the level, among those that
+  last longest, nearest the old one.  The coded differences are then mostly 0 and the
+  adaptive models make them cheap;
+* masks: a FAP whose source stays within its budget of the value the decoder holds
+  (the last one sent) is not sent in that period (not in streams with visemes or
+  expressions, which show through the FAPs not sent);
+* left/right twins: where one path fits both twins' bands, both take it and the right
+  one is left to the decoder (``fap_mask_type`` 2);
+* the inter ranges: as tight as the chosen path needs (:meth:`PlaneEncoder.needed_ranges`).
+"""
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..face import tables
+from .bits import BitWriter
+from .bitstream import (
+    END_CODE,
+    FBA_OBJECT_START_CODE,
+    FBA_PLANE_START_CODE,
+    PlaneEncoder,
+    default_quantisation,
+    lr_pairs,
+    transmitted_mask,
+)
+from .fap_file import FAP_COUNT, FapSequence
+
+__all__ = ["DEFAULT_MAX_ERROR", "RdResult", "encode_rd", "error_weights", "head_height", "stream_error"]
+
+#: the default budget, % of the head's height
+DEFAULT_MAX_ERROR = 0.1
+
+
+@functools.cache
+def _generic():
+    from ..face.rig import generic_rig
+
+    rig = generic_rig()
+    return rig, float(np.ptp(rig.head.positions[:, 1]))
+
+
+def head_height() -> float:
+    """The generic head's height (model units: decimetres), the error's yardstick."""
+    return _generic()[1]
+
+
+@functools.cache
+def error_weights() -> np.ndarray:
+    """``(68,)``: model units of feature-point motion per FAP unit of error, on the generic
+    head.  Translations: the FAP's FAPU.  Rotations: the largest feature-point motion of
+    a small turn (0.02 rad), per angle unit, i.e. the largest distance from the pivot.
+    FAPs 1 and 2 (high level) are 0 here: their error is measured through the values
+    they resolve to."""
+    rig, _ = _generic()
+    head = rig.head
+    w = np.zeros(FAP_COUNT)
+    rest = head.feature_points.positions(rig.pose(np.zeros(FAP_COUNT, np.float32)).positions)
+    for k in range(2, FAP_COUNT):
+        fap = tables.faps()[k]
+        if not fap.is_rotation:
+            w[k] = rig.fapu.unit(fap.fapu) if fap.fapu else 0.0
+            continue
+        a = 0.02 / tables.AU
+        v = np.zeros(FAP_COUNT, np.float32)
+        v[k] = a
+        moved = head.feature_points.positions(rig.pose(v).positions)
+        w[k] = float(np.linalg.norm(moved - rest, axis=1).max()) / a
+    return w
+
+
+@functools.cache
+def _blend_weight() -> float:
+    """Model units of motion per unit (of 63) of viseme blend or expression intensity:
+    the largest weighted FAP difference between two visemes or expressions, / 63."""
+    from .high_level import expression_table, viseme_table
+
+    w = error_weights()
+    worst = 0.0
+    for table in (viseme_table(), expression_table()):
+        t = np.asarray(table, float)
+        span = (t.max(axis=0) - np.minimum(t.min(axis=0), 0.0)) * w
+        worst = max(worst, float(span.max()))
+    return worst / 63.0
+
+
+def stream_error(source: FapSequence, decoded: FapSequence) -> np.ndarray:
+    """Per frame, the largest feature-point error of ``decoded`` against ``source`` (the
+    same frames), in % of the head's height: resolved values, weighted by
+    :func:`error_weights`.  Independent of how the stream was coded."""
+    from .high_level import resolve_sequence
+
+    if len(source) != len(decoded) or not np.array_equal(source.frame_numbers, decoded.frame_numbers):
+        raise ValueError("the decoded stream has other frames than the source")
+    a = resolve_sequence(source).astype(np.float64)
+    b = resolve_sequence(decoded).astype(np.float64)
+    if not len(a):
+        return np.zeros(0)
+    return (np.abs(a - b) * error_weights()).max(axis=1) / head_height() * 100.0
+
+
+@dataclass
+class RdResult:
+    data: bytes
+    reconstructed: FapSequence            # what the encoder expects a decoder to give
+    intra_planes: int
+    quants: list[int]                     # fap_quant of each intra period
+    max_error: float                      # the budget, % of head height
+    clipped: dict[int, int]
+    #: the syntax's own floor for this stream, % of head height: half the finest
+    #: quantiser step (fap_quant 1) of the FAPs it sends, weighted; a budget below it
+    #: is met only up to it (head rotations: 0.058 %)
+    error_floor: float = 0.0
+
+    @property
+    def bits(self) -> int:
+        return len(self.data) * 8
+
+
+def _path(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Integer levels, one per frame, each within ``[lo, hi]`` (lo <= hi), changing as
+    rarely as possible; a change goes to the nearest level of the longest-lasting run."""
+    n = len(lo)
+    out = np.empty(n, np.int64)
+    level = None
+    i = 0
+    while i < n:
+        a, b = lo[i], hi[i]
+        j = i + 1
+        while j < n and max(a, lo[j]) <= min(b, hi[j]):
+            a, b = max(a, lo[j]), min(b, hi[j])
+            j += 1
+        level = min(max(0 if level is None else level, a), b)
+        out[i:j] = level
+        i = j
+    return out
+
+
+def _bands(x: np.ndarray, tol: float, step: int, keep_zero: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """The levels within ``tol`` of ``x`` at quantiser ``step`` (at least the nearest).
+    ``keep_zero``: a value is 0 exactly where the source's is (with visemes or
+    expressions, a FAP interpolated to exactly 0 lets them show through)."""
+    lo = np.ceil((x - tol) / step - 1e-9).astype(np.int64)
+    hi = np.floor((x + tol) / step + 1e-9).astype(np.int64)
+    near = np.rint(x / step).astype(np.int64)
+    if keep_zero:
+        zero = x == 0
+        lo[zero] = hi[zero] = 0
+        pos, neg = (x > 0) & (lo <= 0), (x < 0) & (hi >= 0)
+        lo[pos] = 1
+        hi[neg] = -1
+        near = np.where(x > 0, np.maximum(near, 1), np.where(x < 0, np.minimum(near, -1), 0))
+    bad = lo > hi
+    lo[bad] = hi[bad] = near[bad]
+    return lo, hi
+
+
+def encode_rd(seq: FapSequence, max_error: float = DEFAULT_MAX_ERROR, max_intra_period: int | None = None,
+              plane_start_codes: str = "intra") -> RdResult:
+    """Encode ``seq`` as small as this control can while every frame's error
+    (:func:`stream_error`) stays within ``max_error`` (% of the head's height).
+
+    ``max_intra_period``: frames between intra planes at most (default: one second), so
+    that a receiver joining late waits no longer."""
+    if not max_error > 0 or not math.isfinite(max_error):
+        raise ValueError("the error budget must be a positive number (% of the head's height)")
+    if plane_start_codes not in ("intra", "all"):
+        raise ValueError(f"plane_start_codes must be 'intra' or 'all', not {plane_start_codes!r}")
+    n = len(seq)
+    period_max = max(1, int(max_intra_period if max_intra_period is not None else round(seq.fps)))
+    budget = max_error / 100.0 * head_height()                        # model units
+    weights = error_weights()
+    tol = np.where(weights > 0, budget / np.maximum(weights, 1e-30), 0.0)     # FAP units
+    qp, _, _ = default_quantisation()
+    held, have = seq.held_values()
+    held = held.astype(np.int64)
+    fields = _held_fields(seq)
+    # the frames where the source sets a FAP (or FAP 1/2) for the first time start periods
+    grows = np.zeros(n, bool)
+    if n:
+        grows[0] = True
+        grows[1:] = np.any(have[1:] & ~have[:-1], axis=1)
+    fps = PlaneEncoder(seq.fps, 1).fps                 # the frame rate as coded
+    w = BitWriter()
+    w.start_code(FBA_OBJECT_START_CODE)
+    rec = FapSequence(seq.version, seq.name, fps, np.zeros_like(seq.masks), np.zeros_like(seq.values),
+                      np.zeros_like(seq.visemes), np.zeros_like(seq.expressions), seq.frame_numbers.copy(),
+                      source=seq.source)
+    sent_before = np.zeros(FAP_COUNT, bool)
+    decoder_holds = np.zeros(FAP_COUNT, np.int64)      # what the decoder shows for an unsent FAP
+    quants, clipped, intra_planes = [], {}, 0
+    i = 0
+    while i < n:
+        end = i + 1
+        while end < n and end - i < period_max and not grows[end]:
+            end += 1
+        best = _best_period(seq, i, end, held, have[i], fields, tol, qp, sent_before, decoder_holds, fps,
+                            plane_start_codes)
+        fq, mask, trial = best
+        quants.append(fq)
+        intra_planes += 1
+        for k, c in trial.clipped.items():
+            clipped[k] = clipped.get(k, 0) + c
+        w.start_code(FBA_PLANE_START_CODE)
+        w.extend(trial.writer, 32)                    # the period after its plane start code
+        rec.values[i:end] = np.clip(trial.values, -2**31 + 1, 2**31 - 1)
+        rec.visemes[i:end], rec.expressions[i:end], rec.masks[i:end] = trial.visemes, trial.expressions, trial.masks
+        sent_before[2:] |= mask[2:]
+        decoder_holds[2:][mask[2:]] = trial.values[-1, 2:][mask[2:]]
+        i = end
+    w.start_code(END_CODE)
+    sent = seq.masks[:, 2:].any(axis=0)
+    floor = float((qp[2:] / 2 * weights[2:])[sent].max()) / head_height() * 100 if sent.any() else 0.0
+    return RdResult(w.to_bytes(), rec, intra_planes, quants, float(max_error), clipped, floor)
+
+
+def _held_fields(seq: FapSequence):
+    """Per frame, the FAP 1/2 fields the decoder holds (the last sent), def/init bits
+    only where the source sets them."""
+    vis = seq.visemes.astype(np.int64).copy()
+    exp = seq.expressions.astype(np.int64).copy()
+    for col, arr in ((0, vis), (1, exp)):
+        m = seq.masks[:, col]
+        idx = np.where(m, np.arange(len(seq)), -1)
+        last = np.maximum.accumulate(idx) if len(seq) else idx
+        ok = last >= 0
+        src = arr.copy()
+        arr[ok] = src[last[ok]]
+        arr[~ok] = 0
+    vis[:, 3] = np.where(seq.masks[:, 0], seq.visemes[:, 3], 0)
+    exp[:, 4] = np.where(seq.masks[:, 1], seq.expressions[:, 4], 0)
+    exp[:, 5] = np.where(seq.masks[:, 1], seq.expressions[:, 5], 0)
+    return vis, exp
+
+
+def _best_period(seq, a, b, held, have, fields, tol, qp, sent_before, decoder_holds, fps, plane_start_codes):
+    """``(fap_quant, mask (68,), trial)`` for frames ``a:b``: the candidate quants, each
+    planned and coded in full (a period starts with an intra plane, so its bits do not
+    depend on what came before), the smallest kept."""
+    x = held[a:b]
+    need = np.zeros(FAP_COUNT, bool)
+    need[:2] = have[:2]
+    # with visemes or expressions a FAP not sent lets them show through (the FAPs sent
+    # override them): then every FAP set is sent
+    high = bool(have[0] or have[1])
+    for k in np.flatnonzero(have[2:]) + 2:
+        if high or not sent_before[k] or np.any(np.abs(x[:, k] - decoder_holds[k]) > tol[k]):
+            need[k] = True
+    low = np.flatnonzero(need[2:]) + 2
+    ratios = [2 * tol[k] / qp[k] for k in low if np.any(x[:, k] != 0)] or [31.0]
+    top = int(max(1, min(31, math.floor(min(ratios) + 1e-9))))
+    if need[0] or need[1]:
+        top = max(1, min(top, int(2 * _blend_budget(tol))))      # a blend's rounding: half a step
+    best = None
+    for fq in sorted({top, max(1, (3 * top) // 4), max(1, top // 2)}, reverse=True):
+        trial = _Trial(seq, a, b, fq, need, _values(x, low, tol, qp * fq, high), fields, fps, plane_start_codes)
+        if best is None or len(trial.writer) < len(best[2].writer):
+            best = (fq, need, trial)
+    return best
+
+
+def _blend_budget(tol: np.ndarray) -> float:
+    """The largest blend/intensity error (units of 63) within the budget."""
+    w = _blend_weight()
+    budget = float(np.max(tol * error_weights())) if np.any(tol > 0) else 0.0
+    return budget / w if w > 0 else 63.0
+
+
+def _values(x: np.ndarray, low: np.ndarray, tol: np.ndarray, step: np.ndarray, keep_zero: bool) -> np.ndarray:
+    """The reconstructed values of the period's sent FAPs (multiples of their steps)."""
+    out = np.zeros((len(x), FAP_COUNT), np.int64)
+    bands = {}
+    for k in low.tolist():
+        bands[k] = _bands(x[:, k].astype(np.float64), float(tol[k]), int(step[k]), keep_zero)
+    done = set()
+    for left, right in lr_pairs():
+        if left in bands and right in bands and step[left] == step[right]:
+            lo = np.maximum(bands[left][0], bands[right][0])
+            hi = np.minimum(bands[left][1], bands[right][1])
+            if np.all(lo <= hi):                       # one path fits both: the decoder copies it
+                p = _path(lo, hi) * step[left]
+                out[:, left] = out[:, right] = p
+                done.update((left, right))
+    for k, (lo, hi) in bands.items():
+        if k not in done:
+            out[:, k] = _path(lo, hi) * step[k]
+    return out
+
+
+class _Trial:
+    """One intra period coded at one ``fap_quant``: its bits (from its plane start code)
+    and what a decoder reconstructs."""
+
+    def __init__(self, seq, a, b, fq, mask, values, fields, fps, plane_start_codes):
+        vis, exp = fields
+        pe = PlaneEncoder(fps, fq)
+        w = BitWriter()
+        n = b - a
+        self.values = np.zeros((n, FAP_COUNT), np.int64)
+        self.visemes = np.zeros((n, 4), np.int64)
+        self.expressions = np.zeros((n, 6), np.int64)
+        self.masks = np.zeros((n, FAP_COUNT), bool)
+        tx = transmitted_mask(mask, values, True)
+        new = pe.needed_ranges(tx, values)
+        for i in range(a, b):
+            intra = i == a
+            skip = int(seq.frame_numbers[0]) if i == 0 else int(seq.frame_numbers[i] - seq.frame_numbers[i - 1] - 1)
+            if intra or plane_start_codes == "all":
+                w.start_code(FBA_PLANE_START_CODE)
+            j = i - a
+            self.values[j], self.visemes[j], self.expressions[j] = pe.plane(
+                w, intra=intra, frame_number=int(seq.frame_numbers[i]), skip=skip, mask=mask, values=values[j],
+                visemes=vis[i], expressions=exp[i], tx=tx if intra else None, new_ranges=new if intra else None)
+            self.masks[j] = mask
+            for dst, _src in pe.fill:
+                self.masks[j, dst] = True
+        self.writer = w
+        self.clipped = pe.clipped

@@ -1,0 +1,143 @@
+"""Rate-distortion control (``encode --max-error``): every stream it writes decodes with
+the unchanged decoder within the budget, measured here independently of the encoder."""
+import os
+
+import numpy as np
+import pytest
+from conftest import run_cli
+from mpeg4face.decoder.face import tables
+from mpeg4face.decoder.face.rig import generic_rig
+from mpeg4face.decoder.stream.bitstream import decode_fba, encode_fba
+from mpeg4face.decoder.stream.fap_file import FapSequence, read_fap
+from mpeg4face.decoder.stream.high_level import resolve_sequence
+from mpeg4face.decoder.stream.rate import encode_rd
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SAMPLES = ("speech.fap", "smile.fap", "blink.fap", "head_turn.fap", "look_around.fap")
+
+
+def _weights():
+    """Model units of feature-point motion per FAP unit on the generic head, computed here:
+    translations by their FAPU, rotations by posing the rig."""
+    rig = generic_rig()
+    fp = rig.head.feature_points
+    rest = fp.positions(rig.pose(np.zeros(68, np.float32)).positions)
+    w = np.zeros(68)
+    for k, fap in enumerate(tables.faps()):
+        if k < 2:
+            continue
+        if fap.is_rotation:
+            v = np.zeros(68, np.float32)
+            v[k] = 0.01 / tables.AU
+            w[k] = np.linalg.norm(fp.positions(rig.pose(v).positions) - rest, axis=1).max() / v[k]
+        else:
+            w[k] = rig.fapu.unit(fap.fapu)
+    return w, float(np.ptp(rig.head.positions[:, 1]))
+
+
+WEIGHTS, HEIGHT = _weights()
+
+
+def worst_error(source: FapSequence, data: bytes) -> float:
+    """% of the head's height: the decoded stream's resolved values against the source's."""
+    dec, report = decode_fba(data, "rd stream")
+    assert not report.damaged
+    assert np.array_equal(dec.frame_numbers, source.frame_numbers)
+    a = resolve_sequence(source).astype(float)
+    b = resolve_sequence(dec).astype(float)
+    return float((np.abs(a - b) * WEIGHTS).max()) / HEIGHT * 100
+
+
+def random_stream(seed: int, frames: int = 80, visemes: bool = False) -> FapSequence:
+    rng = np.random.default_rng(seed)
+    seq = FapSequence.empty(25.0, "random", frames)
+    for k in range(2, 68):
+        if rng.random() < 0.4:
+            lo, hi = tables.faps()[k].intra_range
+            span = (hi - lo) / 4
+            walk = np.cumsum(rng.normal(0, span / 30, frames)) + rng.normal(0, span / 4)
+            if rng.random() < 0.3:
+                walk[:] = walk[0]                         # still
+            seq.values[:, k] = np.clip(walk, lo, hi).astype(np.int32)
+            seq.masks[:, k] = True
+            if rng.random() < 0.2:                        # set only from a later frame on
+                start = int(rng.integers(1, frames))
+                seq.masks[:start, k] = False
+                seq.values[:start, k] = 0
+    if visemes:
+        seq.masks[:, 0] = True
+        seq.visemes[:, 0] = rng.integers(0, 15, frames)
+        seq.visemes[:, 1] = rng.integers(0, 15, frames)
+        seq.visemes[:, 2] = np.clip(np.cumsum(rng.integers(-6, 7, frames)) + 30, 0, 63)
+        seq.values[:, 0] = seq.visemes[:, 2]
+    return seq
+
+
+@pytest.mark.parametrize("budget", [0.02, 0.1, 0.3, 1.0])
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_random_streams_stay_within_the_budget(seed, budget):
+    seq = random_stream(seed, visemes=seed == 3)
+    res = encode_rd(seq, budget)
+    # below the syntax's floor (half the finest step of a FAP sent) the floor is met
+    assert worst_error(seq, res.data) <= max(budget, res.error_floor * (1 + 1e-3)) * (1 + 1e-9)
+    assert not res.clipped
+    assert res.error_floor < 0.07                 # head rotations: 0.058 %
+
+
+@pytest.mark.parametrize("budget", [0.02, 0.1, 1.0])
+@pytest.mark.parametrize("name", SAMPLES)
+def test_samples_stay_within_the_budget_and_beat_a_fixed_quant(name, budget):
+    seq = read_fap(os.path.join(ROOT, "samples", name))
+    res = encode_rd(seq, budget)
+    err = worst_error(seq, res.data)
+    assert err <= max(budget, res.error_floor * (1 + 1e-3)) * (1 + 1e-9)
+    # no fixed fap_quant within the same budget is smaller (the finest is the fallback)
+    fixed = [len(r.data) for r in (encode_fba(seq, quant=q) for q in range(1, 32))
+             if worst_error(seq, r.data) <= budget]
+    if fixed:
+        assert len(res.data) <= min(fixed)
+    # a looser budget never costs more
+    if budget < 1.0:
+        assert len(encode_rd(seq, budget * 10).data) <= len(res.data)
+
+
+def test_intra_planes_at_most_every_period_and_still_faps_not_resent():
+    seq = FapSequence.empty(25.0, "still", 100)
+    seq.masks[:, 2] = seq.masks[:, 48] = True
+    seq.values[:, 2] = np.r_[np.linspace(0, 600, 25), np.full(75, 600)].astype(np.int32)    # opens, stays
+    seq.values[:, 48] = (3000 * np.sin(np.arange(100) / 8)).astype(np.int32)                # head keeps turning
+    res = encode_rd(seq, 0.1, max_intra_period=25)
+    assert res.intra_planes == 4
+    dec, _ = decode_fba(res.data)
+    assert dec.masks[:25, 2].all() and not dec.masks[25:, 2].any()     # held by the decoder after it stops
+    assert dec.masks[:, 48].all()
+    assert worst_error(seq, res.data) <= 0.1
+    assert encode_rd(seq, 0.1, max_intra_period=100).intra_planes == 1
+
+
+def test_twins_within_the_budget_of_each_other_are_sent_once():
+    seq = FapSequence.empty(25.0, "twins", 50)
+    t = np.arange(50)
+    seq.masks[:, 52] = seq.masks[:, 53] = True                 # stretch_l/r_cornerlip_o
+    seq.values[:, 52] = (100 * np.sin(t / 5)).astype(np.int32)
+    seq.values[:, 53] = seq.values[:, 52] + (t % 3) - 1        # one unit apart: well within the budget
+    res = encode_rd(seq, 0.1)
+    dec, _ = decode_fba(res.data)
+    assert np.array_equal(dec.values[:, 52], dec.values[:, 53])
+    assert worst_error(seq, res.data) <= 0.1
+    plain = encode_fba(seq, quant=1)
+    assert len(res.data) < len(plain.data)
+
+
+def test_cli_prints_the_achieved_error_and_refuses_absurd_budgets(tmp_path):
+    out = tmp_path / "s.fba"
+    r = run_cli("encode", os.path.join(ROOT, "samples", "speech.fap"), str(out), "--max-error", "0.2")
+    assert r.returncode == 0, r.stderr
+    assert "worst" in r.stderr and "% of the head's height" in r.stderr and "mm" in r.stderr
+    seq = read_fap(os.path.join(ROOT, "samples", "speech.fap"))
+    assert worst_error(seq, out.read_bytes()) <= 0.2
+    for bad in (["--max-error", "0"], ["--max-error", "nan"], ["--max-error", "0.1", "--quant", "3"],
+                ["--max-intra-period", "0"]):
+        r = run_cli("encode", os.path.join(ROOT, "samples", "speech.fap"), str(tmp_path / "x.fba"), *bad)
+        assert r.returncode == 2 and "Traceback" not in r.stderr, bad
+        assert not (tmp_path / "x.fba").exists()
