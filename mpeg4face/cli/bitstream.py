@@ -96,7 +96,12 @@ def _encode_rd(args) -> int:
     from ..decoder.atomic import check_writable
     from ..decoder.errors import InputError
     from ..decoder.stream.bitstream import decode_fba, write_fba
-    from ..decoder.stream.rate import DEFAULT_MAX_ERROR, encode_rd, head_height, stream_error
+    from ..decoder.stream.rate import (
+        DEFAULT_MAX_ERROR,
+        encode_rd,
+        head_height,
+        stream_error,
+    )
 
     e = DEFAULT_MAX_ERROR if args.max_error is None else args.max_error
     if not (math.isfinite(e) and 0.001 <= e <= 100):
@@ -115,7 +120,7 @@ def _encode_rd(args) -> int:
     if len(seq) == 0:
         raise InputError("the FAP stream has no frames", args.input)
     try:
-        res = encode_rd(seq, e, max_intra_period=max(1, int(round(period * seq.fps))))
+        res = encode_rd(seq, e, max_intra_period=max(1, round(period * seq.fps)))
     except ValueError as exc:          # a frame rate or a frame gap the syntax cannot carry
         raise InputError(f"cannot be encoded: {exc}", args.input) from None
     decoded, _ = decode_fba(res.data, args.output)
