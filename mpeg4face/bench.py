@@ -398,6 +398,46 @@ def _dpcm_entropy_kbps(res, fq: int, fps: float = 25.0) -> float:
     return bits / len(rec) * fps / 1000
 
 
+EMOTION_TEXTS = (("I am so glad you could come, this is wonderful news.", 1),
+                 ("I am sorry, I really did not want it to end like this.", 2),
+                 ("No, this is not what we agreed, and you know it.", 3),
+                 ("Did you hear that? Something is moving behind the door.", 4),
+                 ("That smells awful, please take it away from the table.", 5),
+                 ("What? You mean the whole team is flying to Rio tomorrow?", 6))
+
+
+def emotion_streams(fps: float = 25.0) -> list[tuple[str, object]]:
+    """Six streams like the emotion files other systems write (Xface, VREng): low-level
+    FAPs only, lips from ``say``, an expression rising and falling (brows, cheeks, lids,
+    mouth corners), blinks and gaze shifts, and a slowly wandering head.  Needs eSpeak
+    NG (none without it)."""
+    from .decoder.face.idle import idle_overlay
+    from .decoder.stream.fap_file import FapSequence
+    from .decoder.stream.high_level import expression_values, resolve_sequence
+    from .encoder.espeak import synthesize
+    from .encoder.lipsync import lipsync_sequence
+
+    out = []
+    for i, (text, expression) in enumerate(EMOTION_TEXTS):
+        sp = synthesize(text, rate=160)
+        lips = resolve_sequence(lipsync_sequence(sp.phonemes, sp.duration, fps)[0]).astype(np.float64)
+        n = len(lips)
+        t = np.arange(n) / fps
+        rise = np.clip(np.minimum(t / 0.6, (t[-1] - t) / 0.6), 0, 1)
+        v = lips + rise[:, None] * expression_values(expression, 50)[None]
+        v += idle_overlay(n, fps, seed=i)
+        rng = np.random.default_rng(100 + i)
+        for k, amp in ((47, 2500), (48, 4500), (49, 1500)):               # head pitch, yaw, roll (AU)
+            knots = rng.normal(0, amp, int(t[-1] / 0.8) + 3)
+            v[:, k] = np.interp(t, np.arange(len(knots)) * 0.8, knots)
+        seq = FapSequence.empty(fps, f"emotion{i + 1}", n)
+        moving = np.flatnonzero(np.any(np.rint(v[:, 2:]) != 0, axis=0)) + 2
+        seq.masks[:, moving] = True
+        seq.values[:, moving] = np.rint(v[:, moving]).astype(np.int32)
+        out.append((f"emotion {i + 1} (expression {expression}, lips, eyes, head)", seq))
+    return out
+
+
 def bitstream_rows(repeat: int = 3, extra: tuple[str, ...] = (), quants=(1, 2, 4, 8)) -> list[dict]:
     """Rate and distortion of the FBA bitstream on the bundled samples, a sentence from
     ``say`` (when eSpeak NG is there) and any ``extra`` .fap files; encode/decode speed."""
@@ -425,12 +465,14 @@ def bitstream_rows(repeat: int = 3, extra: tuple[str, ...] = (), quants=(1, 2, 4
         sp = synthesize(SAY_TEXT, rate=160)
         seqs.append(("say (FAP 1 + mouth FAPs)", lipsync_sequence(sp.phonemes, sp.duration, 25.0)[0]))
         seqs.append(("say --visemes-only", lipsync_sequence(sp.phonemes, sp.duration, 25.0, low_level=False)[0]))
+        seqs.extend(emotion_streams())
     except Exception:            # eSpeak NG missing: the other rows still come
         pass
     for path in extra:
         seqs.append((os.path.basename(path), read_fap(path)))
     fp_vertices = None
     rows = []
+    rd_rates = {25: [], 100: []}
 
     def fps_of(seq, values):
         return np.stack([np.stack(list(head.feature_points.as_dict(rig.pose(v).positions).values()))
@@ -460,6 +502,7 @@ def bitstream_rows(repeat: int = 3, extra: tuple[str, ...] = (), quants=(1, 2, 4
             dt = time.perf_counter() - t0
             dec, _ = decode_fba(rd.data)
             e = stream_error(seq, dec)
+            rd_rates[period].append(rd.bits / frames * 25 / 1000)
             rows.append(_row(f"bitstream {name}: --max-error {ERROR_TARGET_PERCENT} (worst {e.max():.3f} %, mean "
                              f"{e.mean():.3f} % of head height), intra at most every {label}: kbit/s at 25 fps",
                              rd.bits / frames * 25 / 1000, "kbit/s", "<= 2.0" if period == 25 else "<= 1.5", None))
@@ -481,6 +524,11 @@ def bitstream_rows(repeat: int = 3, extra: tuple[str, ...] = (), quants=(1, 2, 4
                              long.bits / frames * 25 / 1000, "kbit/s", "", None))
             rows.append(_row(f"bitstream {name}: size at fap_quant {q} / ASCII .fap under xz -9 "
                              f"({size} / {ascii_xz} bytes)", size / ascii_xz, "x", "<= 0.2", None))
+    if rd_rates[25]:
+        for period, target in ((25, "<= 2.0 (moonshot 1.5)"), (100, "<= 1.5")):
+            rows.insert(0, _row(f"bitstream --max-error {ERROR_TARGET_PERCENT}, intra at most every "
+                                f"{period // 25} s: median kbit/s over the {len(rd_rates[period])} streams below",
+                                statistics.median(rd_rates[period]), "kbit/s", target, None))
     speech = dict(seqs).get("speech.fap")
     if speech is not None:
         res = encode_fba(speech, quant=4)

@@ -123,10 +123,57 @@ def test_twins_within_the_budget_of_each_other_are_sent_once():
     seq.values[:, 53] = seq.values[:, 52] + (t % 3) - 1        # one unit apart: well within the budget
     res = encode_rd(seq, 0.1)
     dec, _ = decode_fba(res.data)
-    assert np.array_equal(dec.values[:, 52], dec.values[:, 53])
+    shown = resolve_sequence(dec)
+    assert np.array_equal(shown[:, 52], shown[:, 53])          # one value, copied by the decoder
     assert worst_error(seq, res.data) <= 0.1
     plain = encode_fba(seq, quant=1)
     assert len(res.data) < len(plain.data)
+
+
+def test_faps_the_decoder_interpolates_within_budget_are_not_sent():
+    # outer lips within a unit of the inner ones, lip midpoints at 0.85 of the middle
+    seq = FapSequence.empty(25.0, "lips", 60)
+    t = np.arange(60)
+    inner = (200 * np.sin(t / 6)).astype(np.int32)
+    # columns: raise_b_midlip (5), its outer twin (52), raise_b_lip_lm (10) and its outer (57)
+    for k, v in ((4, inner), (51, inner + 1), (9, (0.85 * inner).astype(np.int32)),
+                 (56, (0.85 * inner + 1).astype(np.int32))):
+        seq.masks[:, k] = True
+        seq.values[:, k] = v
+    res = encode_rd(seq, 0.1)
+    dec, _ = decode_fba(res.data)
+    assert dec.masks[:, 4].all() and not dec.masks[:, [51, 9, 56]].any()
+    assert worst_error(seq, res.data) <= 0.1
+    every = encode_rd(seq, 0.1, interpolation=False)
+    assert decode_fba(every.data)[0].masks[:, [4, 51, 9, 56]].all()
+    assert worst_error(seq, every.data) <= 0.1 and len(res.data) < 0.7 * len(every.data)
+    # where the outer lip differs by more than the budget allows, it is sent
+    seq.values[:, 51] = inner + 60
+    dec, _ = decode_fba(encode_rd(seq, 0.1).data)
+    assert dec.masks[:, 51].all()
+
+
+REALWORLD = os.path.join(ROOT, "..", "shared", "realworld")
+
+
+@pytest.mark.skipif(not os.path.isdir(REALWORLD), reason="needs ../shared/realworld (other systems' .fap files)")
+def test_every_real_world_stream_stays_within_the_budget():
+    import glob
+
+    files = sorted(glob.glob(os.path.join(REALWORLD, "**", "*.fap"), recursive=True))
+    assert len(files) > 100
+    checked = 0
+    for path in files:
+        try:
+            seq = read_fap(path)
+        except Exception:                 # the .fap tests cover what the reader refuses
+            continue
+        if not len(seq):
+            continue
+        res = encode_rd(seq, 0.1)
+        assert worst_error(seq, res.data) <= max(0.1, res.error_floor * (1 + 1e-3)) * (1 + 1e-9), path
+        checked += 1
+    assert checked > 100
 
 
 def test_cli_prints_the_achieved_error_and_refuses_absurd_budgets(tmp_path):

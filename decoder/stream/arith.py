@@ -69,10 +69,7 @@ class ArithmeticEncoder:
         self.low, self.high, self.pending = 0, TOP, 0
 
     def _emit(self, b: int) -> None:
-        out = self.out.coded_bit
-        out(b)
-        for _ in range(self.pending):
-            out(1 - b)
+        self.out.coded_run(b, self.pending)
         self.pending = 0
 
     def encode(self, s: int, model: AdaptiveModel) -> None:

@@ -68,6 +68,19 @@ class BitWriter:
         self._bits.extend(other._bits[start:])
         self._zeros = other._zeros
 
+    def coded_run(self, b: int, opposite: int) -> None:
+        """:meth:`coded_bit` of ``b``, then of ``opposite`` bits ``1 - b`` (what the
+        arithmetic coder emits at once), in one call."""
+        bits, zeros = self._bits, self._zeros
+        for k in range(opposite + 1):
+            v = b if k == 0 else 1 - b
+            if zeros == MAX_ZEROS:
+                bits.append(1)
+                zeros = 0
+            bits.append(v)
+            zeros = 0 if v else zeros + 1
+        self._zeros = zeros
+
     def end_block(self) -> None:
         """An arithmetic-coded block was flushed: the zero count starts again."""
         self._zeros = 0

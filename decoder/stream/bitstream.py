@@ -54,7 +54,8 @@ from .fap_file import EXPRESSION_FIELDS, FAP_COUNT, VISEME_FIELDS, FapSequence
 
 __all__ = ["encode_fba", "decode_fba", "FbaStreamDecoder", "EncodeResult", "DecodeReport", "BitstreamError",
            "FBA_OBJECT_START_CODE", "FBA_PLANE_START_CODE", "FBA_OBJECT_START_CODE_OLD", "FBA_PLANE_START_CODE_OLD",
-           "OBJECT_START_CODES", "PLANE_START_CODES", "END_CODE", "GROUP_BOUNDS", "range_bound", "blend_max"]
+           "OBJECT_START_CODES", "PLANE_START_CODES", "END_CODE", "GROUP_BOUNDS", "range_bound", "blend_max",
+           "default_ranges"]
 
 FBA_OBJECT_START_CODE = 0xBA
 FBA_PLANE_START_CODE = 0xBB
@@ -204,7 +205,7 @@ class _Models:
         return got
 
 
-def _default_ranges(fq: int):
+def default_ranges(fq: int):
     """The default ranges at ``fap_quant``: each default (``fap_quant`` 1 levels) rounded
     up to a multiple of ``RANGE_DELTA``, then :func:`range_bound` (FAP 63's 680 becomes
     720)."""
@@ -306,7 +307,7 @@ class PlaneEncoder:
     def needed_ranges(self, tx: np.ndarray, period: np.ndarray) -> list:
         """New range bounds for a period (see :func:`_needed_ranges`)."""
         low = np.flatnonzero(tx[2:]) + 2
-        return _needed_ranges(period, low, self.qstep, _default_ranges(self.fq), self.fq)
+        return _needed_ranges(period, low, self.qstep, default_ranges(self.fq), self.fq)
 
     def inter_steps(self, values: np.ndarray) -> np.ndarray:
         """The quantised differences an inter plane would code for ``values`` (68, FAP
@@ -424,7 +425,7 @@ class PlaneEncoder:
         self.low = np.flatnonzero(tx[2:]) + 2
         if new is None:
             new = self.needed_ranges(tx, values[None])
-        ranges = _default_ranges(fq)
+        ranges = default_ranges(fq)
         w.bits(fq, 5)
         for g in range(10):
             lo, hi = GROUP_BOUNDS[g], GROUP_BOUNDS[g + 1]
@@ -709,7 +710,7 @@ def decode_plane(r: BitReader, st: PlaneState, need_intra: bool):
         if r.bit():
             raise r.error("DCT-coded FAP planes (coding_type 1) are not supported")
         flags = [r.bit() for _ in range(4)]
-        ranges = _default_ranges(fq)
+        ranges = default_ranges(fq)
         for which in range(4):
             if flags[which]:
                 for g in range(1, 10):

@@ -25,9 +25,15 @@ frames; a new one also where the source sets a FAP for the first time):
   adaptive models make them cheap;
 * masks: a FAP whose source stays within its budget of the value the decoder holds
   (the last one sent) is not sent in that period (not in streams with visemes or
-  expressions, which show through the FAPs not sent);
+  expressions, which show through the FAPs not sent; there the FAPs others are
+  interpolated from are 0 exactly where the source's are, as an interpolated 0 lets
+  them show through);
 * left/right twins: where one path fits both twins' bands, both take it and the right
   one is left to the decoder (``fap_mask_type`` 2);
+* the decoder's interpolation: a FAP that the player rebuilds from others within its
+  budget (outer lips from inner ones, lip midpoints from the middle: the default
+  interpolation MPEG-4 leaves to the decoder, ``fap_interpolation.csv``) is never sent,
+  and the FAP it comes from is held to a band that suits both (low-level streams);
 * the inter ranges: as tight as the chosen path needs (:meth:`PlaneEncoder.needed_ranges`).
 """
 from __future__ import annotations
@@ -44,9 +50,12 @@ from .bitstream import (
     END_CODE,
     FBA_OBJECT_START_CODE,
     FBA_PLANE_START_CODE,
+    RANGE_DELTA,
     PlaneEncoder,
     default_quantisation,
+    default_ranges,
     lr_pairs,
+    range_bound,
     transmitted_mask,
 )
 from .fap_file import FAP_COUNT, FapSequence
@@ -161,7 +170,7 @@ def _path(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return out
 
 
-def _bands(x: np.ndarray, tol: float, step: int, keep_zero: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def _bands(x: np.ndarray, tol, step: int, keep_zero: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """The levels within ``tol`` of ``x`` at quantiser ``step`` (at least the nearest).
     ``keep_zero``: a value is 0 exactly where the source's is (with visemes or
     expressions, a FAP interpolated to exactly 0 lets them show through)."""
@@ -181,12 +190,15 @@ def _bands(x: np.ndarray, tol: float, step: int, keep_zero: bool = False) -> tup
 
 
 def encode_rd(seq: FapSequence, max_error: float = DEFAULT_MAX_ERROR, max_intra_period: int | None = None,
-              plane_start_codes: str = "intra") -> RdResult:
+              plane_start_codes: str = "intra", interpolation: bool = True) -> RdResult:
     """Encode ``seq`` as small as this control can while every frame's error
     (:func:`stream_error`) stays within ``max_error`` (% of the head's height).
 
     ``max_intra_period``: frames between intra planes at most (default: one second), so
-    that a receiver joining late waits no longer."""
+    that a receiver joining late waits no longer.  ``interpolation``: leave out the FAPs
+    that the decoder's interpolation rebuilds within budget (outer lips from inner ones,
+    lip midpoints; see :func:`_interpolated`); False sends every FAP the source sets,
+    for players that do not interpolate."""
     if not max_error > 0 or not math.isfinite(max_error):
         raise ValueError("the error budget must be a positive number (% of the head's height)")
     if plane_start_codes not in ("intra", "all"):
@@ -198,8 +210,12 @@ def encode_rd(seq: FapSequence, max_error: float = DEFAULT_MAX_ERROR, max_intra_
     tol = np.where(weights > 0, budget / np.maximum(weights, 1e-30), 0.0)     # FAP units
     qp, _, _ = default_quantisation()
     held, have = seq.held_values()
-    held = held.astype(np.int64)
+    target = held.astype(np.float64)
+    tols = np.broadcast_to(tol, target.shape).copy()                    # FAP units, per frame
     fields = _held_fields(seq)
+    if interpolation and n and not seq.masks[:, :2].any():
+        dropped = _interpolated(target, have[0], tols, qp)
+        have = have & ~dropped
     # the frames where the source sets a FAP (or FAP 1/2) for the first time start periods
     grows = np.zeros(n, bool)
     if n:
@@ -219,8 +235,8 @@ def encode_rd(seq: FapSequence, max_error: float = DEFAULT_MAX_ERROR, max_intra_
         end = i + 1
         while end < n and end - i < period_max and not grows[end]:
             end += 1
-        best = _best_period(seq, i, end, held, have[i], fields, tol, qp, sent_before, decoder_holds, fps,
-                            plane_start_codes)
+        best = _best_period(seq, i, end, target, tols, have[i], fields, tol, qp, sent_before, decoder_holds,
+                            fps, plane_start_codes)
         fq, mask, trial = best
         quants.append(fq)
         intra_planes += 1
@@ -237,6 +253,55 @@ def encode_rd(seq: FapSequence, max_error: float = DEFAULT_MAX_ERROR, max_intra_
     sent = seq.masks[:, 2:].any(axis=0)
     floor = float((qp[2:] / 2 * weights[2:])[sent].max()) / head_height() * 100 if sent.any() else 0.0
     return RdResult(w.to_bytes(), rec, intra_planes, quants, float(max_error), clipped, floor)
+
+
+def _interpolated(target: np.ndarray, have: np.ndarray, tols: np.ndarray, qp: np.ndarray) -> np.ndarray:
+    """The FAPs never to send because the decoder's interpolation (inner/outer lips, lip
+    midpoints, jaw and lip; ``fap_interpolation.csv``) rebuilds them within their
+    budgets from FAPs that are sent; ``have``: the FAPs set from the first frame on.
+    The sources' targets and budgets are narrowed (in place) to what keeps both within
+    budget, and every frame's narrowed band still holds a level at ``fap_quant`` 1.
+    Left/right twins are left to ``fap_mask_type`` 2, period by period."""
+    from .fap_interpolation import FapInterpolator, interpolation_rules
+
+    interp = FapInterpolator()              # the player's plan: every rule, in its order
+    dropped = np.zeros(FAP_COUNT, bool)
+    best = None
+
+    def narrowed(trial):
+        targets, roots, factors = interp.plan(have & ~trial)
+        where = dict(zip(targets.tolist(), zip(roots.tolist(), factors.tolist())))
+        lo, hi = target - tols, target + tols
+        lo, hi = lo.copy(), hi.copy()
+        for d in np.flatnonzero(trial):
+            if d not in where:
+                return None
+            r, f = where[d]
+            if f == 0:
+                return None
+            a, b = (target[:, d] - tols[:, d]) / f, (target[:, d] + tols[:, d]) / f
+            a, b = np.minimum(a, b), np.maximum(a, b)
+            lo[:, r] = np.maximum(lo[:, r], a)
+            hi[:, r] = np.minimum(hi[:, r], b)
+            if np.any(np.ceil(lo[:, r] / qp[r] - 1e-9) * qp[r] > hi[:, r] + 1e-9):
+                return None
+        return lo, hi
+
+    for t, _s, _f, kind in interpolation_rules():
+        d = t - 1
+        if kind == "symmetry" or d < 2 or not have[d] or dropped[d]:
+            continue
+        trial = dropped.copy()
+        trial[d] = True
+        got = narrowed(trial)
+        if got is not None:
+            dropped, best = trial, got
+    if best is not None:
+        lo, hi = best
+        changed = np.any((lo != target - tols) | (hi != target + tols), axis=0)
+        target[:, changed] = (lo[:, changed] + hi[:, changed]) / 2
+        tols[:, changed] = (hi[:, changed] - lo[:, changed]) / 2
+    return dropped
 
 
 def _held_fields(seq: FapSequence):
@@ -258,30 +323,84 @@ def _held_fields(seq: FapSequence):
     return vis, exp
 
 
-def _best_period(seq, a, b, held, have, fields, tol, qp, sent_before, decoder_holds, fps, plane_start_codes):
+def _best_period(seq, a, b, target, tols, have, fields, tol, qp, sent_before, decoder_holds, fps,
+                 plane_start_codes):
     """``(fap_quant, mask (68,), trial)`` for frames ``a:b``: the candidate quants, each
     planned and coded in full (a period starts with an intra plane, so its bits do not
-    depend on what came before), the smallest kept."""
-    x = held[a:b]
+    depend on what came before), the smallest kept.  ``target``, ``tols``: per frame,
+    the value to reach and the budget around it (FAP units); ``tol``: the budgets."""
+    x = target[a:b]
+    t = tols[a:b]
     need = np.zeros(FAP_COUNT, bool)
     need[:2] = have[:2]
     # with visemes or expressions a FAP not sent lets them show through (the FAPs sent
     # override them): then every FAP set is sent
     high = bool(have[0] or have[1])
     for k in np.flatnonzero(have[2:]) + 2:
-        if high or not sent_before[k] or np.any(np.abs(x[:, k] - decoder_holds[k]) > tol[k]):
+        if high or not sent_before[k] or np.any(np.abs(x[:, k] - decoder_holds[k]) > t[:, k]):
             need[k] = True
     low = np.flatnonzero(need[2:]) + 2
-    ratios = [2 * tol[k] / qp[k] for k in low if np.any(x[:, k] != 0)] or [31.0]
+    ratios = [2 * t[:, k].min() / qp[k] for k in low if np.any(x[:, k] != 0)] or [31.0]
     top = int(max(1, min(31, math.floor(min(ratios) + 1e-9))))
     if need[0] or need[1]:
-        top = max(1, min(top, int(2 * _blend_budget(tol))))      # a blend's rounding: half a step
+        # each blend / intensity rounds by up to half a step, and their errors add up on
+        # the FAPs they share (blend; intensities 1 and 2, also baked in by init_face)
+        rounded = int(need[0]) + 2 * int(need[1])
+        top = max(1, min(top, int(2 * _blend_budget(tol) / rounded)))
+    keep = _roots(have) if high else np.zeros(FAP_COUNT, bool)
     best = None
     for fq in sorted({top, max(1, (3 * top) // 4), max(1, top // 2)}, reverse=True):
-        trial = _Trial(seq, a, b, fq, need, _values(x, low, tol, qp * fq, high), fields, fps, plane_start_codes)
-        if best is None or len(trial.writer) < len(best[2].writer):
-            best = (fq, need, trial)
-    return best
+        values = _values(x, low, t, qp * fq, keep)
+        bits = _estimate(values, need, fq, qp, fps)
+        if best is None or bits < best[0]:
+            best = (bits, fq, values)
+    _, fq, values = best
+    return fq, need, _Trial(seq, a, b, fq, need, values, fields, fps, plane_start_codes)
+
+
+def _log2_rising(a: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """log2 of a (a+1) ... (a+n-1)."""
+    from scipy.special import gammaln
+
+    return (gammaln(a + n) - gammaln(a)) / math.log(2)
+
+
+def _estimate(values: np.ndarray, mask: np.ndarray, fq: int, qp: np.ndarray, fps: float) -> float:
+    """The bits of a period's FAPs 3..68 at ``fap_quant`` (a fast stand-in for coding it):
+    each intra value uniform over its range; each FAP's inter differences under the
+    lineage's adaptive model, which is exactly the rising factorial of the alphabet over
+    the product of the counts' factorials (no rescaling within a period); 5 bits for
+    each range sent.  The FAP 1/2 fields and the headers cost the same at every quant."""
+    from scipy.special import gammaln
+
+    tx = transmitted_mask(mask, values, True)
+    low = np.flatnonzero(tx[2:]) + 2
+    if not len(low):
+        return 0.0
+    pe = PlaneEncoder(fps, fq)
+    new = pe.needed_ranges(tx, values)
+    imin, imax, pmin, pmax, _ = default_ranges(fq)
+    step = qp[low] * fq
+    levels = values[:, low] // step
+    bits = 0.0
+    top, bottom = imax[low].copy(), -imin[low]
+    for which, bound in ((0, top), (1, bottom)):
+        if new[which] is not None:
+            bits += 5 * len(low)
+            bound[:] = [range_bound(new[which][int(k)] * RANGE_DELTA, fq) for k in low]
+    bits += float(np.log2(top + bottom + 1).sum())
+    if len(values) > 1:
+        up = np.array([range_bound(new[2][int(k)] * RANGE_DELTA, fq) for k in low])
+        down = np.array([range_bound(new[3][int(k)] * RANGE_DELTA, fq) for k in low])
+        bits += 10 * len(low)
+        d = np.diff(levels, axis=0)
+        n = len(d)
+        size = (up + down + 1).astype(np.float64)
+        bits += float(_log2_rising(size, n).sum())
+        for j in range(len(low)):
+            _, counts = np.unique(d[:, j], return_counts=True)
+            bits -= float(gammaln(counts + 1.0).sum()) / math.log(2)
+    return bits
 
 
 def _blend_budget(tol: np.ndarray) -> float:
@@ -291,12 +410,23 @@ def _blend_budget(tol: np.ndarray) -> float:
     return budget / w if w > 0 else 63.0
 
 
-def _values(x: np.ndarray, low: np.ndarray, tol: np.ndarray, step: np.ndarray, keep_zero: bool) -> np.ndarray:
+def _roots(have: np.ndarray) -> np.ndarray:
+    """``(68,)`` bool: the FAPs the player interpolates others from, given the FAPs set."""
+    from .fap_interpolation import FapInterpolator
+
+    out = np.zeros(FAP_COUNT, bool)
+    out[FapInterpolator().plan(np.asarray(have, bool))[1]] = True
+    return out
+
+
+def _values(x: np.ndarray, low: np.ndarray, tol: np.ndarray, step: np.ndarray, keep_zero: np.ndarray) -> np.ndarray:
+    """The reconstructed values of the period's sent FAPs ``low`` (multiples of their
+    steps): ``x``, ``tol`` per frame and FAP."""
     """The reconstructed values of the period's sent FAPs (multiples of their steps)."""
     out = np.zeros((len(x), FAP_COUNT), np.int64)
     bands = {}
     for k in low.tolist():
-        bands[k] = _bands(x[:, k].astype(np.float64), float(tol[k]), int(step[k]), keep_zero)
+        bands[k] = _bands(x[:, k], tol[:, k], int(step[k]), bool(keep_zero[k]))
     done = set()
     for left, right in lr_pairs():
         if left in bands and right in bands and step[left] == step[right]:

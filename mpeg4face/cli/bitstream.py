@@ -21,6 +21,10 @@ def add_commands(sub) -> None:
     p.add_argument("--max-intra-period", type=float, default=1.0, metavar="S",
                    help="with --max-error: seconds between intra planes at most (default 1: a receiver joins "
                    "within a second)")
+    p.add_argument("--send-interpolated", action="store_true",
+                   help="with --max-error: send every FAP the source sets, also those the decoder's interpolation "
+                   "rebuilds within the budget (outer lips from inner ones, lip midpoints), for players that do "
+                   "not interpolate")
     p.add_argument("--quant", type=int, default=None, metavar="Q",
                    help="instead of --max-error: code every value as close as fap_quant Q (1..31) allows")
     p.add_argument("--intra-every", type=int, metavar="N", help="with --quant: frames between intra planes "
@@ -120,7 +124,8 @@ def _encode_rd(args) -> int:
     if len(seq) == 0:
         raise InputError("the FAP stream has no frames", args.input)
     try:
-        res = encode_rd(seq, e, max_intra_period=max(1, round(period * seq.fps)))
+        res = encode_rd(seq, e, max_intra_period=max(1, round(period * seq.fps)),
+                        interpolation=not args.send_interpolated)
     except ValueError as exc:          # a frame rate or a frame gap the syntax cannot carry
         raise InputError(f"cannot be encoded: {exc}", args.input) from None
     decoded, _ = decode_fba(res.data, args.output)
