@@ -304,6 +304,15 @@ class PlaneEncoder:
         self.clipped: dict[int, int] = {}                 # FAP number -> values clipped
         self.intra_planes = 0
 
+    def set_quant(self, quant: int) -> None:
+        """A new ``fap_quant`` (1..31) from the next plane on, which must be intra."""
+        if not 1 <= int(quant) <= 31:
+            raise ValueError("fap_quant must be 1..31")
+        qp, _, _ = default_quantisation()
+        self.fq = int(quant)
+        self.qstep = qp * self.fq
+        self.models = None                  # the next plane starts a period
+
     def needed_ranges(self, tx: np.ndarray, period: np.ndarray) -> list:
         """New range bounds for a period (see :func:`_needed_ranges`)."""
         low = np.flatnonzero(tx[2:]) + 2

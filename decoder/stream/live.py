@@ -37,7 +37,8 @@ from .bitstream import (END_CODE, FBA_OBJECT_START_CODE, FBA_PLANE_START_CODE, O
                         PlaneState, decode_plane, lr_pairs, transmitted_mask)
 from .fap_file import EXPRESSION_FIELDS, VISEME_FIELDS, FapSequence
 
-__all__ = ["AccessUnit", "LiveFrame", "LiveEncoder", "LiveDecoder", "to_fba", "split_fba", "MAX_AU_BYTES"]
+__all__ = ["AccessUnit", "LiveFrame", "LiveEncoder", "LiveRateEncoder", "LiveDecoder", "to_fba", "split_fba",
+           "MAX_AU_BYTES"]
 
 #: frames a live plane may skip (its skip count then takes at most 3.3 kB, within an AU)
 MAX_LIVE_SKIP = 100_000
@@ -86,6 +87,15 @@ class LiveEncoder:
         self._down = np.zeros(FAP_COUNT, np.int64)
         self._history = (np.zeros(FAP_COUNT, np.int64), np.zeros(FAP_COUNT, np.int64))   # ... of those before
         self.reasons: dict[str, int] = {"start": 0, "period": 0, "mask": 0, "twins": 0, "range": 0, "request": 0}
+        #: the inter ranges of a period: the widest steps before it times this fraction
+        #: (up and down apart, or the wider of the two both ways)
+        self.range_headroom = (3, 2)
+        self.symmetric_ranges = False
+        #: the smallest range sent (units of 60 / fap_quant steps; 0: a FAP that did not
+        #: move costs nothing until it does, and then an intra plane)
+        self.least_range = 1
+        #: how much of the earlier periods' widest steps a period remembers
+        self.range_memory = (1, 2)
 
     @property
     def clipped(self) -> dict[int, int]:
@@ -97,9 +107,12 @@ class LiveEncoder:
         self._want_intra = True
         self.reasons["request"] += 1 if self._last_frame is not None else 0
 
-    def encode(self, frame: int, mask, values, visemes=None, expressions=None) -> tuple[AccessUnit, LiveFrame]:
+    def encode(self, frame: int, mask, values, visemes=None, expressions=None,
+               transmit: np.ndarray | None = None) -> tuple[AccessUnit, LiveFrame]:
         """Code frame number ``frame`` (later than the last one): ``mask`` (68,) bool,
         ``values`` (68,) FAP units, FAP 1/2 fields as in a :class:`FapSequence` row.
+        ``transmit``: if this plane is intra, the FAPs it sends (``mask`` less the
+        right twins left to the decoder; default: those equal to their left twin now).
         Returns the AU and what a decoder reconstructs from it."""
         pe = self._pe
         frame = int(frame)
@@ -120,11 +133,14 @@ class LiveEncoder:
             self.reasons[reason] += 1
             if reason == "range":
                 self._observe(values)          # the step that did not fit
-            tx = transmitted_mask(mask, values[None], self.lr_interpolation)
+            tx = transmitted_mask(mask, values[None], self.lr_interpolation) if transmit is None else \
+                np.asarray(transmit, bool) & mask
             new = pe.needed_ranges(tx, values[None])
             # the history: this period's widest steps, and half of what came before
             up, down = self._history
-            self._history = (np.maximum(self._up, up // 2), np.maximum(self._down, down // 2))
+            keep = self.range_memory
+            self._history = (np.maximum(self._up, up * keep[0] // keep[1]),
+                             np.maximum(self._down, down * keep[0] // keep[1]))
             new[2], new[3] = self._inter_ranges(tx)
             self._up = np.zeros(FAP_COUNT, np.int64)
             self._down = np.zeros(FAP_COUNT, np.int64)
@@ -173,12 +189,216 @@ class LiveEncoder:
         fq = self._pe.fq
         low = np.flatnonzero(tx[2:]) + 2
         up, down = self._history
+        if self.symmetric_ranges:
+            up = down = np.maximum(up, down)
+        num, den = self.range_headroom
+
+        least = self.least_range
 
         def m(need):
-            return {int(k): int(min(31, max(1, -(-(int(v) * 3 // 2) * fq // RANGE_DELTA)))) for k, v in
+            return {int(k): int(min(31, max(least, -(-(int(v) * num // den) * fq // RANGE_DELTA)))) for k, v in
                     zip(low, need[low])}
 
         return m(up), m(down)
+
+
+class LiveRateEncoder:
+    """Live coding under an error budget: :mod:`.rate`'s control with a causal window.
+
+    :meth:`push` takes frames as they come and returns the planes it can code: a frame
+    is coded once ``lookahead`` later frames are known (the latency cost:
+    ``lookahead / fps`` seconds; 2 frames, 80 ms at 25 fps, by default).  Per frame and
+    FAP the reconstructed level holds while it stays within the budget; a change goes to
+    the level, nearest the old one, that stays within budget longest over the window.
+    Left/right twins share one level while their budgets overlap (the right one is left
+    to the decoder; they part with an intra plane).  ``fap_quant`` is chosen at every
+    intra plane, the coarsest the window's FAPs allow.  What needs the whole period in
+    view is not done live: FAPs are not dropped from the mask while still, nor left to
+    the decoder's interpolation.  The planes go out through :class:`LiveEncoder` (its
+    intra policy, causal ranges and AUs)."""
+
+    def __init__(self, fps: float, max_error: float | None = None, lookahead: int = 2,
+                 intra_every: int | None = None):
+        from .rate import DEFAULT_MAX_ERROR, fap_budgets
+
+        self.max_error = float(DEFAULT_MAX_ERROR if max_error is None else max_error)
+        if not (np.isfinite(self.max_error) and self.max_error > 0):
+            raise ValueError("the error budget must be a positive number (% of the head's height)")
+        if not 0 <= int(lookahead) <= 25:
+            raise ValueError("the look-ahead is 0..25 frames")
+        self.lookahead = int(lookahead)
+        self.encoder = LiveEncoder(fps, 1, intra_every)
+        # a step beyond the ranges costs an intra plane (hundreds of bits), a wider
+        # alphabet a fraction of a bit a symbol: wide, symmetric ranges
+        self.encoder.range_headroom = (5, 2)
+        self.encoder.symmetric_ranges = True
+        self.encoder.least_range = 0
+        self.encoder.range_memory = (1, 1)
+        self._moved = np.zeros(FAP_COUNT, bool)       # FAPs whose level changed this period or the last
+        self._moving = np.zeros(FAP_COUNT, bool)
+        self.fps = self.encoder.fps
+        self._tol = fap_budgets(self.max_error)
+        self._buffer: list[tuple] = []
+        self._last = np.zeros(FAP_COUNT, np.int64)          # what the decoder shows, FAPs 3..68
+        self._sent = np.zeros(FAP_COUNT, bool)              # FAPs sent at least once
+        self._period_mask = np.zeros(FAP_COUNT, bool)       # the FAPs the current period sends
+        self._source_mask = np.zeros(FAP_COUNT, bool)       # the FAPs the source set when it began
+
+    @property
+    def latency_s(self) -> float:
+        """What the look-ahead adds to the delay, in seconds."""
+        return self.lookahead / self.fps
+
+    def request_intra(self) -> None:
+        self.encoder.request_intra()
+
+    def push(self, frame: int, mask, values, visemes=None, expressions=None) -> list[tuple[AccessUnit, LiveFrame]]:
+        """Add frame number ``frame`` (as :meth:`LiveEncoder.encode` takes it); returns
+        the ``(AU, LiveFrame)`` of every frame that can now be coded, oldest first."""
+        mask = np.array(mask, bool)
+        values = np.array(values, np.int64)
+        if mask.shape != (FAP_COUNT,) or values.shape != (FAP_COUNT,):
+            raise ValueError(f"a frame has {FAP_COUNT} mask entries and {FAP_COUNT} values")
+        last = self._buffer[-1][0] if self._buffer else self.encoder._last_frame
+        if last is not None and not last < int(frame) <= last + MAX_LIVE_SKIP + 1:
+            raise ValueError(f"frame {frame} after frame {last}: frames must increase, by at most "
+                             f"{MAX_LIVE_SKIP + 1}")
+        self._buffer.append((int(frame), mask, values, visemes, expressions))
+        out = []
+        while len(self._buffer) > self.lookahead:
+            out.append(self._code_next())
+        return out
+
+    def flush(self) -> list[tuple[AccessUnit, LiveFrame]]:
+        """Code the frames still waiting for their look-ahead (the stream ends)."""
+        out = []
+        while self._buffer:
+            out.append(self._code_next())
+        return out
+
+    def _code_next(self) -> tuple[AccessUnit, LiveFrame]:
+        from .rate import coarsest_quant, interpolation_roots
+
+        enc = self.encoder
+        pe = enc._pe
+        frame, mask, _, visemes, expressions = self._buffer[0]
+        window = []
+        for f in self._buffer:                      # the frames ahead with the same FAPs set
+            if not np.array_equal(f[1], mask):
+                break
+            window.append(f[2])
+        x = np.stack(window).astype(np.float64)
+        tols = np.broadcast_to(self._tol, x.shape)
+        high = bool(mask[:2].any())
+        keep = interpolation_roots(mask) if high else np.zeros(FAP_COUNT, bool)
+        held = self._last.astype(np.float64)
+        # a FAP left to the decoder's hold must come back once it leaves its budget
+        woke = mask & ~self._period_mask & (np.abs(x[0] - held) > self._tol)
+        woke[:2] = False
+        intra = pe.models is None or enc._want_intra or not np.array_equal(mask, self._source_mask) or \
+            enc._since_intra >= enc.intra_every or bool(woke.any())
+        pm = self._period_mask
+        got = None if intra else self._levels(x, pm, pe.qstep, pe.prev_vals, keep)
+        values = None if got is None else got[0]
+        if values is not None and not pe.inter_fits(values):
+            enc.reasons["range"] += 1
+            enc._observe(values)                     # the step that did not fit widens the next ranges
+            values = None
+        transmit = None
+        if values is None:
+            # the period's FAPs: those set, less those that stayed within budget of the
+            # value the decoder holds over the last period and the window (not with
+            # visemes or expressions, which show through FAPs not sent)
+            pm = mask.copy()
+            if not high:
+                still = self._sent & ~(self._moved | self._moving) & \
+                    np.all(np.abs(x - held) <= self._tol + 1e-9, axis=0)
+                still[:2] = False
+                pm &= ~still
+            # the coarsest quant every FAP sent allows, moving lately or not: one that
+            # starts moving later in the period must still fit its budget
+            probe = x.copy()
+            probe[:, self._moved | self._moving] = 1.0
+            fq = coarsest_quant(probe, tols, pm, self._tol)
+            self._moved, self._moving = self._moving, np.zeros(FAP_COUNT, bool)
+            if fq != pe.fq:
+                # the ranges' history is in quantiser levels: rescale it to the new quant
+                up, down = enc._history
+                enc._history = (up * pe.fq // fq, down * pe.fq // fq)
+                enc._up, enc._down = enc._up * pe.fq // fq, enc._down * pe.fq // fq
+                reason_counts = dict(enc.reasons)
+                pe.set_quant(fq)
+                enc.reasons = reason_counts
+            enc._want_intra = True
+            got = self._levels(x, pm, pe.qstep, pe.prev_vals, keep)
+            if got is None:                          # below the syntax's floor: the nearest levels
+                values = np.rint(x[0] / pe.qstep).astype(np.int64) * pe.qstep
+                values[:2] = 0
+                transmit = pm
+            else:
+                values, shared = got
+                transmit = pm & ~shared
+                # the ranges cover at least the steps the window already shows
+                enc._up = np.maximum(enc._up, self.window_steps[0])
+                enc._down = np.maximum(enc._down, self.window_steps[1])
+            self._period_mask, self._source_mask = pm, mask
+        self._buffer.pop(0)
+        au, rec = enc.encode(frame, pm, values, visemes, expressions, transmit=transmit)
+        sent = rec.mask.copy()
+        sent[:2] = False
+        if transmit is None:
+            self._moving |= sent & (rec.values != self._last)
+        self._last = np.where(sent, rec.values, self._last)
+        self._sent |= sent
+        return au, rec
+
+    def _levels(self, x: np.ndarray, mask: np.ndarray, qstep: np.ndarray, prev: np.ndarray,
+                keep: np.ndarray) -> np.ndarray:
+        """The values (68,) to code for the window's first frame, and the right twins
+        that share their left twin's level over the whole window (68,) bool; None if
+        this quant cannot reach a FAP within its budget."""
+        from .rate import level_bands
+
+        out = np.zeros(FAP_COUNT, np.int64)
+        bands = {k: level_bands(x[:, k], self._tol[k], int(qstep[k]), bool(keep[k]))
+                 for k in (np.flatnonzero(mask[2:]) + 2).tolist()}
+        for k, (lo, hi) in bands.items():
+            if abs(lo[0] * qstep[k] - x[0, k]) > self._tol[k] + 1e-9 and qstep[k] > 2 * self._tol[k]:
+                return None                          # this quant cannot reach it: a new period
+        shared = np.zeros(FAP_COUNT, bool)
+        for left, right in lr_pairs():
+            if left in bands and right in bands and qstep[left] == qstep[right]:
+                lo = np.maximum(bands[left][0], bands[right][0])
+                hi = np.minimum(bands[left][1], bands[right][1])
+                if np.all(lo <= hi):
+                    bands[left] = bands[right] = (lo, hi)
+                    shared[right] = True
+        self.window_steps = np.zeros((2, FAP_COUNT), np.int64)       # widest up / down over the window
+        for k, (lo, hi) in bands.items():
+            level = int(prev[k]) // int(qstep[k])
+            path = []
+            i = 0
+            while i < len(lo):                        # hold; a change goes to the nearest level
+                if lo[i] <= level <= hi[i]:           # of the longest-lasting run seen
+                    path.append(level)
+                    i += 1
+                    continue
+                a, b = lo[i], hi[i]
+                j = i + 1
+                while j < len(lo) and max(a, lo[j]) <= min(b, hi[j]):
+                    a, b = max(a, lo[j]), min(b, hi[j])
+                    j += 1
+                level = int(min(max(level, a), b))
+                path.append(level)
+                i += 1
+            out[k] = path[0] * qstep[k]
+            d = np.diff(np.r_[int(prev[k]) // int(qstep[k]), path])
+            self.window_steps[0, k] = max(0, int(d.max()))
+            self.window_steps[1, k] = max(0, int(-d.min()))
+        for left, right in lr_pairs():
+            if shared[right]:
+                out[right] = out[left]
+        return out, shared
 
 
 class LiveDecoder:

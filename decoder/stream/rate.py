@@ -60,7 +60,8 @@ from .bitstream import (
 )
 from .fap_file import FAP_COUNT, FapSequence
 
-__all__ = ["DEFAULT_MAX_ERROR", "RdResult", "encode_rd", "error_weights", "head_height", "stream_error"]
+__all__ = ["DEFAULT_MAX_ERROR", "RdResult", "coarsest_quant", "encode_rd", "error_weights", "fap_budgets", "head_height",
+           "interpolation_roots", "level_bands", "stream_error"]
 
 #: the default budget, % of the head's height
 DEFAULT_MAX_ERROR = 0.1
@@ -205,9 +206,8 @@ def encode_rd(seq: FapSequence, max_error: float = DEFAULT_MAX_ERROR, max_intra_
         raise ValueError(f"plane_start_codes must be 'intra' or 'all', not {plane_start_codes!r}")
     n = len(seq)
     period_max = max(1, int(max_intra_period if max_intra_period is not None else round(seq.fps)))
-    budget = max_error / 100.0 * head_height()                        # model units
     weights = error_weights()
-    tol = np.where(weights > 0, budget / np.maximum(weights, 1e-30), 0.0)     # FAP units
+    tol = fap_budgets(max_error)                                       # FAP units
     qp, _, _ = default_quantisation()
     held, have = seq.held_values()
     target = held.astype(np.float64)
@@ -340,14 +340,8 @@ def _best_period(seq, a, b, target, tols, have, fields, tol, qp, sent_before, de
         if high or not sent_before[k] or np.any(np.abs(x[:, k] - decoder_holds[k]) > t[:, k]):
             need[k] = True
     low = np.flatnonzero(need[2:]) + 2
-    ratios = [2 * t[:, k].min() / qp[k] for k in low if np.any(x[:, k] != 0)] or [31.0]
-    top = int(max(1, min(31, math.floor(min(ratios) + 1e-9))))
-    if need[0] or need[1]:
-        # each blend / intensity rounds by up to half a step, and their errors add up on
-        # the FAPs they share (blend; intensities 1 and 2, also baked in by init_face)
-        rounded = int(need[0]) + 2 * int(need[1])
-        top = max(1, min(top, int(2 * _blend_budget(tol) / rounded)))
-    keep = _roots(have) if high else np.zeros(FAP_COUNT, bool)
+    top = coarsest_quant(x, t, need, tol)
+    keep = interpolation_roots(have) if high else np.zeros(FAP_COUNT, bool)
     best = None
     for fq in sorted({top, max(1, (3 * top) // 4), max(1, top // 2)}, reverse=True):
         values = _values(x, low, t, qp * fq, keep)
@@ -356,6 +350,36 @@ def _best_period(seq, a, b, target, tols, have, fields, tol, qp, sent_before, de
             best = (bits, fq, values)
     _, fq, values = best
     return fq, need, _Trial(seq, a, b, fq, need, values, fields, fps, plane_start_codes)
+
+
+def fap_budgets(max_error: float) -> np.ndarray:
+    """``(68,)``: each FAP's budget in FAP units for an error of ``max_error`` % of the
+    head's height (0 for FAPs 1 and 2)."""
+    w = error_weights()
+    budget = max_error / 100.0 * head_height()
+    return np.where(w > 0, budget / np.maximum(w, 1e-30), 0.0)
+
+
+def coarsest_quant(x: np.ndarray, tols: np.ndarray, mask: np.ndarray, tol: np.ndarray) -> int:
+    """The coarsest ``fap_quant`` whose steps stay within twice the budget of every FAP
+    sent (``mask``) that moves in ``x`` (frames, 68), ``tols`` its per-frame budgets, and
+    whose blend rounding stays within the budget (``tol``: :func:`fap_budgets`)."""
+    qp, _, _ = default_quantisation()
+    low = np.flatnonzero(mask[2:]) + 2
+    ratios = [2 * tols[:, k].min() / qp[k] for k in low if np.any(x[:, k] != 0)] or [31.0]
+    top = int(max(1, min(31, math.floor(min(ratios) + 1e-9))))
+    if mask[0] or mask[1]:
+        # each blend / intensity rounds by up to half a step, and their errors add up on
+        # the FAPs they share (blend; intensities 1 and 2, also baked in by init_face)
+        rounded = int(mask[0]) + 2 * int(mask[1])
+        top = max(1, min(top, int(2 * _blend_budget(tol) / rounded)))
+    return top
+
+
+def level_bands(x: np.ndarray, tol, step: int, keep_zero: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """The quantiser levels (integers, at ``step``) within ``tol`` of ``x``, per frame:
+    ``(lo, hi)`` (see :func:`_bands`)."""
+    return _bands(np.asarray(x, np.float64), tol, step, keep_zero)
 
 
 def _log2_rising(a: np.ndarray, n: np.ndarray) -> np.ndarray:
@@ -410,7 +434,7 @@ def _blend_budget(tol: np.ndarray) -> float:
     return budget / w if w > 0 else 63.0
 
 
-def _roots(have: np.ndarray) -> np.ndarray:
+def interpolation_roots(have: np.ndarray) -> np.ndarray:
     """``(68,)`` bool: the FAPs the player interpolates others from, given the FAPs set."""
     from .fap_interpolation import FapInterpolator
 
