@@ -260,14 +260,21 @@ class SendReport:
 
 
 def plan_units(seq=None, fba: bytes | None = None, source: str = "", quant: int = 1,
-               intra_every: int | None = None):
+               intra_every: int | None = None, max_error: float | None = None):
     """How a stream goes out: ``(fps, units, encoder)`` where either ``units`` is the
     list of a file stream's access units (sent as they are) or ``encoder`` codes the
-    sequence's frames live."""
+    sequence's frames live.  ``max_error`` (% of the head's height): a sequence known in
+    advance is coded by the rate control (:func:`~.decoder.stream.rate.encode_rd`, intra
+    at most every ``intra_every`` frames) and sent plane by plane."""
     from ..decoder.stream.live import LiveEncoder, split_fba
 
     if fba is not None:
         fps, units = split_fba(fba, source)
+        return fps, units, None
+    if max_error is not None:
+        from ..decoder.stream.rate import encode_rd
+
+        fps, units = split_fba(encode_rd(seq, max_error, max_intra_period=intra_every).data, source)
         return fps, units, None
     enc = LiveEncoder(seq.fps, quant, intra_every)
     return enc.fps, None, enc

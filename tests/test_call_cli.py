@@ -73,12 +73,32 @@ def test_an_fba_file_is_sent_plane_by_plane_as_it_is(server, tmp_path):
     assert np.array_equal(got.values, want.values) and np.array_equal(got.frame_numbers, want.frame_numbers)
 
 
+def test_send_max_error_codes_a_file_with_the_rate_control(server, tmp_path):
+    from mpeg4face.decoder.stream.fap_file import read_fap
+    from mpeg4face.decoder.stream.rate import stream_error
+
+    rec = tmp_path / "got.fap"
+    rx = _cli("receive", f"{server}/r3", "--token", "tok", "--record", str(rec))
+    import time
+    time.sleep(1.5)
+    tx = run_cli("send", f"{server}/r3/carol", "--token", "tok", "--fap", os.path.join(SAMPLES, "speech.fap"),
+                 "--max-error", "0.1", "--as-fast-as-possible")
+    assert tx.returncode == 0, tx.stderr
+    out, err = rx.communicate(timeout=60)
+    assert rx.returncode == 0, err
+    got = read_fap(rec)
+    assert np.array_equal(got.frame_numbers, speech().frame_numbers)
+    assert stream_error(speech(), got).max() <= 0.1 + 1e-9
+    assert not np.array_equal(got.values, reconstruction(speech()))      # not the --quant coding
+
+
 @pytest.mark.parametrize("args, words", [
     (["send", "http://x/r/a", "--fap", "samples/speech.fap"], "not a ws://"),
     (["send", "ws://127.0.0.1:9/r", "--fap", "samples/speech.fap"], "needs a name"),
     (["send", "ws://127.0.0.1:9/r/a b", "--fap", "samples/speech.fap"], "participant name"),
     (["send", "ws://127.0.0.1:9/r/a", "--fap", "no-such.fap"], "no-such.fap"),
     (["send", "ws://127.0.0.1:9/r/a", "--fap", "samples/speech.fap", "--quant", "40"], "1..31"),
+    (["send", "ws://127.0.0.1:9/r/a", "--fap", "samples/speech.fap", "--max-error", "-1"], "--max-error"),
     (["receive", "ws://127.0.0.1:9/r/a"], "--from"),
     (["receive", "ws://127.0.0.1:9/r", "--record", "x.txt"], ".fap"),
     (["serve", "--listen", "nowhere"], "HOST:PORT"),

@@ -275,7 +275,8 @@ def test_without_the_extra_track_says_how_to_install_it(tmp_path):
 
 
 @mp_needed
-def test_send_track_puts_the_tracked_face_into_a_call(identity_video, tmp_path):
+@pytest.mark.parametrize("coding", [[], ["--max-error", "0.1"]], ids=["quant", "max-error"])
+def test_send_track_puts_the_tracked_face_into_a_call(identity_video, tmp_path, coding):
     from mpeg4face.decoder.stream.fap_file import read_fap
 
     path, _ = identity_video
@@ -290,7 +291,7 @@ def test_send_track_puts_the_tracked_face_into_a_call(identity_video, tmp_path):
         import time
 
         time.sleep(1.5)
-        r = run_cli("send", f"{url}/room/cam", "--track", path, timeout=60)
+        r = run_cli("send", f"{url}/room/cam", "--track", path, *coding, timeout=60)
         assert r.returncode == 0, r.stderr
         assert "tracked frames" in r.stderr
         recv.wait(30)

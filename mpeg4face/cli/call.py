@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import os
 import secrets
 import threading
@@ -46,6 +47,10 @@ def add_commands(sub) -> None:
     p.add_argument("--as-fast-as-possible", dest="fast", action="store_true",
                    help="do not pace the frames (tests)")
     p.add_argument("--quant", type=int, default=1, metavar="Q", help="fap_quant 1..31 for live coding (default 1)")
+    p.add_argument("--max-error", type=float, metavar="E",
+                   help="instead of --quant: rate-distortion control within E %% of the head's height (0.1 is a "
+                   "good choice): a .fap or spoken source is coded as encode --max-error codes it, a tracked "
+                   "camera live with a 2-frame look-ahead")
     p.add_argument("--intra-every", type=int, metavar="N", help="planes between intra planes (default: one "
                    "second)")
     p.add_argument("--start-delay", type=float, default=0.2, metavar="S",
@@ -384,7 +389,7 @@ def cmd_send(args) -> int:
         return _send_tracked(args, endpoint)
     seq, fba, source = _load_source(args, need=True)
     blob = _fdp_blob(args)
-    fps, units, encoder = plan_units(seq, fba, source, args.quant, args.intra_every)
+    fps, units, encoder = plan_units(seq, fba, source, args.quant, args.intra_every, args.max_error)
 
     async def main() -> int:
         meta = proto.SessionMeta(endpoint.name, fps, args.quant, encoder.intra_every if encoder else 25,
@@ -428,7 +433,7 @@ def _send_tracked(args, endpoint) -> int:
     from ..decoder.errors import InputError
     from ..decoder.fdp.wire import pack_fdp
     from ..decoder.stream import protocol as proto
-    from ..decoder.stream.live import LiveEncoder
+    from ..decoder.stream.live import LiveEncoder, LiveRateEncoder
     from ..encoder.camera_fdp import camera_fdp
     from ..encoder.track import LiveTracker
     from ..encoder.tracker import VideoSource, require_tracking
@@ -477,7 +482,10 @@ def _send_tracked(args, endpoint) -> int:
     else:
         blob = pack_fdp(camera_fdp(tracker.neutral, tracker.pick.image, tracker.pick.landmarks, size,
                                    args.track or f"camera {args.camera}"))
-    encoder = LiveEncoder(fps, args.quant, args.intra_every)
+    if args.max_error is not None:
+        encoder = LiveRateEncoder(fps, args.max_error, intra_every=args.intra_every)
+    else:
+        encoder = LiveEncoder(fps, args.quant, args.intra_every)
     mask = np.zeros(68, bool)
     mask[[k - 1 for k in TRACKED_FAPS]] = True
     no_vis, no_expr = np.zeros(4, np.int16), np.zeros(6, np.int16)
@@ -505,7 +513,8 @@ def _send_tracked(args, endpoint) -> int:
         out.put(None)
 
     async def main() -> int:
-        meta = proto.SessionMeta(endpoint.name, fps, args.quant, encoder.intra_every, 0.0, secrets.token_hex(8),
+        live = encoder.encoder if isinstance(encoder, LiveRateEncoder) else encoder
+        meta = proto.SessionMeta(endpoint.name, fps, live.quant, live.intra_every, 0.0, secrets.token_hex(8),
                                  {"client": "mpeg4face send --track"})
         client = CallClient(endpoint, fallbacks=tuple(args.fallback), token=_token(args), send=True,
                             receive=False, ssl=_client_ssl(args))
@@ -527,13 +536,22 @@ def _send_tracked(args, endpoint) -> int:
                 if item is None or (deadline is not None and time.monotonic() >= deadline):
                     break
                 number, v, captured = item
-                au, _ = encoder.encode(number, mask, v, no_vis, no_expr)
-                total += 1
-                if await client.send(proto.au(number, au.payload, au.random_access)):
-                    sent += 1
+                if isinstance(encoder, LiveRateEncoder):
+                    coded = [au for au, _ in encoder.push(number, mask, v, no_vis, no_expr)]
+                else:
+                    coded = [encoder.encode(number, mask, v, no_vis, no_expr)[0]]
+                for au in coded:
+                    total += 1
+                    if await client.send(proto.au(au.frame, au.payload, au.random_access)):
+                        sent += 1
                 latencies.append(time.monotonic() - captured)
                 if task.done():
                     task.result()
+            if isinstance(encoder, LiveRateEncoder):
+                for au, _ in encoder.flush():              # the frames still in the look-ahead
+                    total += 1
+                    if await client.send(proto.au(au.frame, au.payload, au.random_access)):
+                        sent += 1
         finally:
             stop_flag.set()
         await client.bye("done", task)
@@ -556,6 +574,9 @@ def _check_ranges(args) -> None:
 
     if not 1 <= args.quant <= 31:
         raise InputError(f"fap_quant {args.quant} is out of range 1..31", "--quant")
+    e = getattr(args, "max_error", None)
+    if e is not None and not (math.isfinite(e) and 0.001 <= e <= 100):
+        raise InputError(f"--max-error {e:g} is out of range 0.001..100 (% of the head's height)", "--max-error")
     if args.intra_every is not None and not 1 <= args.intra_every <= 100_000:
         raise InputError(f"{args.intra_every} is out of range 1..100000", "--intra-every")
     if not 0 <= args.start_delay <= 60:
