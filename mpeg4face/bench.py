@@ -438,7 +438,8 @@ def emotion_streams(fps: float = 25.0) -> list[tuple[str, object]]:
     return out
 
 
-def bitstream_rows(repeat: int = 3, extra: tuple[str, ...] = (), quants=(1, 2, 4, 8)) -> list[dict]:
+def bitstream_rows(repeat: int = 3, extra: tuple[str, ...] = (), quants=(1, 2, 4, 8),
+                   rd_plot: str | None = None) -> list[dict]:
     """Rate and distortion of the FBA bitstream on the bundled samples, a sentence from
     ``say`` (when eSpeak NG is there) and any ``extra`` .fap files; encode/decode speed."""
     import lzma
@@ -524,6 +525,14 @@ def bitstream_rows(repeat: int = 3, extra: tuple[str, ...] = (), quants=(1, 2, 4
                              long.bits / frames * 25 / 1000, "kbit/s", "", None))
             rows.append(_row(f"bitstream {name}: size at fap_quant {q} / ASCII .fap under xz -9 "
                              f"({size} / {ascii_xz} bytes)", size / ascii_xz, "x", "<= 0.2", None))
+    if rd_plot:
+        from .rd_plot import draw_rd_curves, rd_curve
+
+        curves = {name: rd_curve(seq) for name, seq in seqs if not name.startswith("emotion")}
+        curves.update({name.split(" (")[0]: rd_curve(seq) for name, seq in seqs if name.startswith("emotion")})
+        draw_rd_curves(curves, rd_plot)
+        rows.append(_row(f"bitstream: rate-distortion curves of --max-error drawn into {rd_plot}", len(curves),
+                         "streams", "", None))
     if rd_rates[25]:
         for period, target in ((25, "<= 2.0 (moonshot 1.5)"), (100, "<= 1.5")):
             rows.insert(0, _row(f"bitstream --max-error {ERROR_TARGET_PERCENT}, intra at most every "
@@ -567,7 +576,7 @@ def _streaming_rows(speech, repeat: int) -> list[dict]:
 
 
 def run_benchmarks(size=(512, 512), repeat: int = 5, frames: int = 120,
-                   bitstream_files: tuple[str, ...] = ()) -> list[dict]:
+                   bitstream_files: tuple[str, ...] = (), rd_plot: str | None = None) -> list[dict]:
     from .decoder.face.head import load_generic_head
     from .render.offscreen import OffscreenRenderer
     from .render.scene import EyeState
@@ -668,7 +677,7 @@ def run_benchmarks(size=(512, 512), repeat: int = 5, frames: int = 120,
     rows += _personalisation_rows(head, repeat)
     rows += _texture_and_calibration_rows(head, repeat)
     rows += _lipsync_rows(repeat)
-    rows += bitstream_rows(repeat, bitstream_files)
+    rows += bitstream_rows(repeat, bitstream_files, rd_plot=rd_plot)
 
     # ---- window playback and video export (issue 4) ----------------------------------
     rows += _window_and_video_rows(stream, repeat)

@@ -5,6 +5,7 @@ import os
 import numpy as np
 import pytest
 from conftest import run_cli
+from mpeg4face.decoder.errors import InputError
 from mpeg4face.decoder.face import tables
 from mpeg4face.decoder.face.rig import generic_rig
 from mpeg4face.decoder.stream.bitstream import decode_fba, encode_fba
@@ -166,7 +167,7 @@ def test_every_real_world_stream_stays_within_the_budget():
     for path in files:
         try:
             seq = read_fap(path)
-        except Exception:                 # the .fap tests cover what the reader refuses
+        except InputError:                # the .fap tests cover what the reader refuses
             continue
         if not len(seq):
             continue
@@ -228,7 +229,7 @@ def test_live_rate_control_costs_less_than_fixed_quant_live_coding_within_the_bu
     from mpeg4face.decoder.stream.live import LiveEncoder, to_fba
 
     seq = read_fap(os.path.join(ROOT, "samples", "speech.fap"))
-    _, units, data, _ = _live_rd(seq, 0.1)
+    _, units, _, _ = _live_rd(seq, 0.1)
     rd_bits = sum(len(u.payload) for u in units) * 8
     fixed = []
     for q in range(1, 8):

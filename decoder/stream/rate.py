@@ -16,8 +16,9 @@ applied, as the player shows them), in % of the generic head's height
 frames; a new one also where the source sets a FAP for the first time):
 
 * ``fap_quant``: the coarsest that keeps every FAP's quantiser step within twice its
-  budget (and the viseme blends within theirs), and two finer ones; the one whose period
-  codes smallest is kept (each is coded in full to count its bits);
+  budget (and the viseme blends within theirs), three-quarters and half of it; the one
+  whose period codes smallest is kept (its bits estimated exactly for the FAP values:
+  the lineage's adaptive model has a closed form, :func:`_estimate`);
 * the reconstructed values: for each FAP, the levels that stay within the budget are a
   band per frame; the path holds one level as long as the band allows (the "stabbing"
   of the bands: the fewest changes), and a change moves to the level, among those that
@@ -403,7 +404,7 @@ def _estimate(values: np.ndarray, mask: np.ndarray, fq: int, qp: np.ndarray, fps
         return 0.0
     pe = PlaneEncoder(fps, fq)
     new = pe.needed_ranges(tx, values)
-    imin, imax, pmin, pmax, _ = default_ranges(fq)
+    imin, imax, _, _, _ = default_ranges(fq)
     step = qp[low] * fq
     levels = values[:, low] // step
     bits = 0.0

@@ -19,6 +19,9 @@ def add_commands(sub) -> None:
     p.add_argument("--bitstream-fap", nargs="*", default=[], metavar="FILE.fap",
                    help="more .fap files for the bitstream rate/distortion rows")
     p.add_argument("--only-bitstream", action="store_true", help="run only the bitstream rows")
+    p.add_argument("--rd-plot", default="rd_curves.png", metavar="FILE.png",
+                   help="where the bitstream rows draw their rate-distortion curves (default rd_curves.png; "
+                   "'' for none)")
     p.add_argument("--only-call", action="store_true", help="run only the live-call rows (latency through serve, "
                    "relay load on NATS, receiver memory)")
     p.add_argument("--only-track", action="store_true", help="run only the camera tracker's rows (needs the "
@@ -50,7 +53,7 @@ def cmd_bench(args) -> int:
     if args.only_bitstream:
         from ..bench import bitstream_rows
 
-        rows = bitstream_rows(args.repeat, tuple(args.bitstream_fap))
+        rows = bitstream_rows(args.repeat, tuple(args.bitstream_fap), rd_plot=args.rd_plot or None)
     elif args.only_track:
         from ..bench_track import track_rows
 
@@ -61,7 +64,7 @@ def cmd_bench(args) -> int:
         rows = call_rows(quick=args.quick)
     else:
         rows = run_benchmarks(size=parse_size(args.size), repeat=args.repeat, frames=args.frames,
-                              bitstream_files=tuple(args.bitstream_fap))
+                              bitstream_files=tuple(args.bitstream_fap), rd_plot=args.rd_plot or None)
     if args.json:
         json.dump(rows, sys.stdout, indent=1)
         sys.stdout.write("\n")
