@@ -511,8 +511,9 @@ _TARGETS = {"fap": _fap, "fba-file": _fba_file, "fba-stream": _fba_stream, "fdp-
             "net-client": _net_client, "net-receiver": _net_receiver, "fdp-wire": _fdp_wire, "video": _video}
 
 
-#: targets whose first call loads models: called once before the inputs are timed
-_WARM_UP = ("video",)
+#: targets whose first call loads models (FaceMesh's; the generic head and its rig for
+#: a Receiver): called once before the inputs are timed
+_WARM_UP = ("video", "net-receiver")
 
 
 # ----------------------------------------------------------------------------- one parser
@@ -539,8 +540,8 @@ def fuzz_parser(parser: str, n: int, seed: int, save_dir: str | None = None) -> 
     if use_alarm:
         signal.signal(signal.SIGALRM, _alarm)
     if parser in _WARM_UP:
-        # a one-off start-up cost (loading FaceMesh's models: about a second) is not the
-        # input's: pay it before the clock runs
+        # a one-off start-up cost (loading FaceMesh's models: about a second; the
+        # generic head: half a second) is not the input's: pay it before the clock runs
         _TARGETS[parser](corpus[0], random.Random(0))
     started = time.perf_counter()
     for i in range(n):
