@@ -106,18 +106,18 @@ def error_weights() -> np.ndarray:
 
 
 @functools.cache
-def _blend_weight() -> float:
-    """Model units of motion per unit (of 63) of viseme blend or expression intensity:
-    the largest weighted FAP difference between two visemes or expressions, / 63."""
+def _blend_spans() -> tuple[np.ndarray, np.ndarray]:
+    """Per FAP, model units of motion per unit (of 63) of viseme blend and of expression
+    intensity: the largest weighted difference between two visemes (two expressions,
+    or one and none), / 63."""
     from .high_level import expression_table, viseme_table
 
     w = error_weights()
-    worst = 0.0
+    out = []
     for table in (viseme_table(), expression_table()):
         t = np.asarray(table, float)
-        span = (t.max(axis=0) - np.minimum(t.min(axis=0), 0.0)) * w
-        worst = max(worst, float(span.max()))
-    return worst / 63.0
+        out.append((np.maximum(t.max(axis=0), 0.0) - np.minimum(t.min(axis=0), 0.0)) * w / 63.0)
+    return out[0], out[1]
 
 
 def stream_error(source: FapSequence, decoded: FapSequence) -> np.ndarray:
@@ -214,6 +214,8 @@ def encode_rd(seq: FapSequence, max_error: float = DEFAULT_MAX_ERROR, max_intra_
     target = held.astype(np.float64)
     tols = np.broadcast_to(tol, target.shape).copy()                    # FAP units, per frame
     fields = _held_fields(seq)
+    definitions = bool(np.any(seq.masks[:, 0] & (seq.visemes[:, 3] != 0)) or
+                       np.any(seq.masks[:, 1] & (seq.expressions[:, 5] != 0)))
     if interpolation and n and not seq.masks[:, :2].any():
         dropped = _interpolated(target, have[0], tols, qp)
         have = have & ~dropped
@@ -237,7 +239,7 @@ def encode_rd(seq: FapSequence, max_error: float = DEFAULT_MAX_ERROR, max_intra_
         while end < n and end - i < period_max and not grows[end]:
             end += 1
         best = _best_period(seq, i, end, target, tols, have[i], fields, tol, qp, sent_before, decoder_holds,
-                            fps, plane_start_codes)
+                            fps, plane_start_codes, definitions)
         fq, mask, trial = best
         quants.append(fq)
         intra_planes += 1
@@ -325,7 +327,7 @@ def _held_fields(seq: FapSequence):
 
 
 def _best_period(seq, a, b, target, tols, have, fields, tol, qp, sent_before, decoder_holds, fps,
-                 plane_start_codes):
+                 plane_start_codes, definitions=False):
     """``(fap_quant, mask (68,), trial)`` for frames ``a:b``: the candidate quants, each
     planned and coded in full (a period starts with an intra plane, so its bits do not
     depend on what came before), the smallest kept.  ``target``, ``tols``: per frame,
@@ -341,7 +343,7 @@ def _best_period(seq, a, b, target, tols, have, fields, tol, qp, sent_before, de
         if high or not sent_before[k] or np.any(np.abs(x[:, k] - decoder_holds[k]) > t[:, k]):
             need[k] = True
     low = np.flatnonzero(need[2:]) + 2
-    top = coarsest_quant(x, t, need, tol)
+    top = coarsest_quant(x, t, need, tol, definitions)
     keep = interpolation_roots(have) if high else np.zeros(FAP_COUNT, bool)
     best = None
     for fq in sorted({top, max(1, (3 * top) // 4), max(1, top // 2)}, reverse=True):
@@ -361,19 +363,30 @@ def fap_budgets(max_error: float) -> np.ndarray:
     return np.where(w > 0, budget / np.maximum(w, 1e-30), 0.0)
 
 
-def coarsest_quant(x: np.ndarray, tols: np.ndarray, mask: np.ndarray, tol: np.ndarray) -> int:
+def coarsest_quant(x: np.ndarray, tols: np.ndarray, mask: np.ndarray, tol: np.ndarray,
+                   definitions: bool = False) -> int:
     """The coarsest ``fap_quant`` whose steps stay within twice the budget of every FAP
     sent (``mask``) that moves in ``x`` (frames, 68), ``tols`` its per-frame budgets, and
-    whose blend rounding stays within the budget (``tol``: :func:`fap_budgets`)."""
+    whose blend rounding stays within the budget (``tol``: :func:`fap_budgets`).  A
+    viseme shows only through the FAPs not sent (those sent override it); expressions
+    add to every FAP.  ``definitions``: the stream redefines visemes or expressions
+    (``viseme_def``, ``expression_def``): their blends are then kept exact."""
     qp, _, _ = default_quantisation()
     low = np.flatnonzero(mask[2:]) + 2
     ratios = [2 * tols[:, k].min() / qp[k] for k in low if np.any(x[:, k] != 0)] or [31.0]
     top = int(max(1, min(31, math.floor(min(ratios) + 1e-9))))
     if mask[0] or mask[1]:
+        if definitions:
+            return 1
         # each blend / intensity rounds by up to half a step, and their errors add up on
         # the FAPs they share (blend; intensities 1 and 2, also baked in by init_face)
-        rounded = int(mask[0]) + 2 * int(mask[1])
-        top = max(1, min(top, int(2 * _blend_budget(tol) / rounded)))
+        vis, exp = _blend_spans()
+        shown = ~mask.copy()
+        shown[:2] = False
+        per_step = (vis[shown].max() if mask[0] and shown.any() else 0.0) + (2 * exp.max() if mask[1] else 0.0)
+        budget = float(np.max(tol * error_weights()))
+        if per_step > 0:
+            top = max(1, min(top, int(2 * budget / per_step + 1e-9)))
     return top
 
 
@@ -426,13 +439,6 @@ def _estimate(values: np.ndarray, mask: np.ndarray, fq: int, qp: np.ndarray, fps
             _, counts = np.unique(d[:, j], return_counts=True)
             bits -= float(gammaln(counts + 1.0).sum()) / math.log(2)
     return bits
-
-
-def _blend_budget(tol: np.ndarray) -> float:
-    """The largest blend/intensity error (units of 63) within the budget."""
-    w = _blend_weight()
-    budget = float(np.max(tol * error_weights())) if np.any(tol > 0) else 0.0
-    return budget / w if w > 0 else 63.0
 
 
 def interpolation_roots(have: np.ndarray) -> np.ndarray:
