@@ -396,11 +396,14 @@ def level_bands(x: np.ndarray, tol, step: int, keep_zero: bool = False) -> tuple
     return _bands(np.asarray(x, np.float64), tol, step, keep_zero)
 
 
+def _lgamma(x) -> np.ndarray:
+    """``ln Γ`` of every element (the standard library's; small arrays)."""
+    return np.array([math.lgamma(float(v)) for v in np.ravel(x)]).reshape(np.shape(x))
+
+
 def _log2_rising(a: np.ndarray, n: np.ndarray) -> np.ndarray:
     """log2 of a (a+1) ... (a+n-1)."""
-    from scipy.special import gammaln
-
-    return (gammaln(a + n) - gammaln(a)) / math.log(2)
+    return (_lgamma(a + n) - _lgamma(a)) / math.log(2)
 
 
 def _estimate(values: np.ndarray, mask: np.ndarray, fq: int, qp: np.ndarray, fps: float) -> float:
@@ -409,8 +412,6 @@ def _estimate(values: np.ndarray, mask: np.ndarray, fq: int, qp: np.ndarray, fps
     lineage's adaptive model, which is exactly the rising factorial of the alphabet over
     the product of the counts' factorials (no rescaling within a period); 5 bits for
     each range sent.  The FAP 1/2 fields and the headers cost the same at every quant."""
-    from scipy.special import gammaln
-
     tx = transmitted_mask(mask, values, True)
     low = np.flatnonzero(tx[2:]) + 2
     if not len(low):
@@ -437,7 +438,7 @@ def _estimate(values: np.ndarray, mask: np.ndarray, fq: int, qp: np.ndarray, fps
         bits += float(_log2_rising(size, n).sum())
         for j in range(len(low)):
             _, counts = np.unique(d[:, j], return_counts=True)
-            bits -= float(gammaln(counts + 1.0).sum()) / math.log(2)
+            bits -= float(_lgamma(counts + 1.0).sum()) / math.log(2)
     return bits
 
 
