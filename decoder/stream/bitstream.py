@@ -14,8 +14,9 @@ The syntax is the one reconstructed from the MPEG-4 reference FAP codec's lineag
             intra: fap_quant 5; 10 x (marker 1, fap_mask_type 2, [group mask]);
                    gender 1; coding_type 1; is_i_new_max/min, is_p_new_max/min 4;
                    new ranges (5 bits each, marker before every 4th FAP of a group)
-            then up to three arithmetic-coded blocks: FAP 1 fields (+ viseme_def raw),
-            FAP 2 fields (+ init_face, expression_def raw), the masked FAPs 3..68
+            then arithmetic-coded blocks: FAP 1 fields (+ viseme_def raw) if sent,
+            FAP 2 fields (+ init_face, expression_def raw) if sent, and always the
+            masked FAPs 3..68 (an empty block when none: its 2-bit flush)
 
 Values: ``qstep = QP[k] * fap_quant`` (``QP`` = ``quant_step`` of ``faps.csv``).  Intra
 planes code ``Q = quantise(value)`` as ``Q - Imin``; inter planes code the quantised
@@ -23,16 +24,21 @@ difference to the previous *reconstructed* value (DPCM), as ``Q - Pmin``.  Each 
 each FAP 1/2 field has its own intra and inter adaptive model, re-initialised at every
 intra plane; the inter models adapt (intra planes, one value a FAP, use them uniform).
 
+The reference lineage's conventions (Visage|SDK's codec; ``docs/bitstream.md`` says
+where each comes from): a default range is rounded up to a multiple of 60, then divided
+by ``fap_quant`` rounding down (FAP 63's 680 becomes 720); a new bound ``m`` (5 bits) is
+``m * 60 // fap_quant``; the blend / intensity top is ``(63 + fap_quant // 2) //
+fap_quant``; the FAP 3..68 block is always coded, even empty; ``fap_quant = 0`` means
+no quantisation; the old start codes 0x101 / 0x103 are accepted; emulation prevention
+counts only the bits of arithmetic blocks (:mod:`.bits`); ``fap_mask_type`` 1 and 2
+both mean "a group mask follows", and with 2 a twin not sent copies the other.
+
 Choices where the reconstruction is uncertain (also in ``docs/bitstream.md``):
 
-* range bounds at ``fap_quant > 1`` are ``ceil(default / fap_quant)``; a new bound ``m``
-  (5 bits) means ``ceil(m * 60 / fap_quant)``;
 * the marker before every 4th FAP in the new ranges counts every FAP of the group,
-  sent or not;
-* the 22-zero emulation prevention covers every payload bit (:mod:`.bits`);
-* ``fap_mask_type`` 1 and 2 both mean "a group mask follows" (this encoder writes 1);
-* ``fap_quant = 0``, DCT coding (``coding_type = 1``) and body (BAP) planes are not
-  supported: they raise :class:`BitstreamError` ("not supported"), never garbage;
+  sent or not (as the lineage);
+* DCT coding (``coding_type = 1``) and body (BAP) planes are not supported: they raise
+  :class:`BitstreamError` ("not supported"), never garbage;
 * the plane's time code gives the frame number after a resynchronisation
   (``round(seconds * fps)``, if later than the last frame decoded).
 """
