@@ -242,3 +242,15 @@ def test_live_rate_control_costs_less_than_fixed_quant_live_coding_within_the_bu
     # and the file encoder, which sees each whole period, is not more than a third smaller
     offline = encode_rd(seq, 0.1, interpolation=False)
     assert rd_bits <= 1.35 * offline.bits
+
+
+def test_streams_that_define_visemes_are_coded_frame_by_frame_within_the_floor():
+    seq = FapSequence.empty(25.0, "defs", 40)
+    seq.masks[:, 0] = True
+    seq.visemes[:, 0], seq.visemes[:, 2] = 3, 63
+    seq.values[:, 0] = 63
+    seq.visemes[5, 3] = 1                      # frame 5 redefines viseme 3 by its low-level FAPs
+    seq.masks[5, 4] = True
+    seq.values[5, 4] = 300
+    res = encode_rd(seq, 0.1)
+    assert worst_error(seq, res.data) <= max(0.1, res.error_floor)

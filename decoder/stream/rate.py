@@ -216,6 +216,12 @@ def encode_rd(seq: FapSequence, max_error: float = DEFAULT_MAX_ERROR, max_intra_
     fields = _held_fields(seq)
     definitions = bool(np.any(seq.masks[:, 0] & (seq.visemes[:, 3] != 0)) or
                        np.any(seq.masks[:, 1] & (seq.expressions[:, 5] != 0)))
+    if definitions:
+        # a frame that (re)defines a viseme or an expression consumes its low-level
+        # values as the definition: they are not values to hold, and the dead band,
+        # the masks and the blends cannot be chosen around them; such streams (rare)
+        # are coded as closely as the syntax allows, frame by frame
+        return _finest(seq, max_error, period_max, plane_start_codes)
     if interpolation and n and not seq.masks[:, :2].any():
         dropped = _interpolated(target, have[0], tols, qp)
         have = have & ~dropped
@@ -305,6 +311,17 @@ def _interpolated(target: np.ndarray, have: np.ndarray, tols: np.ndarray, qp: np
         target[:, changed] = (lo[:, changed] + hi[:, changed]) / 2
         tols[:, changed] = (hi[:, changed] - lo[:, changed]) / 2
     return dropped
+
+
+def _finest(seq: FapSequence, max_error: float, period: int, plane_start_codes: str) -> RdResult:
+    from .bitstream import encode_fba
+
+    res = encode_fba(seq, quant=1, intra_every=period, plane_start_codes=plane_start_codes)
+    qp, _, _ = default_quantisation()
+    sent = seq.masks[:, 2:].any(axis=0)
+    floor = float((qp[2:] / 2 * error_weights()[2:])[sent].max()) / head_height() * 100 if sent.any() else 0.0
+    return RdResult(res.data, res.reconstructed, res.intra_planes, [1] * res.intra_planes, float(max_error),
+                    res.clipped, floor)
 
 
 def _held_fields(seq: FapSequence):
