@@ -112,9 +112,8 @@ class ArithmeticDecoder:
 
     def start(self) -> None:
         self.src.begin_block()
-        self.low, self.high, self.code = 0, TOP, 0
-        for _ in range(16):
-            self.code = 2 * self.code + self.src.coded_bit()
+        self.low, self.high = 0, TOP
+        self.code = self.src.coded_bits(16)
 
     def decode(self, model: AdaptiveModel) -> int:
         neg = model.neg
@@ -129,23 +128,28 @@ class ArithmeticDecoder:
         c0, c1 = neg[k - 1:k + 1].tolist()
         high = low - 1 + (length * -c0) // total
         low = low + (length * -c1) // total
-        bit = self.src.coded_bit
+        # renormalise: the shifts depend on low and high alone, and code - low only
+        # doubles and takes in a bit at each, so the bits are read at once afterwards
+        diff = code - low
+        shifts = 0
         while True:
             if high < Q2:
                 pass
             elif low >= Q2:
-                code -= Q2
                 low -= Q2
                 high -= Q2
             elif low >= Q1 and high < Q3:
-                code -= Q1
                 low -= Q1
                 high -= Q1
             else:
                 break
             low = 2 * low
             high = 2 * high + 1
-            code = 2 * code + bit()
+            shifts += 1
+        if shifts:
+            code = low + (diff << shifts) + self.src.coded_bits(shifts)
+        else:
+            code = low + diff
         self.low, self.high, self.code = low, high, code
         return k - 1
 

@@ -230,6 +230,28 @@ class BitReader:
         self._zeros += 1
         return 0
 
+    def coded_bits(self, n: int) -> int:
+        """``n`` bits of an arithmetic-coded block as an integer, most significant first
+        (:meth:`coded_bit` ``n`` times; the common case -- no stuffing due, data at
+        hand -- without a call per bit)."""
+        bits, hist, rec, end = self._bits, self._history, self._recording, self.n
+        pos, zeros = self.pos, self._zeros
+        v = 0
+        for _ in range(n):
+            if zeros == MAX_ZEROS or pos >= end:
+                self.pos, self._zeros = pos, zeros
+                b = self.coded_bit()
+                pos, zeros = self.pos, self._zeros
+            else:
+                if rec:
+                    hist.append(pos * 32 + zeros)
+                b = bits[pos]
+                pos += 1
+                zeros = 0 if b else zeros + 1
+            v = 2 * v + b
+        self.pos, self._zeros = pos, zeros
+        return v
+
     def _pad(self) -> int:
         """A zero past the end of complete data, for an arithmetic decoder's read-ahead
         (at most LOOKAHEAD_PAD of them)."""
