@@ -80,23 +80,32 @@ class ArithmeticEncoder:
         length = self.high - self.low + 1
         self.high = self.low - 1 + (length * -c0) // total
         self.low = self.low + (length * -c1) // total
-        low, high = self.low, self.high
+        low, high, pending = self.low, self.high, self.pending
+        run: list[int] = []                     # the bits this symbol emits, written at once
         while True:
             if high < Q2:
-                self._emit(0)
+                run.append(0)
+                if pending:
+                    run.extend((1,) * pending)
+                    pending = 0
             elif low >= Q2:
-                self._emit(1)
+                run.append(1)
+                if pending:
+                    run.extend((0,) * pending)
+                    pending = 0
                 low -= Q2
                 high -= Q2
             elif low >= Q1 and high < Q3:
-                self.pending += 1
+                pending += 1
                 low -= Q1
                 high -= Q1
             else:
                 break
             low = 2 * low
             high = 2 * high + 1
-        self.low, self.high = low, high
+        if run:
+            self.out.coded_extend(run)
+        self.low, self.high, self.pending = low, high, pending
 
     def flush(self) -> None:
         self.pending += 1

@@ -81,6 +81,17 @@ class BitWriter:
             zeros = 0 if v else zeros + 1
         self._zeros = zeros
 
+    def coded_extend(self, run: list[int]) -> None:
+        """:meth:`coded_bit` of every bit of ``run`` (0s and 1s), in one call."""
+        bits, zeros = self._bits, self._zeros
+        for v in run:
+            if zeros == MAX_ZEROS:
+                bits.append(1)
+                zeros = 0
+            bits.append(v)
+            zeros = 0 if v else zeros + 1
+        self._zeros = zeros
+
     def end_block(self) -> None:
         """An arithmetic-coded block was flushed: the zero count starts again."""
         self._zeros = 0
