@@ -363,13 +363,17 @@ def _best_period(seq, a, b, target, tols, have, fields, tol, qp, sent_before, de
     top = coarsest_quant(x, t, need, tol, definitions)
     keep = interpolation_roots(have) if high else np.zeros(FAP_COUNT, bool)
     best = None
-    for fq in sorted({top, max(1, (3 * top) // 4), max(1, top // 2)}, reverse=True):
+    candidates = sorted({top, max(1, (3 * top) // 4), max(1, top // 2)}, reverse=True)
+    for fq in candidates:
         values = _values(x, low, t, qp * fq, keep)
-        bits = _estimate(values, need, fq, qp, fps)
+        if len(candidates) == 1:
+            best = (0.0, fq, values, None)
+            break
+        bits, ranges = _estimate(values, need, fq, qp, fps)
         if best is None or bits < best[0]:
-            best = (bits, fq, values)
-    _, fq, values = best
-    return fq, need, _Trial(seq, a, b, fq, need, values, fields, fps, plane_start_codes)
+            best = (bits, fq, values, ranges)
+    _, fq, values, ranges = best
+    return fq, need, _Trial(seq, a, b, fq, need, values, fields, fps, plane_start_codes, ranges)
 
 
 def fap_budgets(max_error: float) -> np.ndarray:
@@ -423,18 +427,19 @@ def _log2_rising(a: np.ndarray, n: np.ndarray) -> np.ndarray:
     return (_lgamma(a + n) - _lgamma(a)) / math.log(2)
 
 
-def _estimate(values: np.ndarray, mask: np.ndarray, fq: int, qp: np.ndarray, fps: float) -> float:
+def _estimate(values: np.ndarray, mask: np.ndarray, fq: int, qp: np.ndarray, fps: float):
     """The bits of a period's FAPs 3..68 at ``fap_quant`` (a fast stand-in for coding it):
     each intra value uniform over its range; each FAP's inter differences under the
     lineage's adaptive model, which is exactly the rising factorial of the alphabet over
     the product of the counts' factorials (no rescaling within a period); 5 bits for
-    each range sent.  The FAP 1/2 fields and the headers cost the same at every quant."""
+    each range sent.  The FAP 1/2 fields and the headers cost the same at every quant.
+    Returns ``(bits, (transmitted mask, new ranges))``, the latter for coding it."""
     tx = transmitted_mask(mask, values, True)
     low = np.flatnonzero(tx[2:]) + 2
-    if not len(low):
-        return 0.0
     pe = PlaneEncoder(fps, fq)
     new = pe.needed_ranges(tx, values)
+    if not len(low):
+        return 0.0, (tx, new)
     imin, imax, _, _, _ = default_ranges(fq)
     step = qp[low] * fq
     levels = values[:, low] // step
@@ -456,7 +461,7 @@ def _estimate(values: np.ndarray, mask: np.ndarray, fq: int, qp: np.ndarray, fps
         for j in range(len(low)):
             _, counts = np.unique(d[:, j], return_counts=True)
             bits -= float(_lgamma(counts + 1.0).sum()) / math.log(2)
-    return bits
+    return bits, (tx, new)
 
 
 def interpolation_roots(have: np.ndarray) -> np.ndarray:
@@ -495,7 +500,7 @@ class _Trial:
     """One intra period coded at one ``fap_quant``: its bits (from its plane start code)
     and what a decoder reconstructs."""
 
-    def __init__(self, seq, a, b, fq, mask, values, fields, fps, plane_start_codes):
+    def __init__(self, seq, a, b, fq, mask, values, fields, fps, plane_start_codes, ranges=None):
         vis, exp = fields
         pe = PlaneEncoder(fps, fq)
         w = BitWriter()
@@ -504,8 +509,10 @@ class _Trial:
         self.visemes = np.zeros((n, 4), np.int64)
         self.expressions = np.zeros((n, 6), np.int64)
         self.masks = np.zeros((n, FAP_COUNT), bool)
-        tx = transmitted_mask(mask, values, True)
-        new = pe.needed_ranges(tx, values)
+        tx, new = ranges if ranges is not None else (None, None)
+        if tx is None:
+            tx = transmitted_mask(mask, values, True)
+            new = pe.needed_ranges(tx, values)
         for i in range(a, b):
             intra = i == a
             skip = int(seq.frame_numbers[0]) if i == 0 else int(seq.frame_numbers[i] - seq.frame_numbers[i - 1] - 1)
