@@ -191,10 +191,10 @@ def test_cli_prints_the_achieved_error_and_refuses_absurd_budgets(tmp_path):
         assert not (tmp_path / "x.fba").exists()
 
 
-def _live_rd(seq, budget=0.1, lookahead=2):
+def _live_rd(seq, budget=0.1, lookahead=2, interpolation=True):
     from mpeg4face.decoder.stream.live import LiveDecoder, LiveRateEncoder, to_fba
 
-    enc = LiveRateEncoder(seq.fps, budget, lookahead=lookahead)
+    enc = LiveRateEncoder(seq.fps, budget, lookahead=lookahead, interpolation=interpolation)
     units, recs, lag = [], [], []
     for i in range(len(seq)):
         got = enc.push(seq.frame_numbers[i], seq.masks[i], seq.values[i], seq.visemes[i], seq.expressions[i])
@@ -239,9 +239,11 @@ def test_live_rate_control_costs_less_than_fixed_quant_live_coding_within_the_bu
         if worst_error(seq, to_fba(aus)) <= 0.1:
             fixed.append(sum(len(u.payload) for u in aus) * 8)
     assert fixed and rd_bits < min(fixed)
-    # and the file encoder, which sees each whole period, is not more than a third smaller
-    offline = encode_rd(seq, 0.1, interpolation=False)
-    assert rd_bits <= 1.35 * offline.bits
+    # and the file encoder, which sees the whole stream, is not more than a third smaller
+    # (speech's outer lips equal its inner ones: both leave them to the interpolation)
+    assert rd_bits <= 1.5 * encode_rd(seq, 0.1).bits
+    no_interp = _live_rd(seq, 0.1, interpolation=False)[1]
+    assert rd_bits < 0.85 * sum(len(u.payload) for u in no_interp) * 8
 
 
 def test_streams_that_define_visemes_are_coded_frame_by_frame_within_the_floor():

@@ -25,6 +25,7 @@ plane's AU is a random-access point: a receiver may start there.
 """
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -212,13 +213,18 @@ class LiveRateEncoder:
     the level, nearest the old one, that stays within budget longest over the window.
     Left/right twins share one level while their budgets overlap (the right one is left
     to the decoder; they part with an intra plane).  ``fap_quant`` is chosen at every
-    intra plane, the coarsest the window's FAPs allow.  What needs the whole period in
-    view is not done live: FAPs are not dropped from the mask while still, nor left to
-    the decoder's interpolation.  The planes go out through :class:`LiveEncoder` (its
-    intra policy, causal ranges and AUs)."""
+    intra plane, the coarsest the FAPs that moved lately allow.  A FAP that stayed within
+    budget of the value the decoder holds is left out at the next intra plane (it comes
+    back with an intra plane when it moves).  A FAP never sent that the decoder's
+    interpolation rebuilds within budget over the window (outer lips from inner ones:
+    :func:`~.rate.interpolation_drops`) is not sent, and its source is held to a band
+    that suits both; the moment it no longer fits, it is sent from an intra plane on
+    (``interpolation=False``: send every FAP set).  The inter ranges are wide, as a step
+    beyond them costs an intra plane.  The planes go out through :class:`LiveEncoder`
+    (its intra policy, causal ranges and AUs)."""
 
     def __init__(self, fps: float, max_error: float | None = None, lookahead: int = 2,
-                 intra_every: int | None = None):
+                 intra_every: int | None = None, interpolation: bool = True):
         from .rate import DEFAULT_MAX_ERROR, fap_budgets
 
         self.max_error = float(DEFAULT_MAX_ERROR if max_error is None else max_error)
@@ -239,6 +245,8 @@ class LiveRateEncoder:
         self.fps = self.encoder.fps
         self._tol = fap_budgets(self.max_error)
         self._buffer: list[tuple] = []
+        self.interpolation = bool(interpolation)
+        self._dropped = np.zeros(FAP_COUNT, bool)           # FAPs never sent: the decoder interpolates them
         self._last = np.zeros(FAP_COUNT, np.int64)          # what the decoder shows, FAPs 3..68
         self._sent = np.zeros(FAP_COUNT, bool)              # FAPs sent at least once
         self._period_mask = np.zeros(FAP_COUNT, bool)       # the FAPs the current period sends
@@ -277,7 +285,8 @@ class LiveRateEncoder:
         return out
 
     def _code_next(self) -> tuple[AccessUnit, LiveFrame]:
-        from .rate import coarsest_quant, interpolation_roots
+        from .bitstream import default_quantisation
+        from .rate import coarsest_quant, interpolation_drops, interpolation_roots
 
         enc = self.encoder
         pe = enc._pe
@@ -288,17 +297,25 @@ class LiveRateEncoder:
                 break
             window.append(f[2])
         x = np.stack(window).astype(np.float64)
-        tols = np.broadcast_to(self._tol, x.shape)
+        tols = np.broadcast_to(self._tol, x.shape).copy()
         high = bool(mask[:2].any())
         keep = interpolation_roots(mask) if high else np.zeros(FAP_COUNT, bool)
         held = self._last.astype(np.float64)
+        qp, _, _ = default_quantisation()
+        lost = np.zeros(FAP_COUNT, bool)
+        if self.interpolation and not high and (self._dropped & mask).any():
+            # the FAPs left to the decoder's interpolation must still be rebuilt within
+            # budget over the window (their sources' bands narrowed to suit both)
+            kept = interpolation_drops(x, mask, tols, qp, candidates=self._dropped & mask)
+            lost = self._dropped & mask & ~kept
+            self._dropped &= ~lost
         # a FAP left to the decoder's hold must come back once it leaves its budget
-        woke = mask & ~self._period_mask & (np.abs(x[0] - held) > self._tol)
+        woke = mask & ~self._period_mask & ~self._dropped & (np.abs(x[0] - held) > tols[0])
         woke[:2] = False
         intra = pe.models is None or enc._want_intra or not np.array_equal(mask, self._source_mask) or \
-            enc._since_intra >= enc.intra_every or bool(woke.any())
+            enc._since_intra >= enc.intra_every or bool(woke.any()) or bool(lost.any())
         pm = self._period_mask
-        got = None if intra else self._levels(x, pm, pe.qstep, pe.prev_vals, keep)
+        got = None if intra else self._levels(x, tols, pm, pe.qstep, pe.prev_vals, keep)
         values = None if got is None else got[0]
         if values is not None and not pe.inter_fits(values):
             enc.reasons["range"] += 1
@@ -311,8 +328,13 @@ class LiveRateEncoder:
             # visemes or expressions, which show through FAPs not sent)
             pm = mask.copy()
             if not high:
+                if self.interpolation:
+                    # FAPs never sent may be left to the interpolation (outer lips, midpoints)
+                    x, tols = np.stack(window).astype(np.float64), np.broadcast_to(self._tol, x.shape).copy()
+                    self._dropped = interpolation_drops(x, mask, tols, qp, candidates=mask & ~self._sent)
+                    pm &= ~self._dropped
                 still = self._sent & ~(self._moved | self._moving) & \
-                    np.all(np.abs(x - held) <= self._tol + 1e-9, axis=0)
+                    np.all(np.abs(x - held) <= tols + 1e-9, axis=0)
                 still[:2] = False
                 pm &= ~still
             # the coarsest quant every FAP sent allows, moving lately or not: one that
@@ -330,7 +352,7 @@ class LiveRateEncoder:
                 pe.set_quant(fq)
                 enc.reasons = reason_counts
             enc._want_intra = True
-            got = self._levels(x, pm, pe.qstep, pe.prev_vals, keep)
+            got = self._levels(x, tols, pm, pe.qstep, pe.prev_vals, keep)
             if got is None:                          # below the syntax's floor: the nearest levels
                 values = np.rint(x[0] / pe.qstep).astype(np.int64) * pe.qstep
                 values[:2] = 0
@@ -352,7 +374,7 @@ class LiveRateEncoder:
         self._sent |= sent
         return au, rec
 
-    def _levels(self, x: np.ndarray, mask: np.ndarray, qstep: np.ndarray, prev: np.ndarray,
+    def _levels(self, x: np.ndarray, tols: np.ndarray, mask: np.ndarray, qstep: np.ndarray, prev: np.ndarray,
                 keep: np.ndarray) -> np.ndarray:
         """The values (68,) to code for the window's first frame, and the right twins
         that share their left twin's level over the whole window (68,) bool; None if
@@ -360,10 +382,10 @@ class LiveRateEncoder:
         from .rate import level_bands
 
         out = np.zeros(FAP_COUNT, np.int64)
-        bands = {k: level_bands(x[:, k], self._tol[k], int(qstep[k]), bool(keep[k]))
+        bands = {k: level_bands(x[:, k], tols[:, k], int(qstep[k]), bool(keep[k]))
                  for k in (np.flatnonzero(mask[2:]) + 2).tolist()}
         for k, (lo, hi) in bands.items():
-            if abs(lo[0] * qstep[k] - x[0, k]) > self._tol[k] + 1e-9 and qstep[k] > 2 * self._tol[k]:
+            if abs(lo[0] * qstep[k] - x[0, k]) > tols[0, k] + 1e-9:
                 return None                          # this quant cannot reach it: a new period
         shared = np.zeros(FAP_COUNT, bool)
         for left, right in lr_pairs():
@@ -392,9 +414,9 @@ class LiveRateEncoder:
                 path.append(level)
                 i += 1
             out[k] = path[0] * qstep[k]
-            d = np.diff(np.r_[int(prev[k]) // int(qstep[k]), path])
-            self.window_steps[0, k] = max(0, int(d.max()))
-            self.window_steps[1, k] = max(0, int(-d.min()))
+            steps = [path[0] - int(prev[k]) // int(qstep[k])] + [b - a for a, b in itertools.pairwise(path)]
+            self.window_steps[0, k] = max(0, max(steps))
+            self.window_steps[1, k] = max(0, -min(steps))
         for left, right in lr_pairs():
             if shared[right]:
                 out[right] = out[left]

@@ -62,7 +62,7 @@ from .bitstream import (
 from .fap_file import FAP_COUNT, FapSequence
 
 __all__ = ["DEFAULT_MAX_ERROR", "RdResult", "coarsest_quant", "encode_rd", "error_weights", "fap_budgets", "head_height",
-           "interpolation_roots", "level_bands", "stream_error"]
+           "interpolation_drops", "interpolation_roots", "level_bands", "stream_error"]
 
 #: the default budget, % of the head's height
 DEFAULT_MAX_ERROR = 0.1
@@ -199,7 +199,7 @@ def encode_rd(seq: FapSequence, max_error: float = DEFAULT_MAX_ERROR, max_intra_
     ``max_intra_period``: frames between intra planes at most (default: one second), so
     that a receiver joining late waits no longer.  ``interpolation``: leave out the FAPs
     that the decoder's interpolation rebuilds within budget (outer lips from inner ones,
-    lip midpoints; see :func:`_interpolated`); False sends every FAP the source sets,
+    lip midpoints; see :func:`interpolation_drops`); False sends every FAP the source sets,
     for players that do not interpolate."""
     if not max_error > 0 or not math.isfinite(max_error):
         raise ValueError("the error budget must be a positive number (% of the head's height)")
@@ -223,7 +223,7 @@ def encode_rd(seq: FapSequence, max_error: float = DEFAULT_MAX_ERROR, max_intra_
         # are coded as closely as the syntax allows, frame by frame
         return _finest(seq, max_error, period_max, plane_start_codes)
     if interpolation and n and not seq.masks[:, :2].any():
-        dropped = _interpolated(target, have[0], tols, qp)
+        dropped = interpolation_drops(target, have[0], tols, qp)
         have = have & ~dropped
     # the frames where the source sets a FAP (or FAP 1/2) for the first time start periods
     grows = np.zeros(n, bool)
@@ -264,52 +264,64 @@ def encode_rd(seq: FapSequence, max_error: float = DEFAULT_MAX_ERROR, max_intra_
     return RdResult(w.to_bytes(), rec, intra_planes, quants, float(max_error), clipped, floor)
 
 
-def _interpolated(target: np.ndarray, have: np.ndarray, tols: np.ndarray, qp: np.ndarray) -> np.ndarray:
+def interpolation_drops(target: np.ndarray, have: np.ndarray, tols: np.ndarray, qp: np.ndarray,
+                        candidates: np.ndarray | None = None) -> np.ndarray:
     """The FAPs never to send because the decoder's interpolation (inner/outer lips, lip
     midpoints, jaw and lip; ``fap_interpolation.csv``) rebuilds them within their
-    budgets from FAPs that are sent; ``have``: the FAPs set from the first frame on.
-    The sources' targets and budgets are narrowed (in place) to what keeps both within
-    budget, and every frame's narrowed band still holds a level at ``fap_quant`` 1.
-    Left/right twins are left to ``fap_mask_type`` 2, period by period."""
-    from .fap_interpolation import FapInterpolator, interpolation_rules
+    budgets from FAPs that are sent; ``have``: the FAPs set from the first frame on,
+    ``candidates``: those that may be left out (default: all of them).  ``target``,
+    ``tols``: (frames, 68) values and budgets, FAP units.  The sources' targets and
+    budgets are narrowed (in place) to what keeps both within budget, and every
+    frame's narrowed band still holds a level at ``fap_quant`` 1.  Left/right twins are
+    left to ``fap_mask_type`` 2, period by period."""
+    from .fap_interpolation import interpolation_rules
 
-    interp = FapInterpolator()              # the player's plan: every rule, in its order
+    interp = _player_interpolator()         # the player's plan: every rule, in its order
     dropped = np.zeros(FAP_COUNT, bool)
     best = None
 
     def narrowed(trial):
+        """Per source FAP, its band (lo, hi) narrowed for the FAPs of ``trial`` left to
+        the interpolation; None if one of them cannot be rebuilt within budget."""
         targets, roots, factors = interp.plan(have & ~trial)
         where = dict(zip(targets.tolist(), zip(roots.tolist(), factors.tolist())))
-        lo, hi = target - tols, target + tols
-        lo, hi = lo.copy(), hi.copy()
-        for d in np.flatnonzero(trial):
+        bands = {}
+        for d in np.flatnonzero(trial).tolist():
             if d not in where:
                 return None
             r, f = where[d]
             if f == 0:
                 return None
+            lo, hi = bands.get(r) or (target[:, r] - tols[:, r], target[:, r] + tols[:, r])
             a, b = (target[:, d] - tols[:, d]) / f, (target[:, d] + tols[:, d]) / f
-            a, b = np.minimum(a, b), np.maximum(a, b)
-            lo[:, r] = np.maximum(lo[:, r], a)
-            hi[:, r] = np.minimum(hi[:, r], b)
-            if np.any(np.ceil(lo[:, r] / qp[r] - 1e-9) * qp[r] > hi[:, r] + 1e-9):
+            if f < 0:
+                a, b = b, a
+            lo, hi = np.maximum(lo, a), np.minimum(hi, b)
+            if np.any(np.ceil(lo / qp[r] - 1e-9) * qp[r] > hi + 1e-9):
                 return None
-        return lo, hi
+            bands[r] = (lo, hi)
+        return bands
 
-    for t, _s, _f, kind in interpolation_rules():
+    if candidates is not None:
+        # the common case of a check: every candidate still fits, at once
+        whole = np.asarray(candidates, bool) & np.asarray(have, bool)
+        whole[:2] = False
+        got = narrowed(whole) if whole.any() else None
+        if got is not None:
+            dropped, best = whole, got
+    for t, _s, _f, kind in interpolation_rules() if best is None else ():
         d = t - 1
-        if kind == "symmetry" or d < 2 or not have[d] or dropped[d]:
+        if kind == "symmetry" or d < 2 or not have[d] or dropped[d] or \
+                (candidates is not None and not candidates[d]):
             continue
         trial = dropped.copy()
         trial[d] = True
         got = narrowed(trial)
         if got is not None:
             dropped, best = trial, got
-    if best is not None:
-        lo, hi = best
-        changed = np.any((lo != target - tols) | (hi != target + tols), axis=0)
-        target[:, changed] = (lo[:, changed] + hi[:, changed]) / 2
-        tols[:, changed] = (hi[:, changed] - lo[:, changed]) / 2
+    for r, (lo, hi) in (best or {}).items():
+        target[:, r] = (lo + hi) / 2
+        tols[:, r] = (hi - lo) / 2
     return dropped
 
 
@@ -464,12 +476,18 @@ def _estimate(values: np.ndarray, mask: np.ndarray, fq: int, qp: np.ndarray, fps
     return bits, (tx, new)
 
 
-def interpolation_roots(have: np.ndarray) -> np.ndarray:
-    """``(68,)`` bool: the FAPs the player interpolates others from, given the FAPs set."""
+@functools.cache
+def _player_interpolator():
+    """One interpolator for the encoder's questions (it caches a plan per mask)."""
     from .fap_interpolation import FapInterpolator
 
+    return FapInterpolator()
+
+
+def interpolation_roots(have: np.ndarray) -> np.ndarray:
+    """``(68,)`` bool: the FAPs the player interpolates others from, given the FAPs set."""
     out = np.zeros(FAP_COUNT, bool)
-    out[FapInterpolator().plan(np.asarray(have, bool))[1]] = True
+    out[_player_interpolator().plan(np.asarray(have, bool))[1]] = True
     return out
 
 
