@@ -438,6 +438,18 @@ def emotion_streams(fps: float = 25.0) -> list[tuple[str, object]]:
     return out
 
 
+def _live_rd(seq) -> list:
+    """The access units of ``seq`` coded live under the default budget."""
+    from .decoder.stream.live import LiveRateEncoder
+
+    enc = LiveRateEncoder(seq.fps, ERROR_TARGET_PERCENT)
+    units = []
+    for i in range(len(seq)):
+        units += [au for au, _ in enc.push(seq.frame_numbers[i], seq.masks[i], seq.values[i], seq.visemes[i],
+                                           seq.expressions[i])]
+    return units + [au for au, _ in enc.flush()]
+
+
 def bitstream_rows(repeat: int = 3, extra: tuple[str, ...] = (), quants=(1, 2, 4, 8),
                    rd_plot: str | None = None) -> list[dict]:
     """Rate and distortion of the FBA bitstream on the bundled samples, a sentence from
@@ -512,6 +524,14 @@ def bitstream_rows(repeat: int = 3, extra: tuple[str, ...] = (), quants=(1, 2, 4
             if period == 25:
                 rows.append(_row(f"bitstream {name}: --max-error encoding speed", frames / dt, "frames/s",
                                  ">= 2000", None))
+                t0 = time.perf_counter()
+                units = _live_rd(seq)
+                live_dt = time.perf_counter() - t0
+                live_bits = sum(len(u.payload) for u in units) * 8
+                rows.append(_row(f"bitstream {name}: live --max-error {ERROR_TARGET_PERCENT} (2-frame look-ahead), AU "
+                                 f"payloads / the file encoder's", live_bits / max(rd.bits, 1), "x", "<= 1.15", None))
+                rows.append(_row(f"bitstream {name}: live --max-error coding speed", frames / live_dt, "frames/s",
+                                 ">= 500", None))
         ok = [q for q, (_, e, _) in results.items() if e < ERROR_TARGET_PERCENT]
         if ok:
             q = max(ok)
