@@ -102,10 +102,12 @@ def test_two_serve_processes_share_a_room(nats_url):
             await late_b.connected()
             for x in (late, late_b):
                 t0 = time.monotonic()
-                ok = await until(lambda: x.rx.view("alice") is not None and x.rx.view("alice").frame is not None,
-                                 timeout=2, step=0.002)
+                # a late joiner is shown the sender's latest frames at once (within half a
+                # second, the kept state replayed), whichever process it joined on; the
+                # sender keeps sending meanwhile, so "latest" is re-read while waiting
+                ok = await until(lambda: x.rx.view("alice") is not None and x.rx.view("alice").frame is not None
+                                 and x.rx.view("alice").frame >= s.frames_sent[-1] - 1, timeout=2, step=0.002)
                 assert ok and time.monotonic() - t0 < 0.5
-                assert x.rx.view("alice").frame >= s.frames_sent[-1] - 1
             await s.finish()
             assert await until(lambda: (ear.rx.health("alice") or 0) and ear.rx.health("alice").state == "left")
             got = ear.rx.recording("alice")
