@@ -69,7 +69,7 @@ class ArithmeticEncoder:
         self.low, self.high, self.pending = 0, TOP, 0
 
     def _emit(self, b: int) -> None:
-        self.out.coded_run(b, self.pending)
+        self.out.coded_extend((b,) + (1 - b,) * self.pending)
         self.pending = 0
 
     def encode(self, s: int, model: AdaptiveModel) -> None:

@@ -52,15 +52,7 @@ class BitWriter:
     def coded_bit(self, b: int) -> None:
         """One bit of an arithmetic-coded block: a ``1`` is stuffed first when the 22
         coded bits before it were zeros."""
-        if self._zeros == MAX_ZEROS:
-            self._bits.append(1)
-            self._zeros = 0
-        if b:
-            self._bits.append(1)
-            self._zeros = 0
-        else:
-            self._bits.append(0)
-            self._zeros += 1
+        self.coded_extend((1 if b else 0,))
 
     def extend(self, other: BitWriter, start: int = 0) -> None:
         """Append ``other``'s bits from bit ``start`` (a stretch coded apart, which
@@ -68,20 +60,7 @@ class BitWriter:
         self._bits.extend(other._bits[start:])
         self._zeros = other._zeros
 
-    def coded_run(self, b: int, opposite: int) -> None:
-        """:meth:`coded_bit` of ``b``, then of ``opposite`` bits ``1 - b`` (what the
-        arithmetic coder emits at once), in one call."""
-        bits, zeros = self._bits, self._zeros
-        for k in range(opposite + 1):
-            v = b if k == 0 else 1 - b
-            if zeros == MAX_ZEROS:
-                bits.append(1)
-                zeros = 0
-            bits.append(v)
-            zeros = 0 if v else zeros + 1
-        self._zeros = zeros
-
-    def coded_extend(self, run: list[int]) -> None:
+    def coded_extend(self, run) -> None:
         """:meth:`coded_bit` of every bit of ``run`` (0s and 1s), in one call."""
         bits, zeros = self._bits, self._zeros
         for v in run:

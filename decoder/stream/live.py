@@ -103,6 +103,18 @@ class LiveEncoder:
         """FAP number -> values clipped (only beyond the largest codable range)."""
         return self._pe.clipped
 
+    def set_quant(self, quant: int) -> None:
+        """``fap_quant`` from the next plane on, which is then intra."""
+        pe = self._pe
+        if quant != pe.fq:
+            # the ranges' history is in quantiser levels: rescale it to the new quant
+            up, down = self._history
+            self._history = (up * pe.fq // quant, down * pe.fq // quant)
+            self._up, self._down = self._up * pe.fq // quant, self._down * pe.fq // quant
+            pe.set_quant(quant)
+            self.quant = pe.fq
+        self._want_intra = True
+
     def request_intra(self) -> None:
         """Make the next plane intra (a receiver joined or lost its place)."""
         self._want_intra = True
@@ -343,15 +355,7 @@ class LiveRateEncoder:
             probe[:, self._moved | self._moving] = 1.0
             fq = coarsest_quant(probe, tols, pm, self._tol)
             self._moved, self._moving = self._moving, np.zeros(FAP_COUNT, bool)
-            if fq != pe.fq:
-                # the ranges' history is in quantiser levels: rescale it to the new quant
-                up, down = enc._history
-                enc._history = (up * pe.fq // fq, down * pe.fq // fq)
-                enc._up, enc._down = enc._up * pe.fq // fq, enc._down * pe.fq // fq
-                reason_counts = dict(enc.reasons)
-                pe.set_quant(fq)
-                enc.reasons = reason_counts
-            enc._want_intra = True
+            enc.set_quant(fq)
             got = self._levels(x, tols, pm, pe.qstep, pe.prev_vals, keep)
             if got is None:                          # below the syntax's floor: the nearest levels
                 values = np.rint(x[0] / pe.qstep).astype(np.int64) * pe.qstep

@@ -207,7 +207,6 @@ def encode_rd(seq: FapSequence, max_error: float = DEFAULT_MAX_ERROR, max_intra_
         raise ValueError(f"plane_start_codes must be 'intra' or 'all', not {plane_start_codes!r}")
     n = len(seq)
     period_max = max(1, int(max_intra_period if max_intra_period is not None else round(seq.fps)))
-    weights = error_weights()
     tol = fap_budgets(max_error)                                       # FAP units
     qp, _, _ = default_quantisation()
     held, have = seq.held_values()
@@ -245,7 +244,7 @@ def encode_rd(seq: FapSequence, max_error: float = DEFAULT_MAX_ERROR, max_intra_
         while end < n and end - i < period_max and not grows[end]:
             end += 1
         best = _best_period(seq, i, end, target, tols, have[i], fields, tol, qp, sent_before, decoder_holds,
-                            fps, plane_start_codes, definitions)
+                            fps, plane_start_codes)
         fq, mask, trial = best
         quants.append(fq)
         intra_planes += 1
@@ -259,9 +258,7 @@ def encode_rd(seq: FapSequence, max_error: float = DEFAULT_MAX_ERROR, max_intra_
         decoder_holds[2:][mask[2:]] = trial.values[-1, 2:][mask[2:]]
         i = end
     w.start_code(END_CODE)
-    sent = seq.masks[:, 2:].any(axis=0)
-    floor = float((qp[2:] / 2 * weights[2:])[sent].max()) / head_height() * 100 if sent.any() else 0.0
-    return RdResult(w.to_bytes(), rec, intra_planes, quants, float(max_error), clipped, floor)
+    return RdResult(w.to_bytes(), rec, intra_planes, quants, float(max_error), clipped, _error_floor(seq))
 
 
 def interpolation_drops(target: np.ndarray, have: np.ndarray, tols: np.ndarray, qp: np.ndarray,
@@ -329,11 +326,18 @@ def _finest(seq: FapSequence, max_error: float, period: int, plane_start_codes: 
     from .bitstream import encode_fba
 
     res = encode_fba(seq, quant=1, intra_every=period, plane_start_codes=plane_start_codes)
+    return RdResult(res.data, res.reconstructed, res.intra_planes, [1] * res.intra_planes, float(max_error),
+                    res.clipped, _error_floor(seq))
+
+
+def _error_floor(seq: FapSequence) -> float:
+    """Half the finest quantiser step of the FAPs ``seq`` sends, weighted, in % of the
+    head's height (:attr:`RdResult.error_floor`)."""
     qp, _, _ = default_quantisation()
     sent = seq.masks[:, 2:].any(axis=0)
-    floor = float((qp[2:] / 2 * error_weights()[2:])[sent].max()) / head_height() * 100 if sent.any() else 0.0
-    return RdResult(res.data, res.reconstructed, res.intra_planes, [1] * res.intra_planes, float(max_error),
-                    res.clipped, floor)
+    if not sent.any():
+        return 0.0
+    return float((qp[2:] / 2 * error_weights()[2:])[sent].max()) / head_height() * 100
 
 
 def _held_fields(seq: FapSequence):
@@ -356,7 +360,7 @@ def _held_fields(seq: FapSequence):
 
 
 def _best_period(seq, a, b, target, tols, have, fields, tol, qp, sent_before, decoder_holds, fps,
-                 plane_start_codes, definitions=False):
+                 plane_start_codes):
     """``(fap_quant, mask (68,), trial)`` for frames ``a:b``: the candidate quants, each
     planned and coded in full (a period starts with an intra plane, so its bits do not
     depend on what came before), the smallest kept.  ``target``, ``tols``: per frame,
@@ -372,7 +376,7 @@ def _best_period(seq, a, b, target, tols, have, fields, tol, qp, sent_before, de
         if high or not sent_before[k] or np.any(np.abs(x[:, k] - decoder_holds[k]) > t[:, k]):
             need[k] = True
     low = np.flatnonzero(need[2:]) + 2
-    top = coarsest_quant(x, t, need, tol, definitions)
+    top = coarsest_quant(x, t, need, tol)
     keep = interpolation_roots(have) if high else np.zeros(FAP_COUNT, bool)
     best = None
     candidates = sorted({top, max(1, (3 * top) // 4), max(1, top // 2)}, reverse=True)
@@ -396,21 +400,17 @@ def fap_budgets(max_error: float) -> np.ndarray:
     return np.where(w > 0, budget / np.maximum(w, 1e-30), 0.0)
 
 
-def coarsest_quant(x: np.ndarray, tols: np.ndarray, mask: np.ndarray, tol: np.ndarray,
-                   definitions: bool = False) -> int:
+def coarsest_quant(x: np.ndarray, tols: np.ndarray, mask: np.ndarray, tol: np.ndarray) -> int:
     """The coarsest ``fap_quant`` whose steps stay within twice the budget of every FAP
     sent (``mask``) that moves in ``x`` (frames, 68), ``tols`` its per-frame budgets, and
     whose blend rounding stays within the budget (``tol``: :func:`fap_budgets`).  A
     viseme shows only through the FAPs not sent (those sent override it); expressions
-    add to every FAP.  ``definitions``: the stream redefines visemes or expressions
-    (``viseme_def``, ``expression_def``): their blends are then kept exact."""
+    add to every FAP."""
     qp, _, _ = default_quantisation()
     low = np.flatnonzero(mask[2:]) + 2
     ratios = [2 * tols[:, k].min() / qp[k] for k in low if np.any(x[:, k] != 0)] or [31.0]
     top = int(max(1, min(31, math.floor(min(ratios) + 1e-9))))
     if mask[0] or mask[1]:
-        if definitions:
-            return 1
         # each blend / intensity rounds by up to half a step, and their errors add up on
         # the FAPs they share (blend; intensities 1 and 2, also baked in by init_face)
         vis, exp = _blend_spans()

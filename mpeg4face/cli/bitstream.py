@@ -48,7 +48,6 @@ def add_commands(sub) -> None:
 def cmd_encode(args) -> int:
     import numpy as np
 
-    from ..decoder.atomic import check_writable
     from ..decoder.errors import InputError
     from ..decoder.face import tables
     from ..decoder.stream.bitstream import encode_fba, write_fba
@@ -61,21 +60,10 @@ def cmd_encode(args) -> int:
         raise InputError(f"--quant {args.quant} is out of range 1..31", "--quant")
     if args.intra_every is not None and not 1 <= args.intra_every <= 100000:
         raise InputError(f"--intra-every {args.intra_every} is out of range 1..100000", "--intra-every")
-    check_writable(args.output)
-    seq = load_fap(args.input)
-    if len(seq) == 0:
-        raise InputError("the FAP stream has no frames", args.input)
-    try:
-        res = encode_fba(seq, quant=args.quant, intra_every=args.intra_every,
-                         lr_interpolation=not args.no_lr_interpolation)
-    except ValueError as exc:          # a frame rate or a frame gap the syntax cannot carry
-        raise InputError(f"cannot be encoded: {exc}", args.input) from None
+    seq, res = _encode(args, lambda seq: encode_fba(seq, quant=args.quant, intra_every=args.intra_every,
+                                                    lr_interpolation=not args.no_lr_interpolation))
     write_fba(args.output, res.data)
-    seconds = seq.duration
-    kbps = res.bits / max(seconds, 1e-9) / 1000.0
-    print(f"mpeg4face: wrote {args.output}: {len(res.data)} bytes, {len(seq)} frames, {seconds:.2f} s at "
-          f"{seq.fps:g} fps: {kbps:.3f} kbit/s ({res.bits / len(seq):.1f} bits/frame), {res.intra_planes} intra "
-          f"planes, fap_quant {args.quant}", file=sys.stderr)
+    _wrote(args, seq, res, str(args.quant))
     rec = res.reconstructed
     err = np.where(seq.masks, np.abs(rec.values.astype(np.int64) - seq.values.astype(np.int64)), 0).max(axis=0)
     sent = seq.masks.any(axis=0)
@@ -86,18 +74,42 @@ def cmd_encode(args) -> int:
                 np.abs(rec.expressions[:, 1].astype(int) - seq.expressions[:, 1])
             lines.insert(0, f"  {field} ({k + 1}): {int(e[seq.masks[:, k]].max())}")
     print("mpeg4face: largest reconstruction error per FAP:\n" + "\n".join(lines), file=sys.stderr)
+    _warn_clipped(res)
+    return EXIT_OK
+
+
+def _encode(args, encode):
+    """The stream of ``args.input`` and ``encode(seq)``'s result; the output checked
+    first, and every problem an :class:`InputError` naming its file."""
+    from ..decoder.atomic import check_writable
+    from ..decoder.errors import InputError
+
+    check_writable(args.output)
+    seq = load_fap(args.input)
+    if len(seq) == 0:
+        raise InputError("the FAP stream has no frames", args.input)
+    try:
+        return seq, encode(seq)
+    except ValueError as exc:          # a frame rate or a frame gap the syntax cannot carry
+        raise InputError(f"cannot be encoded: {exc}", args.input) from None
+
+
+def _wrote(args, seq, res, quant: str) -> None:
+    kbps = res.bits / max(seq.duration, 1e-9) / 1000.0
+    print(f"mpeg4face: wrote {args.output}: {len(res.data)} bytes, {len(seq)} frames, {seq.duration:.2f} s at "
+          f"{seq.fps:g} fps: {kbps:.3f} kbit/s ({res.bits / len(seq):.1f} bits/frame), {res.intra_planes} intra "
+          f"planes, fap_quant {quant}", file=sys.stderr)
+
+
+def _warn_clipped(res) -> None:
     if res.clipped:
         print("mpeg4face: warning: values beyond the codable range were clipped: "
               + ", ".join(f"FAP {k} x{n}" for k, n in sorted(res.clipped.items())), file=sys.stderr)
-    return EXIT_OK
 
 
 def _encode_rd(args) -> int:
     import math
 
-    import numpy as np
-
-    from ..decoder.atomic import check_writable
     from ..decoder.errors import InputError
     from ..decoder.stream.bitstream import decode_fba, write_fba
     from ..decoder.stream.rate import (
@@ -119,34 +131,21 @@ def _encode_rd(args) -> int:
     period = args.max_intra_period
     if not (math.isfinite(period) and 0.04 <= period <= 3600):
         raise InputError(f"--max-intra-period {period:g} is out of range 0.04..3600 s", "--max-intra-period")
-    check_writable(args.output)
-    seq = load_fap(args.input)
-    if len(seq) == 0:
-        raise InputError("the FAP stream has no frames", args.input)
-    try:
-        res = encode_rd(seq, e, max_intra_period=max(1, round(period * seq.fps)),
-                        interpolation=not args.send_interpolated)
-    except ValueError as exc:          # a frame rate or a frame gap the syntax cannot carry
-        raise InputError(f"cannot be encoded: {exc}", args.input) from None
+    seq, res = _encode(args, lambda seq: encode_rd(seq, e, max_intra_period=max(1, round(period * seq.fps)),
+                                                   interpolation=not args.send_interpolated))
     decoded, _ = decode_fba(res.data, args.output)
     err = stream_error(seq, decoded)
     write_fba(args.output, res.data)
-    seconds = seq.duration
-    kbps = res.bits / max(seconds, 1e-9) / 1000.0
-    mm = head_height() * 100.0 / 100.0          # % of the head's height -> mm (model units are dm)
-    q = np.asarray(res.quants)
-    print(f"mpeg4face: wrote {args.output}: {len(res.data)} bytes, {len(seq)} frames, {seconds:.2f} s at "
-          f"{seq.fps:g} fps: {kbps:.3f} kbit/s ({res.bits / len(seq):.1f} bits/frame), {res.intra_planes} intra "
-          f"planes, fap_quant {int(q.min())}..{int(q.max())}", file=sys.stderr)
+    # 1 % of the head's height in mm is its height in decimetres (model units)
+    mm = head_height()
+    _wrote(args, seq, res, f"{min(res.quants)}..{max(res.quants)}")
     print(f"mpeg4face: feature-point error on the generic head: worst {err.max():.4f} % of the head's height "
           f"({err.max() * mm:.3f} mm), mean {err.mean():.4f} % ({err.mean() * mm:.3f} mm); budget {e:g} %",
           file=sys.stderr)
     if e < res.error_floor:
         print(f"mpeg4face: warning: the budget is below what the syntax can reach for this stream: half the "
               f"finest quantiser step of its FAPs is {res.error_floor:.4f} % of the head's height", file=sys.stderr)
-    if res.clipped:
-        print("mpeg4face: warning: values beyond the codable range were clipped: "
-              + ", ".join(f"FAP {k} x{n}" for k, n in sorted(res.clipped.items())), file=sys.stderr)
+    _warn_clipped(res)
     return EXIT_OK
 
 
