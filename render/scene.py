@@ -13,14 +13,13 @@ from dataclasses import dataclass
 import moderngl
 import numpy as np
 
-from ..decoder.face.head import MATERIALS, MOUTH_SOLID_MATERIALS, HeadModel
+from ..decoder.face.head import IRIS_COLOR, MATERIALS, MOUTH_SOLID_MATERIALS, HeadModel
 from .camera import Camera, gl_bytes
 from .context import check_gl_error
 from .shaders import load_program
 
 BACKGROUND_TOP = (0.36, 0.38, 0.42)       # sRGB
 BACKGROUND_BOTTOM = (0.14, 0.15, 0.17)
-IRIS_COLOR = (0.16, 0.22, 0.30)            # linear RGB, blue-grey
 
 
 @dataclass

@@ -34,6 +34,8 @@ MATERIALS = {"skin": 0, "mouth": 1, "eye": 2, "cornea": 3, "teeth": 4, "gum": 5,
 MOUTH_MATERIALS = (MATERIALS["mouth"], MATERIALS["teeth"], MATERIALS["gum"], MATERIALS["tongue"])
 #: The solid parts in the mouth, which the renderer may skip while the lips are sealed.
 MOUTH_SOLID_MATERIALS = (MATERIALS["teeth"], MATERIALS["gum"], MATERIALS["tongue"])
+#: The iris colour of an untextured head (linear RGB, blue-grey; a photo texture brings its own).
+IRIS_COLOR = (0.16, 0.22, 0.30)
 #: What one model unit is.
 UNITS = "decimetre (MakeHuman model unit; the generic head is about 2.7 units tall)"
 

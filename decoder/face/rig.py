@@ -119,6 +119,10 @@ class FaceRig:
     """Deformation data of one head, built once (a fraction of a second for the
     generic head); :meth:`pose` turns a FAP frame into vertex positions."""
 
+    #: the FDP's Face Interpolation Table (``fdp.fat.InterpolationTable``), which replaces
+    #: the built-in FAP interpolation rules for streams played on this face
+    interpolation = None
+
     def __init__(self, head: HeadModel, template: "FaceRig | None" = None):
         """``template``: a rig of a head with the same mesh (the generic head's, for a
         personalised head).  Its fields are unitless weights per vertex and carry over
@@ -328,7 +332,10 @@ class FaceRig:
         irisd0 = fp[upper_fp][1] - fp[lower_fp][1]
         out = {}
         for which, d_own, d_other, reach in (("upper", d_up, d_lo, reach_u), ("lower", d_lo, d_up, reach_l)):
-            region = np.flatnonzero((d_own <= d_other) & (d_own < reach))
+            # ties (the corners) go to the upper lid: a vertex follows one lid only, so the
+            # two lids' motions add (as a Face Animation Table written from this rig adds them)
+            nearer = (d_own <= d_other) if which == "upper" else (d_own < d_other)
+            region = np.flatnonzero(nearer & (d_own < reach))
             # lid skin only: the own side of the eye (above / below the opening)
             w = 1.0 - _smoothstep(0.0, reach, d_own[region])
             s = opening(ps[region, 0]) / irisd0

@@ -19,16 +19,34 @@ import csv
 import functools
 import io
 import re
+from collections.abc import Iterable
 from dataclasses import dataclass
 from importlib import resources
-from typing import Iterable
 
 __all__ = [
-    "Fap", "FeaturePoint", "Viseme", "Expression", "Fap12Field",
-    "faps", "fap", "feature_points", "feature_point", "feature_point_labels",
-    "visemes", "viseme", "expressions", "expression", "fap12_fields",
-    "FAPU_NAMES", "FAP_COUNT", "LOW_LEVEL_FAPS", "DIRECTION_VECTORS", "AU",
+    "AU",
+    "DIRECTION_VECTORS",
+    "FAPU_NAMES",
+    "FAP_COUNT",
+    "INTERPOLATION_RULE_KINDS",
+    "LOW_LEVEL_FAPS",
+    "Expression",
+    "Fap",
+    "Fap12Field",
+    "FeaturePoint",
+    "Viseme",
+    "expression",
+    "expressions",
+    "fap",
+    "fap12_fields",
+    "faps",
+    "feature_point",
+    "feature_point_labels",
+    "feature_points",
+    "interpolation_rules",
     "mirror_label",
+    "viseme",
+    "visemes",
 ]
 
 #: Number of FAPs in the standard (1 and 2 high-level, 3..68 low-level).
@@ -310,7 +328,7 @@ def visemes() -> tuple[Viseme, ...]:
     out = []
     for row in read_table("visemes.csv"):
         name = row["visage_name"].strip()
-        name = name[len("viseme_"):] if name.startswith("viseme_") else name
+        name = name.removeprefix("viseme_")
         out.append(Viseme(int(row["viseme"]), name, row["phonemes"].strip(), row["example_words"].strip()))
     out.sort(key=lambda v: v.number)
     return tuple(out)
@@ -324,7 +342,7 @@ def viseme(key: int | str) -> Viseme:
                 return v
         raise KeyError(f"no viseme number {key} (visemes are 0..14)")
     k = _norm(key)
-    k = k[len("viseme_"):] if k.startswith("viseme_") else k
+    k = k.removeprefix("viseme_")
     for v in visemes():
         if v.name.lower() == k:
             return v
@@ -366,3 +384,22 @@ def fap12_fields() -> tuple[Fap12Field, ...]:
 def fapu_of(numbers: Iterable[int]) -> list[str | None]:
     """The FAPU name of each FAP number (vectorised helper for animation code)."""
     return [faps()[n - 1].fapu for n in numbers]
+
+
+#: The kinds of the decoder's built-in FAP interpolation rules (``fap_interpolation.csv``).
+INTERPOLATION_RULE_KINDS = ("symmetry", "inner_outer", "lip_midpoint", "jaw_lip")
+
+
+@functools.cache
+def interpolation_rules() -> tuple[tuple[int, int, float, str], ...]:
+    """The built-in FAP interpolation rules, ``(target, source, factor, kind)`` with FAP
+    numbers, in priority order (what :mod:`..stream.fap_interpolation` applies, and
+    what a Face Interpolation Table written by this project carries)."""
+    out = []
+    for row in read_table("fap_interpolation.csv"):
+        kind = row["rule"].strip()
+        if kind not in INTERPOLATION_RULE_KINDS:
+            raise ValueError(f"fap_interpolation.csv: unknown rule {kind!r}")
+        out.append((fap(row["target"].strip()).number, fap(row["source"].strip()).number,
+                    float(row["factor"]), kind))
+    return tuple(out)

@@ -71,8 +71,10 @@ __all__ = [
     "InterpolationTable",
     "MeshTable",
     "TransformTable",
+    "default_fit",
     "fit_from_json",
     "format_fit",
+    "format_numbers",
     "format_tables",
     "read_fit",
     "read_tables",
@@ -425,6 +427,22 @@ def _fit(ints: dict, coefs: dict, source: str, line: int) -> InterpolationTable:
     return InterpolationTable(tuple(nodes), tuple(links), tuple(rules), line)
 
 
+def default_fit() -> InterpolationTable:
+    """The decoder's built-in interpolation rules (``fap_interpolation.csv``) as a Face
+    Interpolation Table: one single-FAP node per FAP they name, one link per rule in
+    their priority order, each ``N = factor * F`` over ``D = 1``.  A decoder given it
+    interpolates exactly as the built-in rules do; :func:`format_fit` writes it for
+    players that have no such rules of their own."""
+    rules = tables.interpolation_rules()
+    order = list(dict.fromkeys(f for t, s, _f, _k in rules for f in (s, t)))
+    node = {f: k for k, f in enumerate(order)}
+    links = tuple((node[s], node[t]) for t, s, _f, _k in rules)
+    out = tuple(InterpolationRule((s,), t, np.ones((1, 1), np.int64), np.zeros(1, np.int64),
+                                  np.array([float(f)]), np.zeros((0, 1), np.int64), np.zeros(0))
+                for t, s, f, _k in rules)
+    return InterpolationTable(tuple((f,) for f in order), links, out)
+
+
 # ----------------------------------------------------------------------------- JSON
 
 def _json_numbers(doc, key: str, where: str, source: str, integer: bool = False) -> np.ndarray:
@@ -532,16 +550,25 @@ def fit_from_json(doc, source: str) -> InterpolationTable:
 
 # ----------------------------------------------------------------------------- writing
 
-def _fmt(values, per_line: int = 0) -> str:
-    vals = [f"{float(v):.9g}" for v in np.ravel(values)]
+def format_numbers(values, per_line: int = 0, digits: int = 9) -> str:
+    """Numbers as scene text: space-separated, ``per_line`` to a line (comma-separated
+    lines), ``digits`` significant digits."""
+    flat = np.asarray(values, np.float64).ravel()
+    if not len(flat):
+        return ""
     if not per_line:
-        return " ".join(vals)
-    return ",\n        ".join(" ".join(vals[i:i + per_line]) for i in range(0, len(vals), per_line))
+        return " ".join([f"%.{digits}g"] * len(flat)) % tuple(flat.tolist())
+    row = " ".join([f"%.{digits}g"] * per_line)
+    n = len(flat) // per_line
+    text = ",\n        ".join([row] * n) % tuple(flat[:n * per_line].tolist())
+    rest = flat[n * per_line:]
+    return text + ((",\n        " if n else "") + format_numbers(rest, 0, digits) if len(rest) else "")
 
 
-def format_tables(face_tables) -> str:
+def format_tables(face_tables, digits: int = 9) -> str:
     """``FaceDefTables`` nodes as scene text (the value of ``faceDefTables``: a list);
-    every node they refer to must have a DEF name."""
+    every node they refer to must have a DEF name; ``digits``: significant digits of
+    the displacements."""
     def ref(node: Node) -> str:
         if not node.name:
             raise ValueError(f"a {node.type} that a table refers to has no DEF name")
@@ -554,16 +581,16 @@ def format_tables(face_tables) -> str:
             out.append("    faceDefMesh [")
             for m in t.meshes:
                 out.append(f"      FaceDefMesh {{\n        faceSceneGraphNode USE {ref(m.node)}\n"
-                           f"        intervalBorders [ {_fmt(m.borders)} ]\n"
+                           f"        intervalBorders [ {format_numbers(m.borders)} ]\n"
                            f"        coordIndex [ {' '.join(str(int(i)) for i in m.coord_index)} ]\n"
-                           f"        displacements [\n        {_fmt(m.displacements, 3)} ]\n      }}")
+                           f"        displacements [\n        {format_numbers(m.displacements, 3, digits)} ]\n      }}")
             out.append("    ]")
         if t.transforms:
             out.append("    faceDefTransform [")
             for d in t.transforms:
                 out.append(f"      FaceDefTransform {{\n        faceSceneGraphNode USE {ref(d.node)}\n"
-                           f"        fieldId {_FIELD_IDS[d.field]}\n        rotationDef {_fmt(d.rotation)}\n"
-                           f"        scaleDef {_fmt(d.scale)}\n        translationDef {_fmt(d.translation)}\n      }}")
+                           f"        fieldId {_FIELD_IDS[d.field]}\n        rotationDef {format_numbers(d.rotation)}\n"
+                           f"        scaleDef {format_numbers(d.scale)}\n        translationDef {format_numbers(d.translation)}\n      }}")
             out.append("    ]")
         out.append("  }")
     out.append("]")
@@ -600,5 +627,5 @@ def format_fit(fit: InterpolationTable) -> str:
             f"  numeratorTerms [ {ints(nt)} ]\n  denominatorTerms [ {ints(dt)} ]\n"
             f"  numeratorExp [ {ints(ne)} ]\n  denominatorExp [ {ints(de)} ]\n"
             f"  numeratorImpulse [ {ints(imp)} ]\n"
-            f"  numeratorCoefs [ {_fmt(nc)} ]\n  denominatorCoefs [ {_fmt(dc)} ]\n"
+            f"  numeratorCoefs [ {format_numbers(nc)} ]\n  denominatorCoefs [ {format_numbers(dc)} ]\n"
             "}")

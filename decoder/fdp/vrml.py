@@ -396,6 +396,7 @@ class TriangleMesh:
     corner_uv: np.ndarray | None = None    # (T, 3, 2) texture coordinates per triangle corner
     image: str | None = None               # ImageTexture url (first entry), as written
     line: int = 0
+    colors: np.ndarray | None = None       # (N, 3) sRGB 0..1 per point (a Color node, colorPerVertex)
 
 
 _GROUPS = ("Group", "Transform", "Anchor", "Collision", "Billboard", "Switch", "LOD", "Inline")
@@ -690,4 +691,22 @@ def _face_set(node: Node, M: np.ndarray, image, source) -> TriangleMesh:
     tuv = _fans(tindex, tstarts if ti is not None else starts, lengths, reverse)
     p = pos @ M[:3, :3].T + M[:3, 3] if len(pos) else pos
     corner_uv = uv[tuv] if len(uv) and len(tri) else None
-    return TriangleMesh(p, tri, corner_uv, image, node.line)
+    return TriangleMesh(p, tri, corner_uv, image, node.line, _vertex_colors(node, len(pos), source))
+
+
+def _vertex_colors(node: Node, n: int, source) -> np.ndarray | None:
+    """A face set's ``Color`` per point (``colorPerVertex`` TRUE and no ``colorIndex``:
+    one colour per coordinate), or None.  Colours per face or by ``colorIndex`` are not
+    read: the face set then takes its ``Material``'s colour."""
+    if not isinstance(node.get("color"), Node) or not node.get("colorPerVertex", True) \
+            or node.get("colorIndex") not in (None, []):
+        return None
+    sub = node.get("color")
+    c = sub.get("color", [])
+    c = [c] if isinstance(c, float) else c
+    if not isinstance(c, list) or not all(isinstance(v, float) for v in c) or len(c) % 3:
+        raise InputError("Color.color must hold r g b triples", source, sub.line)
+    colors = np.asarray(c, float).reshape(-1, 3)
+    if len(colors) < n:
+        raise InputError(f"Color.color holds {len(colors)} colours for {n} points", source, sub.line)
+    return np.clip(np.nan_to_num(colors[:n]), 0.0, 1.0)

@@ -58,8 +58,9 @@ __all__ = ["DEFAULT_COLOR", "TableRig", "substitute_model", "table_coefficients"
 DEFAULT_COLOR = (0.80, 0.62, 0.52)
 #: FAP 1 / 2 weights run 0..63 (viseme_blend, expression_intensity)
 _HIGH_MAX = 63.0
-#: FAP values played through the tables are kept within this (FAP units): far beyond every range
-_VALUE_LIMIT = 1e5
+#: FAP values played through the tables are kept within this (FAP units): beyond every range
+#: (head rotations reach 3e5 AU) and within the tables' borders
+_VALUE_LIMIT = 1e7
 
 
 def table_coefficients(values: np.ndarray, fap_of: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -86,6 +87,10 @@ class TableRig:
     ``pose(values, high=None)``: ``values`` (68,) FAP units (low-level; entries 0 and 1
     ignored), ``high`` (15 + 7,) the viseme and expression weights on the 0..63 scale
     (:meth:`high_level_weights`) for the selections that have tables."""
+
+    #: the FDP's Face Interpolation Table (``fdp.fat.InterpolationTable``), which replaces
+    #: the built-in FAP interpolation rules for streams played on this face
+    interpolation = None
 
     def __init__(self, head: HeadModel, instances, face_tables, fapu, source: str = "<fdp>"):
         self.head = head
@@ -272,8 +277,11 @@ def substitute_model(fdp: FaceDefinition, generic: HeadModel) -> tuple[HeadModel
         tri.append(inst.mesh.triangles + at)
         uv_corners.append(inst.mesh.corner_uv)
         images.append(inst.mesh.image if inst.mesh.corner_uv is not None else None)
-        col = srgb_to_linear(np.asarray(inst.color if inst.color is not None else DEFAULT_COLOR, np.float64))
-        albedo.append(np.broadcast_to(col, (len(p), 3)))
+        if inst.mesh.colors is not None:
+            albedo.append(srgb_to_linear(inst.mesh.colors))
+        else:
+            col = srgb_to_linear(np.asarray(inst.color if inst.color is not None else DEFAULT_COLOR, np.float64))
+            albedo.append(np.broadcast_to(col, (len(p), 3)))
         at += len(p)
     positions = np.concatenate(pos)
     triangles = np.concatenate(tri).astype(np.int32)
@@ -301,6 +309,7 @@ def substitute_model(fdp: FaceDefinition, generic: HeadModel) -> tuple[HeadModel
     if any(img is not None for img in images):
         head.texture = _atlas(fdp, instances, uv_corners, images)
     rig = TableRig(head, instances, fdp.face_tables, fapu, source)
+    rig.interpolation = fdp.fit
     return head, rig
 
 

@@ -119,15 +119,17 @@ class HighLevelDecoder:
     ``interpolate``: fill FAPs the stream has never set from those it has
     (:mod:`.fap_interpolation`)."""
 
-    def __init__(self, interpolate: bool = True, tabled=()):
+    def __init__(self, interpolate: bool = True, tabled=(), fit=None):
         """``tabled``: ``(1, viseme)`` / ``(2, expression)`` pairs that the face animates
         through its own tables (a substitute model): they are not turned into low-level
-        values; :attr:`viseme` / :attr:`expression` hold the fields that select them."""
+        values; :attr:`viseme` / :attr:`expression` hold the fields that select them.
+        ``fit``: the FDP's Face Interpolation Table, which replaces the built-in rules."""
         from .fap_interpolation import FapInterpolator
 
         self.interpolate = interpolate
         self.tabled = tuple(tabled)
-        self._interp = FapInterpolator() if interpolate else None
+        self.fit = fit
+        self._interp = FapInterpolator(fit=fit) if interpolate else None
         self.visemes = viseme_table().copy()
         self.expressions = expression_table().copy()
         for fap, k in self.tabled:
@@ -144,7 +146,7 @@ class HighLevelDecoder:
         self._viseme_set[[k - 1 for k in VISEME_FAPS]] = True
 
     def reset(self) -> None:
-        self.__init__(self.interpolate, self.tabled)
+        self.__init__(self.interpolate, self.tabled, self.fit)
 
     def frame(self, values: np.ndarray, mask: np.ndarray, viseme=None, expression=None) -> np.ndarray:
         """Feed one frame; returns ``(68,)`` float FAP units (entries 0 and 1 are 0)."""
@@ -193,8 +195,8 @@ class HighLevelDecoder:
         return out
 
 
-def resolve_with_fields(seq: FapSequence, interpolate: bool = True, tabled=()) -> tuple[np.ndarray, np.ndarray,
-                                                                                         np.ndarray]:
+def resolve_with_fields(seq: FapSequence, interpolate: bool = True, tabled=(),
+                        fit=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Like :func:`resolve_sequence`, for a face with its own viseme / expression tables
     (``tabled``, see :class:`HighLevelDecoder`): ``(values (F, 68), viseme fields (F, 4),
     expression fields (F, 6))``, the fields as held in each frame."""
@@ -202,7 +204,7 @@ def resolve_with_fields(seq: FapSequence, interpolate: bool = True, tabled=()) -
     out = np.zeros((n, tables.FAP_COUNT), np.float32)
     vis = np.zeros((n, 4))
     exp = np.zeros((n, 6))
-    dec = HighLevelDecoder(interpolate, tabled)
+    dec = HighLevelDecoder(interpolate, tabled, fit)
     for i in range(n):
         out[i] = dec.frame(seq.values[i], seq.masks[i], seq.visemes[i], seq.expressions[i])
         vis[i], exp[i] = dec.viseme, dec.expression
@@ -213,18 +215,21 @@ def resolve_for_rig(seq: FapSequence, rig, interpolate: bool = True) -> np.ndarr
     """The frames as ``rig.pose`` takes them: :func:`resolve_sequence`'s ``(F, 68)``, or,
     for a face that animates some visemes / expressions through its own tables (a rig
     with ``high_channels``), ``(F, 68 + H)``: the low-level values then the weights
-    (0..63) of those visemes and expressions (``rig.high_level_weights``)."""
+    (0..63) of those visemes and expressions (``rig.high_level_weights``).  A rig whose
+    FDP carried a Face Interpolation Table (``rig.interpolation``) interpolates by it."""
     tabled = tuple(getattr(rig, "high_channels", ()))
+    fit = getattr(rig, "interpolation", None)
     if not tabled:
-        return resolve_sequence(seq, interpolate)
-    values, vis, exp = resolve_with_fields(seq, interpolate, tabled)
+        return resolve_sequence(seq, interpolate, fit)
+    values, vis, exp = resolve_with_fields(seq, interpolate, tabled, fit)
     weights = np.asarray([rig.high_level_weights(v, e) for v, e in zip(vis, exp)], np.float32)
     return np.hstack([values, weights.reshape(len(values), -1)])
 
 
-def resolve_sequence(seq: FapSequence, interpolate: bool = True) -> np.ndarray:
+def resolve_sequence(seq: FapSequence, interpolate: bool = True, fit=None) -> np.ndarray:
     """Every frame of ``seq`` as ``(F, 68)`` float32 low-level FAP values (FAP units),
-    ready for :meth:`FaceRig.pose` (see the module docstring for the rules)."""
+    ready for :meth:`FaceRig.pose` (see the module docstring for the rules; ``fit``: a
+    Face Interpolation Table that replaces the built-in interpolation rules)."""
     n = len(seq)
     out = np.zeros((n, tables.FAP_COUNT), np.float32)
     if n == 0:
@@ -237,10 +242,10 @@ def resolve_sequence(seq: FapSequence, interpolate: bool = True) -> np.ndarray:
         from .fap_interpolation import FapInterpolator
 
         held, have = seq.held_values()
-        filled, _ = FapInterpolator().fill(held.astype(float), have)
+        filled, _ = FapInterpolator(fit=fit).fill(held.astype(float), have)
         filled[:, :2] = 0.0
         return filled.astype(np.float32)
-    dec = HighLevelDecoder(interpolate)
+    dec = HighLevelDecoder(interpolate, fit=fit)
     for i in range(n):
         out[i] = dec.frame(seq.values[i], seq.masks[i], seq.visemes[i], seq.expressions[i])
     return out

@@ -44,6 +44,9 @@ def head_and_rig(args, need_rig: bool = True):
     fdp = read_fdp(args.fdp)
     for w in fdp.warnings:
         tell(f"mpeg4face: warning: {args.fdp}: {w}")
+    if fdp.fit is not None:
+        tell(f"mpeg4face: {args.fdp}: FAPs the stream does not send are derived by its Face Interpolation "
+             f"Table ({len(fdp.fit.rules)} rules for {len(fdp.fit.targets)} FAPs), not the built-in rules")
     if fdp.is_substitute:
         from ..decoder.personalise.substitute import substitute_model
 
@@ -57,7 +60,10 @@ def head_and_rig(args, need_rig: bool = True):
               f"interpolated", file=sys.stderr)
     for note in result.notes:
         tell(f"mpeg4face: {args.fdp}: {note}")
-    rig = FaceRig(result.head, template=generic_rig()) if need_rig else None
+    rig = None
+    if need_rig:
+        rig = FaceRig(result.head, template=generic_rig())
+        rig.interpolation = fdp.fit
     return result.head, rig
 
 
@@ -117,7 +123,8 @@ def stream_values(seq, args, rig=None):
     from ..decoder.stream.high_level import resolve_for_rig
 
     tabled = tuple(getattr(rig, "high_channels", ()))
-    options = (not getattr(args, "no_interpolation", False), bool(getattr(args, "idle", False)), tabled)
+    options = (not getattr(args, "no_interpolation", False), bool(getattr(args, "idle", False)), tabled,
+               id(getattr(rig, "interpolation", None)))
     hit = _RESOLVED.get(id(seq))
     if hit is not None and hit[0] is seq and hit[1] == options:
         return hit[2]

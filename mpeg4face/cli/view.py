@@ -15,11 +15,13 @@ from .common import (
     add_size,
     add_stream_options,
     check_frame,
+    check_output,
     check_png_name,
     frame_values,
     head_and_rig,
     load_fap,
     stream_values,
+    tell,
 )
 
 
@@ -75,18 +77,27 @@ def add_commands(sub) -> None:
     p.add_argument("--status-file", metavar="FILE.json", help="write the player's final state as JSON at exit")
     p.set_defaults(func=cmd_play, _needs_fap=True)
 
-    p = sub.add_parser("export", help="write the (deformed) head as OBJ, and its feature points as JSON",
+    p = sub.add_parser("export", help="write the (deformed) head as OBJ, and its feature points as JSON; or "
+                       "the head as an MPEG-4 FDP with Face Animation Tables",
                        description="Write the head mesh, neutral or deformed by one FAP frame, as a Wavefront "
                        "OBJ with one group per part (skin, eye_l, eye_r, teeth_upper, teeth_lower, tongue), "
-                       "and optionally the feature points after deformation and the FAPUs as JSON.")
+                       "and optionally the feature points after deformation and the FAPUs as JSON.  With "
+                       "--fdp-out, write the (personalised) head as a complete FDP: feature points, the mesh "
+                       "and its texture as faceSceneGraph, Face Animation Tables sampled from the project's "
+                       "rig and a FIT of its default interpolation rules, so that any player with FAT support "
+                       "animates it as this one does.")
     p.add_argument("--fap", metavar="FILE.fap", help="FAP stream to deform the head with")
     p.add_argument("--fba", dest="fap", metavar="FILE.fba", help="the same from a binary FBA bitstream "
                    "(mpeg4face encode); --fap also recognises one by its start code")
     add_stream_options(p, idle=None)
     add_fdp(p)
     p.add_argument("--frame", type=int, default=0, metavar="N", help="frame of --fap (0 = the first; default 0)")
-    p.add_argument("--out", required=True, metavar="MESH.obj", help="output OBJ file")
+    p.add_argument("--out", metavar="MESH.obj", help="output OBJ file")
     p.add_argument("--fp-json", metavar="FP.json", help='also write {"feature_points": {...}, "fapu": {...}}')
+    p.add_argument("--fdp-out", metavar="FACE.wrl", help="write the neutral head as an MPEG-4 FDP (VRML text) with "
+                   "Face Animation Tables and a FIT; a textured head's atlas goes next to it as <stem>.png")
+    p.add_argument("--fdp-tolerance", type=float, default=None, metavar="PERCENT",
+                   help="--fdp-out: the tables' sampling error bound, %% of the head's height (default 0.02)")
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("model", help="describe the generic head; draw its feature points",
@@ -291,12 +302,24 @@ def cmd_export(args) -> int:
     from ..decoder.face.head import PART_NAMES
     from ..decoder.fdp.obj import write_obj
 
-    if not args.out.lower().endswith(".obj"):
+    if not args.out and not args.fdp_out:
+        raise InputError("name an output: --out MESH.obj and/or --fdp-out FACE.wrl", "export")
+    if args.out and not args.out.lower().endswith(".obj"):
         raise InputError(f"{args.out!r}: the mesh is written as OBJ (use a .obj name)", "--out")
-    check_writable(args.out)
+    if args.out:
+        check_writable(args.out)
     if args.fp_json:
         check_writable(args.fp_json)
-    head, rig = head_and_rig(args, need_rig=bool(args.fap))
+    if args.fdp_out:
+        check_output(args.fdp_out, ".wrl", "an FDP", "--fdp-out")
+        tol = args.fdp_tolerance
+        if tol is not None and not (np.isfinite(tol) and 0.0001 <= tol <= 10):
+            raise InputError(f"--fdp-tolerance {tol:g}: give 0.0001 .. 10 (%% of the head's height)", "--fdp-tolerance")
+    head, rig = head_and_rig(args, need_rig=bool(args.fap or args.fdp_out))
+    if args.fdp_out:
+        _export_fdp(args, head, rig)
+        if not args.out:
+            return EXIT_OK
     positions = head.positions
     what = f"head personalised by {args.fdp}" if args.fdp else "generic head (CC0 MakeHuman)"
     note = f"mpeg4face {what}, neutral"
@@ -332,6 +355,37 @@ def cmd_export(args) -> int:
             json.dump(doc, fh, indent=1)
             fh.write("\n")
     return EXIT_OK
+
+
+def _export_fdp(args, head, rig) -> None:
+    import numpy as np
+
+    from ..decoder.atomic import atomic_output, check_writable
+    from ..decoder.errors import InputError
+    from ..decoder.face.rig import FaceRig
+    from ..decoder.personalise.fdp_export import export_fdp
+
+    if not isinstance(rig, FaceRig):
+        raise InputError(f"{args.fdp}: a substitute model is already an FDP with its own tables; --fdp-out writes "
+                         "the project's head (generic or personalised)", "--fdp-out")
+    stem = os.path.splitext(args.fdp_out)[0]
+    image = os.path.basename(stem) + ".png"
+    if head.texture is not None:
+        check_writable(stem + ".png")
+    height = float(np.ptp(head.positions[:, 1]))
+    tol = None if args.fdp_tolerance is None else args.fdp_tolerance / 100 * height
+    out = export_fdp(head, rig, image, tol)
+    if out.images:
+        from ..render.image_io import save_png
+
+        save_png(stem + ".png", out.images[image])
+    data = out.text.encode("utf-8")
+    with atomic_output(args.fdp_out, "wb") as fh:
+        fh.write(data)
+    tell(f"mpeg4face: wrote {args.fdp_out} ({len(data) / 1e6:.1f} MB: {out.n_tables} Face Animation Tables, "
+         f"{out.n_displacements:,} displacements, each within {out.tolerance / height * 100:.3g} % of the head's "
+         f"height of the rig for its FAP alone; the FIT of the default interpolation rules)"
+         + (f" and {stem}.png" if out.images else ""))
 
 
 def model_summary(head=None) -> dict:
