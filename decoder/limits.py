@@ -57,6 +57,8 @@ MAX_FAT_DISPLACEMENTS = 4_000_000
 MAX_FAT_INTERVALS = 1_000_000
 #: polynomial terms in a Face Interpolation Table
 MAX_FIT_TERMS = 10_000
+#: ImageTextures of a substitute model sent over the network
+MAX_SCENE_IMAGES = 16
 #: pixels per side of a texture image
 MAX_IMAGE_SIDE = 8192
 

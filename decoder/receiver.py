@@ -274,6 +274,7 @@ class Receiver:
         self._generation += 1
         head, rig, ready = (old.head, old.rig, old.personalised) if same else self._head_for(digest)
         p = _Participant(meta.name, meta, head, rig, ready, self._generation, fdp_digest=digest)
+        p.fapdec.retarget(tuple(getattr(rig, "high_channels", ())), getattr(rig, "interpolation", None))
         p.health = StreamHealth(meta.name, personalised=ready)
         if old is not None:                         # a reconnection keeps the counts
             h = old.health
@@ -313,8 +314,14 @@ class Receiver:
 
         try:
             fdp = unpack_fdp(blob, f"the FDP of {p.name}")
-            head = personalise(self.head, fdp).head
-            rig = FaceRig(head, template=self._generic_rig())
+            if fdp.is_substitute:           # the sender's own face, animated by its own tables
+                from .personalise.substitute import substitute_model
+
+                head, rig = substitute_model(fdp, self.head)
+            else:
+                head = personalise(self.head, fdp).head
+                rig = FaceRig(head, template=self._generic_rig())
+                rig.interpolation = fdp.fit
         except InputError as exc:
             with self._lock:
                 self._pending.discard(digest)
@@ -335,6 +342,7 @@ class Receiver:
             p = self._by_name.get(p.name, p)
             if p.fdp_digest == digest and not p.personalised:
                 p.head, p.rig, p.personalised = head, rig, True
+                p.fapdec.retarget(tuple(getattr(rig, "high_channels", ())), rig.interpolation)
                 p.health.personalised = True
                 p.pose_cache = (None, None)
                 self._generation += 1
@@ -387,7 +395,8 @@ class Receiver:
             h.lost += max(0, number - p.last_frame - 1 - f.skipped - p.failed)
         p.failed = 0
         p.last_frame = number
-        values = p.fapdec.frame(f.values, f.mask, f.visemes, f.expressions).astype(np.float32)
+        values = p.fapdec.for_rig(p.fapdec.frame(f.values, f.mask, f.visemes, f.expressions).astype(np.float32),
+                                  p.rig)
         sent = p.meta.start + number / p.meta.fps
         p.frames.append((sent, number, values))
         self._fresh.setdefault(p.name, collections.deque(maxlen=MAX_KEPT_FRAMES)).append((number, sent, values))
@@ -459,7 +468,8 @@ class Receiver:
 
     def take(self, name: str) -> list[tuple[int, float, np.ndarray]]:
         """The frames of ``name`` decoded since the last call, in order: ``(frame number,
-        the sender's time of it, (68,) low-level values)`` (the last MAX_KEPT_FRAMES)."""
+        the sender's time of it, (68,) low-level values, with the weights of a substitute
+        face's own visemes / expressions after them)`` (the last MAX_KEPT_FRAMES)."""
         with self._lock:
             q = self._fresh.get(name)
             if not q:

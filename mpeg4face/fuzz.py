@@ -163,7 +163,7 @@ def _net_corpus(parser: str) -> list[bytes]:
     if parser == "fdp-wire":
         mesh = struct.pack(">IIB", 4, 2, 0) + np.array([0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1], ">f8").tobytes() \
             + np.array([0, 1, 2, 0, 2, 3], ">u4").tobytes()
-        return [raw, raw + struct.pack(">BI", 3, len(mesh)) + mesh]
+        return [raw, raw + struct.pack(">BI", 3, len(mesh)) + mesh, _substitute_blob(points)]
     if parser == "net-client":
         return [proto.hello("t", True, True, "k"), proto.header(meta, zlib.compress(raw)),
                 *(proto.au(u.frame, u.payload, u.random_access) for u in units[:12]), proto.keepalive(3),
@@ -421,6 +421,55 @@ _FIT = b"""Face { fit FIT { FAPs [ 4 -1 51 -1 12 13 -1 59 -1 ] Graph [ 0 1 2 3 ]
 """
 
 
+def _substitute_blob(points_json: bytes) -> bytes:
+    """Parts 5 and 6 of an FDP blob: the substitute model above (its quad textured) with
+    the FIT, and the quad's image."""
+    import io
+    import struct
+
+    from PIL import Image
+
+    from .decoder.face import tables
+
+    doc = json.loads(points_json)["feature_points"]
+    rows = [" ".join(str(c) for c in doc[k]) if k in doc else "-10000 -10000 -10000"     # absent
+            for k in tables.feature_point_labels()]
+    scene = _SUBSTITUTE.replace("DEF Q Shape { geometry", 'DEF Q Shape { appearance Appearance { texture '
+                                'ImageTexture { url "q.png" } } geometry').replace(
+        "coordIndex [ 0 1 2 3 -1 ] } }", "coordIndex [ 0 1 2 3 -1 ] texCoord TextureCoordinate { point [ 0 0, "
+        "1 0, 1 1, 0 1 ] } } }")
+    text = (b"#VRML V2.0 utf8\nFace { fdp FDP { featurePointsCoord Coordinate { point [ "
+            + ", ".join(rows).encode() + b" ] }\n" + scene.encode() + b"}\n" + _FIT[len(b"Face { "):])
+    png = io.BytesIO()
+    Image.fromarray(np.full((16, 16, 3), 90, np.uint8)).save(png, format="PNG")
+    one = struct.pack(">H", 5) + b"q.png" + struct.pack(">I", len(png.getvalue())) + png.getvalue()
+    raw = struct.pack(">BI", 5, len(text)) + text
+    return raw + struct.pack(">BI", 6, 2 + len(one)) + struct.pack(">H", 1) + one
+
+
+def _check_substitute(fdp, rng) -> None:
+    """A substitute model poses to a finite mesh, and its FIT derives finite FAPs."""
+    from .decoder.face.head import load_generic_head
+    from .decoder.personalise.substitute import substitute_model
+
+    head, rig = substitute_model(fdp, load_generic_head())
+    g = np.random.default_rng(rng.getrandbits(32))
+    v = g.normal(0, 3000, 68) * (g.random(68) < 0.3)
+    p = rig.pose(np.r_[v, g.uniform(0, 63, len(rig.high_channels))]).positions
+    if not np.all(np.isfinite(p)) or p.shape != (head.n_vertices, 3):
+        raise Failure("a substitute model posed to a mesh that is not finite")
+
+
+def _check_fit(fit, rng) -> None:
+    from .decoder.stream.fap_interpolation import FapInterpolator
+
+    g = np.random.default_rng(rng.getrandbits(32))
+    values = g.normal(0, 1e4, (8, 68)) * (g.random((8, 68)) < 0.5)
+    out, _ = FapInterpolator(fit=fit).fill(values, values != 0)
+    if not np.all(np.isfinite(out)):
+        raise Failure("a Face Interpolation Table derived a FAP that is not finite")
+
+
 def _fdp(data, rng):
     from .decoder.fdp.definition import parse_fdp
 
@@ -428,16 +477,10 @@ def _fdp(data, rng):
     labels, pts = fdp.array()
     if not np.all(np.isfinite(pts)) or len(labels) != len(set(labels)):
         raise Failure("feature points that are not finite, or a label twice")
+    if fdp.fit is not None:
+        _check_fit(fdp.fit, rng)
     if fdp.is_substitute:
-        from .decoder.face.head import load_generic_head
-        from .decoder.personalise.substitute import substitute_model
-
-        head, rig = substitute_model(fdp, load_generic_head())
-        g = np.random.default_rng(rng.getrandbits(32))
-        v = g.normal(0, 3000, 68) * (g.random(68) < 0.3)
-        p = rig.pose(np.r_[v, g.uniform(0, 63, len(rig.high_channels))]).positions
-        if not np.all(np.isfinite(p)) or p.shape != (head.n_vertices, 3):
-            raise Failure("a substitute model posed to a mesh that is not finite")
+        _check_substitute(fdp, rng)
         return
     surface = fdp.calibration_surface() if fdp.scene_nodes else None
     if surface is not None and not np.all(np.isfinite(surface.positions)):
@@ -525,6 +568,11 @@ def _fdp_wire(data, rng):
     labels, pts = fdp.array()
     if not np.all(np.isfinite(pts)):
         raise Failure("feature points that are not finite")
+    if fdp.fit is not None:
+        _check_fit(fdp.fit, rng)
+    if fdp.is_substitute:
+        _check_substitute(fdp, rng)
+        return
     s = fdp.calibration_surface()
     if s is not None and (not np.all(np.isfinite(s.positions)) or s.triangles.max() >= len(s.positions)):
         raise Failure("a calibration mesh that is not finite or has a bad index")

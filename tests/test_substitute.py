@@ -3,7 +3,9 @@ FaceDefTransform) and the FIT node, read from VRML and JSON, played on a tiny me
 rendered, and refused when malformed."""
 from __future__ import annotations
 
+import io
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -276,3 +278,121 @@ def test_substitute_model_renders_and_moves(ctx, head, model):
     assert red(rest).sum() > 2000
     assert rows(red(moved)).max() > rows(red(rest)).max() + 3              # its lower edge went down
     assert abs(rows(red(moved)).min() - rows(red(rest)).min()) <= 1         # its top stayed
+
+
+# ----------------------------------------------------------------- over the network
+
+TEXTURED = SCENE.replace("appearance Appearance { material Material { diffuseColor 0.8 0.2 0.2 } }",
+                         'appearance Appearance { texture ImageTexture { url "skin.png" } }').replace(
+    "coordIndex [ 0 1 2 3 -1 ]", "coordIndex [ 0 1 2 3 -1 ] texCoord TextureCoordinate { point [ 0 0, 1 0, 1 1, 0 1 ] }")
+
+
+def _textured_fdp(head):
+    fdp = parse_fdp(fdp_text(head, scene=TEXTURED, extra=fat.format_fit(fat.default_fit())), "tex.wrl")
+    fdp.scene_images["skin.png"] = np.full((8, 8, 3), (200, 40, 40), np.uint8)
+    return fdp
+
+
+def test_a_substitute_model_and_its_fit_cross_the_wire(head):
+    from mpeg4face.decoder.fdp.wire import pack_fdp, unpack_fdp
+
+    fdp = _textured_fdp(head)
+    back = unpack_fdp(pack_fdp(fdp), "net")
+    assert back.is_substitute and set(back.scene_images) == {"skin.png"}
+    assert np.array_equal(back.scene_images["skin.png"], fdp.scene_images["skin.png"])
+    assert len(back.fit.rules) == len(fdp.fit.rules)
+    _, rig_a = substitute_model(fdp, head)
+    b, rig_b = substitute_model(back, head)
+    v = np.zeros(68)
+    v[[2, 48, 32]] = (150, 20000, 40)
+    assert np.allclose(rig_a.pose(v).positions, rig_b.pose(v).positions, atol=1e-5)
+    assert b.texture is not None
+    # a plain FDP keeps its FIT in the JSON part
+    plain = read_fdp(str(Path(__file__).parents[1] / "samples" / "person.wrl"))
+    plain.fit = fat.default_fit()
+    assert unpack_fdp(pack_fdp(plain), "net").fit.targets == plain.fit.targets
+
+
+def _blob(parts):
+    import struct
+    import zlib
+
+    return zlib.compress(b"".join(struct.pack(">BI", k, len(d)) + d for k, d in parts))
+
+
+@pytest.mark.parametrize("parts, message", [
+    ([(5, b"FDP { }")], "not VRML text"),
+    ([(5, b"#VRML V2.0 utf8\nFDP { featurePointsCoord Coordinate { point [ 0 0 0, 1 0 0, 0 1 0, 0 0 1 ] } }")],
+     "no substitute model"),
+    ([(6, b"\x00\x00")], "without a substitute model"),
+    (None, r"parts \[1\]"),
+    ("missing", "was not sent"),
+    ("truncated", "runs past the end"),
+    ("many", "at most 16"),
+    ("trailing", "after the last image"),
+])
+def test_hostile_substitute_blobs_are_refused(head, parts, message):
+    import struct
+
+    from mpeg4face.decoder.fdp.definition import format_fdp_vrml
+    from mpeg4face.decoder.fdp.wire import unpack_fdp
+
+    text = format_fdp_vrml(_textured_fdp(head)).encode()
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.zeros((16, 16, 3), np.uint8)).save(buf, format="PNG")
+    png = buf.getvalue()
+    one = struct.pack(">H", 8) + b"skin.png" + struct.pack(">I", len(png)) + png
+    if parts is None:
+        parts = [(5, text), (1, b"{}")]
+    elif parts == "missing":
+        parts = [(5, text)]
+    elif parts == "truncated":
+        parts = [(5, text), (6, struct.pack(">H", 1) + one[:-5])]
+    elif parts == "many":
+        parts = [(5, text), (6, struct.pack(">H", 17) + one)]
+    elif parts == "trailing":
+        parts = [(5, text), (6, struct.pack(">H", 1) + one + b"xx")]
+    with pytest.raises(InputError, match=message):
+        unpack_fdp(_blob(parts), "net")
+
+
+def test_the_receiver_animates_a_participant_s_substitute_model(head):
+    from callkit import speech
+    from mpeg4face.decoder.fdp.wire import pack_fdp
+    from mpeg4face.decoder.receiver import Receiver
+    from mpeg4face.decoder.stream import protocol as proto
+    from mpeg4face.decoder.stream.live import LiveEncoder
+
+    t0 = 1.8e9
+    now = [t0]
+    rx = Receiver(clock=lambda: now[0], personalise=True, background=False)
+    seq = speech()
+    enc = LiveEncoder(seq.fps)
+    rx.feed(proto.joined(0, proto.SessionMeta("ann", seq.fps, 1, 25, t0, "s"), pack_fdp(_textured_fdp(head))))
+    assert rx.wait_personalised(5)
+    moved = []
+    for i in range(40):
+        au, _ = enc.encode(i, seq.masks[i], seq.values[i], seq.visemes[i], seq.expressions[i])
+        now[0] = t0 + i / seq.fps + 0.003
+        rx.feed(proto.relayed_au(0, proto.au(i, au.payload, au.random_access)))
+        v = rx.view("ann")
+        assert v.head.n_vertices == 12 and v.health.personalised
+        moved.append(float(np.abs(v.pose.positions[:2, 1] - v.head.positions[:2, 1]).max()))
+    assert max(moved) > 1e-3                                     # the quad's corners follow open_jaw
+
+
+def test_vertex_colours_colour_the_model(head):
+    coloured = SCENE.replace("coordIndex [ 0 1 2 3 -1 ]",
+                             "coordIndex [ 0 1 2 3 -1 ] color Color { color [ 1 0 0, 0 1 0, 0 0 1, 1 1 1 ] }")
+    own, _ = substitute_model(parse_fdp(fdp_text(head, scene=coloured), "c.wrl"), head)
+    assert np.allclose(own.albedo[:4], [[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1]], atol=1e-6)
+    plain, _ = substitute_model(parse_fdp(fdp_text(head), "p.wrl"), head)
+    assert np.allclose(plain.albedo[:4], plain.albedo[0]) and plain.albedo[0, 0] > 3 * plain.albedo[0, 1]
+    # colours by colorIndex are not read: the Material's colour then
+    indexed = coloured.replace("color Color {", "colorIndex [ 0 1 2 3 -1 ] color Color {")
+    own, _ = substitute_model(parse_fdp(fdp_text(head, scene=indexed), "i.wrl"), head)
+    assert np.allclose(own.albedo[:4], plain.albedo[:4])
+    with pytest.raises(InputError, match="3 colours for 4 points"):
+        substitute_model(parse_fdp(fdp_text(head, scene=coloured.replace(", 1 1 1 ]", " ]")), "short.wrl"), head)

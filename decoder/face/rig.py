@@ -358,8 +358,9 @@ class FaceRig:
 
     def pose(self, values: np.ndarray) -> Pose:
         """Vertex positions for FAP ``values`` (length 68, FAP units; entries 0 and 1,
-        the high-level FAPs, are ignored here)."""
-        v = self.clamp(np.asarray(values, float))
+        the high-level FAPs, are ignored here, as is anything after the 68th: another
+        face's viseme / expression weights)."""
+        v = self.clamp(np.asarray(values, float)[:tables.FAP_COUNT])
         a = v * self._units                      # model units or radians
         head = self.head
         pos = self._neutral32.copy()

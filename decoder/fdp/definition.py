@@ -642,13 +642,24 @@ def format_fdp_json(fdp: FaceDefinition) -> str:
 
 
 def format_fdp_vrml(fdp: FaceDefinition) -> str:
-    """An FDP node in scene text (absent points as -10000)."""
+    """An FDP node in scene text (absent points as -10000); a substitute model's scene
+    graph and Face Animation Tables go in it, and with a Face Interpolation Table the
+    node is the ``fdp`` of a ``Face`` node whose ``fit`` holds it."""
     rows = []
     for label in tables.feature_point_labels():
         p = fdp.points.get(label)
-        rows.append("      " + (" ".join(f"{c:.6g}" for c in p) if p is not None else "-10000 -10000 -10000") + f",  # {label}")
-    return ("#VRML V2.0 utf8\nFDP {\n  featurePointsCoord Coordinate {\n    point [\n" + "\n".join(rows)
-            + "\n    ]\n  }\n  useOrthoTexture FALSE\n}\n")
+        rows.append("      " + (" ".join(f"{c:.9g}" for c in p) if p is not None else "-10000 -10000 -10000")
+                    + f",  # {label}")
+    scene = ""
+    if fdp.is_substitute:
+        graph = fdp.scene_graph.strip()
+        graph = graph if graph.startswith("[") else f"[ {graph} ]"
+        scene = f"  faceSceneGraph {graph}\n  faceDefTables {fdp.tables_text}\n"
+    node = ("FDP {\n  featurePointsCoord Coordinate {\n    point [\n" + "\n".join(rows)
+            + "\n    ]\n  }\n" + scene + "  useOrthoTexture FALSE\n}\n")
+    if fdp.fit is None:
+        return "#VRML V2.0 utf8\n" + node
+    return f"#VRML V2.0 utf8\nFace {{\n fdp {node} fit {fat.format_fit(fdp.fit)}\n}}\n"
 
 
 def format_fdp_text(fdp: FaceDefinition) -> str:

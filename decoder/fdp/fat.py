@@ -73,6 +73,7 @@ __all__ = [
     "TransformTable",
     "default_fit",
     "fit_from_json",
+    "fit_to_json",
     "format_fit",
     "format_numbers",
     "format_tables",
@@ -597,16 +598,15 @@ def format_tables(face_tables, digits: int = 9) -> str:
     return "\n".join(out)
 
 
-def format_fit(fit: InterpolationTable) -> str:
-    """A ``FIT`` node as scene text (links without rules for some child FAP get empty
-    polynomials there)."""
+def fit_to_json(fit: InterpolationTable) -> dict:
+    """A FIT as the ``"fit"`` object of a JSON FDP (:func:`fit_from_json` reads it)."""
     faps = [f for node in fit.nodes for f in (*node, -1)]
     by = {(r.parents, r.target): r for r in fit.rules}
     nt, dt, ne, de, imp, nc, dc = [], [], [], [], [], [], []
     for a, b in fit.links:
         for target in fit.nodes[b]:
             r = by.get((fit.nodes[a], target))
-            if r is None:
+            if r is None:                    # this link does not define this child FAP
                 nt.append(0)
                 dt.append(0)
                 continue
@@ -617,15 +617,19 @@ def format_fit(fit: InterpolationTable) -> str:
             imp += np.ravel(r.numerator_impulse).tolist()
             nc += np.ravel(r.numerator_coefs).tolist()
             dc += np.ravel(r.denominator_coefs).tolist()
+    ints = lambda v: [int(x) for x in v]
+    return {"FAPs": ints(faps), "Graph": ints([x for link in fit.links for x in link]),
+            "numeratorTerms": ints(nt), "denominatorTerms": ints(dt), "numeratorExp": ints(ne),
+            "denominatorExp": ints(de), "numeratorImpulse": ints(imp),
+            "numeratorCoefs": [float(x) for x in nc], "denominatorCoefs": [float(x) for x in dc]}
 
-    def ints(v):
-        return " ".join(str(int(x)) for x in v)
 
-    return ("FIT {\n"
-            f"  FAPs [ {ints(faps)} ]\n"
-            f"  Graph [ {ints([x for link in fit.links for x in link])} ]\n"
-            f"  numeratorTerms [ {ints(nt)} ]\n  denominatorTerms [ {ints(dt)} ]\n"
-            f"  numeratorExp [ {ints(ne)} ]\n  denominatorExp [ {ints(de)} ]\n"
-            f"  numeratorImpulse [ {ints(imp)} ]\n"
-            f"  numeratorCoefs [ {format_numbers(nc)} ]\n  denominatorCoefs [ {format_numbers(dc)} ]\n"
-            "}")
+def format_fit(fit: InterpolationTable) -> str:
+    """A ``FIT`` node as scene text (links without rules for some child FAP get empty
+    polynomials there)."""
+    doc = fit_to_json(fit)
+    lines = [f"  {key} [ {' '.join(str(x) for x in doc[key])} ]" for key in
+             ("FAPs", "Graph", "numeratorTerms", "denominatorTerms", "numeratorExp", "denominatorExp",
+              "numeratorImpulse")]
+    lines += [f"  {key} [ {format_numbers(doc[key])} ]" for key in ("numeratorCoefs", "denominatorCoefs")]
+    return "FIT {\n" + "\n".join(lines) + "\n}"

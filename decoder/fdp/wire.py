@@ -10,9 +10,14 @@ Layout (``docs/protocol.md``)::
     kind 3  the calibration mesh: vertices u32, triangles u32, textured u8,
             positions f64 x 3V, triangles u32 x 3T, [corner uv f32 x 6T]: check_surface
     kind 4  the calibration mesh's texture (PNG): decode_image
+    kind 5  instead of kind 1, a substitute model: the FDP as VRML text (feature points,
+            faceSceneGraph, faceDefTables, and the FIT in a Face node): parse_fdp
+    kind 6  the substitute model's ImageTextures: count u16, then for each
+            url length u16 | url UTF-8 | PNG length u32 | PNG: decode_image
 
-Every declared length and count is checked against :mod:`..limits` before anything
-is allocated; the blob inflates to at most :data:`~..limits.MAX_FDP_WIRE_BYTES`.
+A Face Interpolation Table of an FDP sent as JSON travels in it as ``"fit"``.  Every
+declared length and count is checked against :mod:`..limits` before anything is
+allocated; the blob inflates to at most :data:`~..limits.MAX_FDP_WIRE_BYTES`.
 """
 from __future__ import annotations
 
@@ -25,15 +30,17 @@ import numpy as np
 
 from ..errors import InputError
 from ..limits import (MAX_FDP_FILE_BYTES, MAX_FDP_WIRE_BYTES, MAX_IMAGE_FILE_BYTES, MAX_MESH_TRIANGLES,
-                      MAX_MESH_VERTICES)
-from .definition import FaceDefinition, parse_fdp
+                      MAX_MESH_VERTICES, MAX_SCENE_IMAGES)
+from . import fat, vrml
+from .definition import FaceDefinition, format_fdp_vrml, parse_fdp
 
 __all__ = ["pack_fdp", "unpack_fdp"]
 
-FDP_JSON, TEXTURE, CALIBRATION_MESH, CALIBRATION_TEXTURE = 1, 2, 3, 4
+FDP_JSON, TEXTURE, CALIBRATION_MESH, CALIBRATION_TEXTURE, FDP_SCENE, SCENE_IMAGES = 1, 2, 3, 4, 5, 6
 _PART_LIMITS = {FDP_JSON: MAX_FDP_FILE_BYTES, TEXTURE: MAX_IMAGE_FILE_BYTES,
                 CALIBRATION_MESH: 9 + 24 * MAX_MESH_VERTICES + 36 * MAX_MESH_TRIANGLES,
-                CALIBRATION_TEXTURE: MAX_IMAGE_FILE_BYTES}
+                CALIBRATION_TEXTURE: MAX_IMAGE_FILE_BYTES, FDP_SCENE: MAX_FDP_FILE_BYTES,
+                SCENE_IMAGES: MAX_FDP_WIRE_BYTES}
 
 
 def _png(pixels: np.ndarray) -> bytes:
@@ -46,7 +53,18 @@ def _png(pixels: np.ndarray) -> bytes:
 
 def pack_fdp(fdp: FaceDefinition) -> bytes:
     """The FDP as one compressed blob (what the session header carries)."""
+    if fdp.is_substitute:
+        parts = [(FDP_SCENE, format_fdp_vrml(fdp).encode("utf-8"))]
+        urls = list(vrml.image_urls(fdp.scene_nodes))
+        if urls:
+            pics = [b"".join((struct.pack(">H", len(u.encode())), u.encode(),
+                              struct.pack(">I", len(png := _png(fdp.scene_images[u]))), png)) for u in urls]
+            parts.append((SCENE_IMAGES, struct.pack(">H", len(urls)) + b"".join(pics)))
+        raw = b"".join(struct.pack(">BI", kind, len(data)) + data for kind, data in parts)
+        return zlib.compress(raw, 6)
     doc: dict = {"feature_points": {k: [float(c) for c in fdp.points[k]] for k in fdp.labels()}}
+    if fdp.fit is not None:
+        doc["fit"] = fat.fit_to_json(fdp.fit)
     if fdp.texture_coords:
         doc["texture"] = {"coords": {k: [float(c) for c in v] for k, v in fdp.texture_coords.items()},
                           "orthographic": bool(fdp.use_ortho_texture)}
@@ -107,6 +125,10 @@ def unpack_fdp(blob: bytes, source: str = "<network>") -> FaceDefinition:
             raise InputError(f"a part of {n:,} bytes runs past the end", source, offset=f"byte {pos}")
         parts[kind] = raw[pos + 5:pos + 5 + n]
         pos += 5 + n
+    if FDP_SCENE in parts:
+        return _unpack_substitute(parts, source)
+    if SCENE_IMAGES in parts:
+        raise InputError("substitute model images (part 6) without a substitute model (part 5)", source)
     if FDP_JSON not in parts:
         raise InputError("the FDP has no feature points (part 1)", source)
     try:
@@ -147,4 +169,60 @@ def unpack_fdp(blob: bytes, source: str = "<network>") -> FaceDefinition:
             fdp.calibration_texture = decode_image(parts[CALIBRATION_TEXTURE], source, "calibration mesh texture")
     elif CALIBRATION_TEXTURE in parts:
         raise InputError("a calibration texture without a calibration mesh", source)
+    return fdp
+
+
+def _unpack_substitute(parts: dict, source: str) -> FaceDefinition:
+    """Parts 5 and 6: a substitute model and its images."""
+    from .image_file import decode_image
+
+    extra = sorted(set(parts) - {FDP_SCENE, SCENE_IMAGES})
+    if extra:
+        raise InputError(f"a substitute model (part 5) comes with parts {extra}: it carries its own mesh and "
+                         "images (parts 5 and 6 only)", source)
+    try:
+        text = parts[FDP_SCENE].decode("utf-8")
+    except UnicodeDecodeError:
+        raise InputError("the substitute model's VRML is not UTF-8", source) from None
+    if not text.lstrip().startswith("#VRML"):
+        raise InputError("part 5 is not VRML text (#VRML V2.0 utf8)", source)
+    fdp = parse_fdp(text, source)
+    if not fdp.is_substitute:
+        raise InputError("part 5 holds no substitute model (a faceSceneGraph with faceDefTables); other FDPs "
+                         "travel as JSON (part 1)", source)
+    blob = parts.get(SCENE_IMAGES, b"")
+    images: dict = {}
+    if blob:
+        if len(blob) < 2:
+            raise InputError("a truncated image list (part 6)", source)
+        (n,) = struct.unpack_from(">H", blob, 0)
+        if n > MAX_SCENE_IMAGES:
+            raise InputError(f"{n} substitute model images (at most {MAX_SCENE_IMAGES})", source)
+        pos = 2
+        for k in range(n):
+            where = f"part 6, image {k + 1}"
+            if len(blob) - pos < 2:
+                raise InputError("a truncated image list", source, offset=where)
+            (lu,) = struct.unpack_from(">H", blob, pos)
+            if lu > len(blob) - pos - 2 - 4:
+                raise InputError("an image url runs past the end", source, offset=where)
+            try:
+                url = blob[pos + 2:pos + 2 + lu].decode("utf-8")
+            except UnicodeDecodeError:
+                raise InputError("an image url is not UTF-8", source, offset=where) from None
+            pos += 2 + lu
+            (lp,) = struct.unpack_from(">I", blob, pos)
+            if lp > min(MAX_IMAGE_FILE_BYTES, len(blob) - pos - 4):
+                raise InputError(f"an image of {lp:,} bytes runs past the end or beyond "
+                                 f"{MAX_IMAGE_FILE_BYTES:,}", source, offset=where)
+            if url in images:
+                raise InputError(f"image {url[:80]!r} given twice", source, offset=where)
+            images[url] = decode_image(blob[pos + 4:pos + 4 + lp], source, "substitute model texture")
+            pos += 4 + lp
+        if pos != len(blob):
+            raise InputError(f"{len(blob) - pos} bytes after the last image", source, offset="part 6")
+    missing = [u for u in vrml.image_urls(fdp.scene_nodes) if u not in images]
+    if missing:
+        raise InputError(f"the substitute model's ImageTexture {missing[0][:80]!r} was not sent (part 6)", source)
+    fdp.scene_images = images
     return fdp

@@ -224,7 +224,9 @@ class TableRig:
         ch[:tables.FAP_COUNT] = self.clamp(values[:tables.FAP_COUNT])
         ch[:2] = 0.0
         if high is not None and len(self.high_channels):
-            ch[tables.FAP_COUNT:] = np.clip(np.nan_to_num(np.asarray(high, float)), 0, _HIGH_MAX)
+            # (weights decoded for another face of the same participant may be shorter or longer)
+            h = np.clip(np.nan_to_num(np.asarray(high, float)), 0, _HIGH_MAX)[:len(self.high_channels)]
+            ch[tables.FAP_COUNT:tables.FAP_COUNT + len(h)] = h
         local = self._local0
         if self._matrix.shape[1]:
             c = table_coefficients(ch, self._fap_of, self._lo, self._hi)

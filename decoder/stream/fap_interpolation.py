@@ -144,6 +144,17 @@ class FapInterpolator:
             self._plans[key] = steps
         return steps
 
+    def linear_plan(self, have: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For rules that are all ``target <- factor * source`` (the built-in ones): the
+        plan of one mask as ``(targets, root sources, factors)``, 0-based FAP indices,
+        every chain composed back to a FAP the stream sets (what the encoder asks)."""
+        steps = self.plan(have)
+        if any(s[0] != "copy" for s in steps) or len(steps) > 1:
+            raise ValueError("a plan with other polynomials than factor * source has no linear form")
+        if not steps:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+        return steps[0][1], steps[0][2], steps[0][3]
+
     def fill(self, values: np.ndarray, have: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``values`` FAP units and ``have`` (set by the stream) -> the completed values
         and a mask of the FAPs this filled in."""

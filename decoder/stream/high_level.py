@@ -148,6 +148,29 @@ class HighLevelDecoder:
     def reset(self) -> None:
         self.__init__(self.interpolate, self.tabled, self.fit)
 
+    def retarget(self, tabled=(), fit=None) -> None:
+        """Go on for another face (a participant's own head arrived mid-stream): its
+        tabled visemes / expressions and its Face Interpolation Table, keeping what the
+        stream has set so far (held FAPs, selections, definitions)."""
+        from .fap_interpolation import FapInterpolator
+
+        if tuple(tabled) == self.tabled and fit is self.fit:
+            return
+        self.tabled, self.fit = tuple(tabled), fit
+        self._interp = FapInterpolator(fit=fit) if self.interpolate else None
+        for fap, k in self.tabled:
+            table = self.visemes if fap == 1 else self.expressions
+            if 0 < k < len(table):
+                table[k] = 0.0
+
+    def for_rig(self, values: np.ndarray, rig) -> np.ndarray:
+        """A frame's values (:meth:`frame`) as ``rig.pose`` takes them: for a face with
+        its own viseme / expression tables, the weights of those appended (see
+        :func:`resolve_for_rig`)."""
+        if not getattr(rig, "high_channels", None):
+            return values
+        return np.concatenate([values, rig.high_level_weights(self.viseme, self.expression)]).astype(values.dtype)
+
     def frame(self, values: np.ndarray, mask: np.ndarray, viseme=None, expression=None) -> np.ndarray:
         """Feed one frame; returns ``(68,)`` float FAP units (entries 0 and 1 are 0)."""
         mask = np.asarray(mask, bool)

@@ -280,7 +280,7 @@ def interpolation_drops(target: np.ndarray, have: np.ndarray, tols: np.ndarray, 
     def narrowed(trial):
         """Per source FAP, its band (lo, hi) narrowed for the FAPs of ``trial`` left to
         the interpolation; None if one of them cannot be rebuilt within budget."""
-        targets, roots, factors = interp.plan(have & ~trial)
+        targets, roots, factors = interp.linear_plan(have & ~trial)
         where = dict(zip(targets.tolist(), zip(roots.tolist(), factors.tolist())))
         bands = {}
         for d in np.flatnonzero(trial).tolist():
@@ -487,7 +487,7 @@ def _player_interpolator():
 def interpolation_roots(have: np.ndarray) -> np.ndarray:
     """``(68,)`` bool: the FAPs the player interpolates others from, given the FAPs set."""
     out = np.zeros(FAP_COUNT, bool)
-    out[_player_interpolator().plan(np.asarray(have, bool))[1]] = True
+    out[_player_interpolator().linear_plan(np.asarray(have, bool))[1]] = True
     return out
 
 
