@@ -24,16 +24,8 @@ import time
 
 import numpy as np
 
+from .benchrows import median_time as _median_time
 from .benchrows import row as _row
-
-
-def _median_time(fn, repeat: int) -> tuple[float, list[float]]:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), times
 
 
 def synthetic_fap_stream(frames: int, seed: int = 5) -> list[np.ndarray]:
@@ -709,6 +701,9 @@ def run_benchmarks(size=(512, 512), repeat: int = 5, frames: int = 120,
     from .bench_track import track_rows
 
     rows += track_rows(quick=repeat < 3)
+    from .bench_substitute import substitute_rows
+
+    rows += substitute_rows(repeat, frames)
     renderer = r.ctx.info.get("GL_RENDERER", "?")
     rows.append({"metric": "OpenGL renderer", "median": renderer, "unit": "", "target": "", "runs": 0})
     r.release()

@@ -188,6 +188,11 @@ class TableRig:
 
     # ---------------------------------------------------------------- frames
     @property
+    def n_stored(self) -> int:
+        """Displacement components its tables store (the sparse matrix's entries)."""
+        return int(self._matrix.nnz)
+
+    @property
     def n_channels(self) -> int:
         return len(self._channel_units)
 
