@@ -494,12 +494,17 @@ class _Tokens:
         if tok in ("{", "["):
             depth, close = 1, "}" if tok == "{" else "]"
             opened = tok
-            while depth:
-                t = self.next()
+            toks, i, n = self.toks, self.i, len(self.toks)
+            while depth and i < n:             # (a scene graph is millions of tokens: no calls)
+                t = toks[i][0]
+                i += 1
                 if t == opened:
                     depth += 1
                 elif t == close:
                     depth -= 1
+            self.i = i
+            if depth:
+                raise InputError("unexpected end of the FDP node", self.source, self.line())
             return
         if self.peek() == "{":                 # NodeName { ... }
             self.skip_value()

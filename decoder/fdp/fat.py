@@ -566,10 +566,10 @@ def format_numbers(values, per_line: int = 0, digits: int = 9) -> str:
     return text + ((",\n        " if n else "") + format_numbers(rest, 0, digits) if len(rest) else "")
 
 
-def format_tables(face_tables, digits: int = 9) -> str:
+def format_tables(face_tables, digits: int = 9, per_line: int = 3) -> str:
     """``FaceDefTables`` nodes as scene text (the value of ``faceDefTables``: a list);
     every node they refer to must have a DEF name; ``digits``: significant digits of
-    the displacements."""
+    the displacements, ``per_line`` numbers of them to a line."""
     def ref(node: Node) -> str:
         if not node.name:
             raise ValueError(f"a {node.type} that a table refers to has no DEF name")
@@ -584,7 +584,7 @@ def format_tables(face_tables, digits: int = 9) -> str:
                 out.append(f"      FaceDefMesh {{\n        faceSceneGraphNode USE {ref(m.node)}\n"
                            f"        intervalBorders [ {format_numbers(m.borders)} ]\n"
                            f"        coordIndex [ {' '.join(str(int(i)) for i in m.coord_index)} ]\n"
-                           f"        displacements [\n        {format_numbers(m.displacements, 3, digits)} ]\n      }}")
+                           f"        displacements [\n        {format_numbers(m.displacements, per_line, digits)} ]\n      }}")
             out.append("    ]")
         if t.transforms:
             out.append("    faceDefTransform [")

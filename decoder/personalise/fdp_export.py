@@ -215,7 +215,7 @@ def export_fdp(head: HeadModel, rig, image_name: str = "face.png",
             "Face {\n fdp FDP {\n"
             f"  featurePointsCoord Coordinate {{ point [\n      {points} ] }}\n"
             f"  faceSceneGraph [\n{scene}\n  ]\n"
-            f"  faceDefTables {fat.format_tables(face_tables, digits=6)}\n"
+            f"  faceDefTables {fat.format_tables(face_tables, digits=6, per_line=12)}\n"
             " }\n"
             f" fit {fat.format_fit(fat.default_fit())}\n"
             "}\n")
@@ -314,7 +314,7 @@ def _scene_graph(head: HeadModel, xf: dict, image_name: str) -> tuple[str, dict]
     for name, (part, _) in _PARTS.items():
         a, b = head.part_ranges[part]
         tri = head.part_triangles(part)
-        geo = [f"coord Coordinate {{ point [\n        {fat.format_numbers(head.positions[a:b], 3, 7)} ] }}",
+        geo = [f"coord Coordinate {{ point [\n        {fat.format_numbers(head.positions[a:b], 12, 7)} ] }}",
                f"coordIndex [ {' '.join(f'{i} {j} {k} -1' for i, j, k in (tri - a).tolist())} ]"]
         appearance = "Appearance { material Material { diffuseColor 1 1 1 } }"
         if tex is not None:
@@ -328,12 +328,12 @@ def _scene_graph(head: HeadModel, xf: dict, image_name: str) -> tuple[str, dict]
                 uv = _eye_uv(head, slice(0, len(head.positions)), tex.eye_rect, theta_max, float(tex.eye_iris_angle),
                              float(tex.eye_pupil_angle))[tex.vertex[used]]
             st = np.c_[uv[:, 0], 1.0 - uv[:, 1]]            # VRML: (0, 0) bottom-left
-            geo += [f"texCoord TextureCoordinate {{ point [\n        {fat.format_numbers(st, 2, 6)} ] }}",
+            geo += [f"texCoord TextureCoordinate {{ point [\n        {fat.format_numbers(st, 12, 6)} ] }}",
                     f"texCoordIndex [ {' '.join(f'{i} {j} {k} -1' for i, j, k in remap[rt].tolist())} ]"]
             appearance = (f"Appearance {{ material Material {{ diffuseColor 1 1 1 }} "
                           f"texture ImageTexture {{ url \"{image_name}\" }} }}")
         else:
-            geo.append(f"color Color {{ color [\n        {fat.format_numbers(colors[a:b], 3, 4)} ] }}")
+            geo.append(f"color Color {{ color [\n        {fat.format_numbers(colors[a:b], 12, 4)} ] }}")
         shapes[name] = (f"Shape {{\n      appearance {appearance}\n      geometry DEF {name} IndexedFaceSet {{\n"
                         "        solid FALSE creaseAngle 1.2\n        " + "\n        ".join(geo) + "\n      } }")
     if tex is not None:
