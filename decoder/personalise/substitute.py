@@ -56,6 +56,7 @@ __all__ = ["DEFAULT_COLOR", "TableRig", "substitute_model", "table_coefficients"
 
 #: the colour of a face set without Material or texture (sRGB)
 DEFAULT_COLOR = (0.80, 0.62, 0.52)
+_EYE4 = np.eye(4)
 #: FAP 1 / 2 weights run 0..63 (viseme_blend, expression_intensity)
 _HIGH_MAX = 63.0
 #: FAP values played through the tables are kept within this (FAP units): beyond every range
@@ -116,6 +117,7 @@ class TableRig:
                 local.append(inst.mesh.positions)
                 n_local += len(inst.mesh.positions)
         self._local0 = np.concatenate(local).astype(np.float64) if local else np.zeros((0, 3))
+        self._local0_flat = self._local0.ravel()
         # instances: world vertex range <- local range, through a chain of transforms
         self._transforms: list[_Transform] = []
         index: dict[int, int] = {}
@@ -181,6 +183,7 @@ class TableRig:
              (np.concatenate(rows) if rows else np.zeros(0, np.int64),
               np.concatenate(cols) if cols else np.zeros(0, np.int64))),
             shape=(3 * n_local, col)) if n_local else sp.csr_matrix((0, col))
+        self._matrix.eliminate_zeros()          # held intervals and unmoved axes cost nothing a frame
         self._animated = [k for k, t in enumerate(self._transforms) if t.rotations or t.translations or t.scales]
         for t in self._transforms:
             t.rotations.sort(key=lambda r: r[0])
@@ -236,7 +239,9 @@ class TableRig:
         if self._matrix.shape[1]:
             c = table_coefficients(ch, self._fap_of, self._lo, self._hi)
             if np.any(c):
-                local = local + (self._matrix @ c).reshape(-1, 3)
+                local = self._matrix @ c
+                local += self._local0_flat
+                local = local.reshape(-1, 3)
         mats = [t.matrix for t in self._transforms]
         for k in self._animated:
             mats[k] = self._animated_matrix(self._transforms[k], ch)
@@ -246,7 +251,12 @@ class TableRig:
             for k in chain:
                 M = M @ mats[k]
             p = local[base:base + (b - a)]
-            out[a:b] = p @ M[:3, :3].T + M[:3, 3]
+            if np.array_equal(M, _EYE4):
+                out[a:b] = p
+            else:
+                # in float32, the output's precision (numpy's float64 (N, 3) x (3, 3) is slow)
+                np.matmul(p.astype(np.float32), M[:3, :3].T.astype(np.float32), out=out[a:b])
+                out[a:b] += M[:3, 3].astype(np.float32)
         return Pose(out)
 
     @staticmethod
@@ -256,7 +266,15 @@ class TableRig:
         for channel, axis, per in t.rotations:
             if ch[channel]:
                 R = R @ vrml.rotation_matrix((*axis, per * ch[channel]))
-        trans = f["translation"] + sum((ch[c] * d for c, d in t.translations), np.zeros(3))
+        trans = f["translation"].copy()
+        for c, d in t.translations:
+            trans += ch[c] * d
+        if not t.scales and f["scaleOrientation"][3] == 0 and np.all(f["scale"] == 1):
+            # T * C * R * -C, without the five 4x4 products (the common case: a turn, a shift)
+            M = np.eye(4)
+            M[:3, :3] = R
+            M[:3, 3] = trans + f["center"] - R @ f["center"]
+            return M
         scale = f["scale"] * (1.0 + sum((ch[c] * d for c, d in t.scales), np.zeros(3)))
         return vrml.compose_transform(trans, f["center"], f["rotation"], f["scaleOrientation"], scale,
                                       rotation_matrix=R)
