@@ -25,26 +25,8 @@ import time
 import numpy as np
 
 from .benchrows import median_time as _median_time
+from .benchrows import synthetic_fap_stream
 from .benchrows import row as _row
-
-
-def synthetic_fap_stream(frames: int, seed: int = 5) -> list[np.ndarray]:
-    """``frames`` FAP vectors with all 66 low-level FAPs moving smoothly within moderate
-    ranges (the lips apart, the eyes and head turning): a busy talking face."""
-    from .decoder.face import tables
-
-    rng = np.random.default_rng(seed)
-    t = np.arange(frames) / 25.0
-    out = np.zeros((frames, 68))
-    for f in tables.faps()[2:]:
-        amp = 20000.0 if f.is_rotation else 200.0
-        if f.number in (48, 49, 50):
-            amp = 8000.0
-        phase, freq = rng.uniform(0, 2 * np.pi), rng.uniform(0.3, 2.0)
-        wave = np.sin(2 * np.pi * freq * t + phase)
-        out[:, f.number - 1] = amp * (np.abs(wave) if f.unidirectional else wave)
-    out[:, 4] = -250 - 150 * np.abs(np.sin(2 * np.pi * 1.3 * t))     # lower lip down: lips apart
-    return list(out)
 
 
 def _personalisation_rows(head, repeat: int) -> list[dict]:

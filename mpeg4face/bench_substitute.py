@@ -54,8 +54,7 @@ def synthetic_substitute(side: int = 100, per_fap: float = 0.15, seed: int = 3) 
 
 
 def substitute_rows(repeat: int = 3, frames: int = 120) -> list[dict]:
-    from .bench import synthetic_fap_stream
-    from .benchrows import median_time, row
+    from .benchrows import median_time, row, synthetic_fap_stream
     from .decoder.face.rig import generic_rig
     from .decoder.fdp.definition import parse_fdp
     from .decoder.personalise.fdp_export import export_fdp

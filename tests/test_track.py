@@ -300,7 +300,10 @@ def test_send_track_puts_the_tracked_face_into_a_call(identity_video, tmp_path, 
         assert cam["personalised"] and cam["lost"] == 0
         got = read_fap(str(tmp_path / "got.fap"))
         assert len(got) >= 30                                         # 60 frames less the calibration second
-        assert got.values[-1][53 - 1] > 40                              # the smile arrived
+        from mpeg4face.decoder.stream.high_level import resolve_sequence
+
+        # the smile arrived: shown at the end (the coder need not resend a held FAP in the last frame)
+        assert resolve_sequence(got)[-1][53 - 1] > 40
     finally:
         serve.terminate()
         serve.wait(10)

@@ -186,7 +186,7 @@ def export_fdp(head: HeadModel, rig, image_name: str = "face.png",
         if pad_hi:
             borders.append(HOLD_BORDER)
         slopes = np.pad(slopes, ((0, 0), (int(pad_lo), int(pad_hi)), (0, 0)))
-        moves = np.linalg.norm(deltas, axis=2).max(axis=1) > MOVE_EPS
+        moves = np.abs(steps).max(axis=(1, 2)) > 0
         meshes = []
         for name, sl in parts.items():
             idx = np.flatnonzero(moves[sl])
