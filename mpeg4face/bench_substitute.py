@@ -89,6 +89,14 @@ def substitute_rows(repeat: int = 3, frames: int = 120) -> list[dict]:
     t0 = time.perf_counter()
     back, back_rig = substitute_model(parse_fdp(out.text, "face.wrl"), rig.head)
     rows.append(row("export --fdp-out: read back and build its rig", time.perf_counter() - t0, "s", "", None))
+    low = [v[:68] for v in stream]
+    med, s = median_time(lambda: [back_rig.pose(v) for v in low], repeat)
+    rows.append(row(f"export --fdp-out read back: the generic head played through its tables ({back_rig.n_stored:,} "
+                    "stored components): pose per frame", med / len(low) * 1e3, "ms", "<= 1 ms",
+                    [x / len(low) * 1e3 for x in s]))
+    med, s = median_time(lambda: [rig.pose(v) for v in low], repeat)
+    rows.append(row("the same frames on the project's own rig", med / len(low) * 1e3, "ms", "",
+                    [x / len(low) * 1e3 for x in s]))
     h = float(np.ptp(rig.head.positions[:, 1]))
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     worst, means = 0.0, []
