@@ -3,4 +3,20 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
+# the Khronos glTF validator (npm) that the glTF tests run: Node.js from Debian, the
+# validator into .node/ (not committed)
+GLTF_VALIDATOR=gltf-validator@2.0.0-dev.3.10
+if ! command -v node >/dev/null 2>&1 || ! command -v npm >/dev/null 2>&1; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+        echo "test: installing nodejs npm" >&2
+        apt-get update -qq
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends nodejs npm >/dev/null
+    else
+        echo "test: the glTF tests need Node.js and npm (sudo apt-get install nodejs npm)" >&2
+    fi
+fi
+if [ ! -f .node/node_modules/gltf-validator/package.json ] && command -v npm >/dev/null 2>&1; then
+    echo "test: installing $GLTF_VALIDATOR into .node/" >&2
+    npm install --silent --no-audit --no-fund --prefix .node "$GLTF_VALIDATOR" >/dev/null
+fi
 exec .venv/bin/python -m pytest -q "$@"

@@ -37,7 +37,8 @@ STAGES = {
     "mpeg4face.net": ((D,), ("websockets", "nats")),
     "mpeg4face.shaders": ((), ()),
     # the command line, the benchmark and audio I/O sit on top of everything
-    "mpeg4face": (("mpeg4face",), ("numpy", "scipy", "PIL", "sounddevice", "fast_simplification", "websockets")),
+    "mpeg4face": (("mpeg4face",), ("numpy", "scipy", "PIL", "sounddevice", "fast_simplification", "websockets",
+                                    "pygltflib")),
 }
 
 

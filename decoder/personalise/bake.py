@@ -95,10 +95,12 @@ class SampledRig:
     tolerance: float             # model units
 
 
-def sample_rig(head: HeadModel, rig, tolerance: float | None = None, max_splits: int = 64) -> SampledRig:
+def sample_rig(head: HeadModel, rig, tolerance: float | None = None, max_splits: int = 64,
+               ranges: dict | None = None) -> SampledRig:
     """The rig of ``head`` sampled (see the module docstring); ``tolerance`` model units
     (default :data:`DEFAULT_TOLERANCE` of the head's height), ``max_splits`` interval
-    splits per FAP at most."""
+    splits per FAP at most; ``ranges``: FAP number -> (lo, hi) FAP units to sample
+    instead of the FAP's whole range."""
     p0 = np.asarray(head.positions, np.float64)
     height = float(np.ptp(p0[:, 1]))
     tol = DEFAULT_TOLERANCE * height if tolerance is None else float(tolerance)
@@ -126,10 +128,9 @@ def sample_rig(head: HeadModel, rig, tolerance: float | None = None, max_splits:
 
     out = {}
     for f in tables.faps()[2:]:
-        lo, hi = fap_range(f)
+        lo, hi = (ranges or {}).get(f.number, fap_range(f))
         if lo == hi:
             continue
-        unit = head.fapu.unit(f.fapu) if f.fapu else 1.0
         samples = _sample(lambda value, fap=f.number: local_delta(fap, value), lo, hi, tol, np.zeros_like(p0),
                           max_splits)
         keys = sorted(samples)
@@ -138,7 +139,7 @@ def sample_rig(head: HeadModel, rig, tolerance: float | None = None, max_splits:
         steps[np.abs(steps) < MOVE_EPS] = 0.0            # the rig's float32 rounding, not motion
         moves = np.abs(steps).max(axis=(1, 2)) > 0
         if moves.any():
-            out[f.number] = FapSamples(f.number, np.asarray(keys), steps / np.diff(keys)[None, :, None] / unit, moves)
+            out[f.number] = FapSamples(f.number, np.asarray(keys), steps / np.diff(keys)[None, :, None], moves)
     return SampledRig(xf, out, tol)
 
 

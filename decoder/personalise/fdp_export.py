@@ -85,7 +85,7 @@ def export_fdp(head: HeadModel, rig, image_name: str = "face.png",
                 borders.insert(0, -HOLD_BORDER)
             if pad_hi:
                 borders.append(HOLD_BORDER)
-            slopes = np.pad(slopes, ((0, 0), (int(pad_lo), int(pad_hi)), (0, 0)))
+            slopes = np.pad(slopes, ((0, 0), (int(pad_lo), int(pad_hi)), (0, 0))) / unit     # per FAPU
             for name, sl in parts.items():
                 idx = np.flatnonzero(fs.moves[sl])
                 if len(idx):

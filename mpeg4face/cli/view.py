@@ -303,9 +303,10 @@ def cmd_export(args) -> int:
     from ..decoder.fdp.obj import write_obj
 
     if not args.out and not args.fdp_out:
-        raise InputError("name an output: --out MESH.obj and/or --fdp-out FACE.wrl", "export")
-    if args.out and not args.out.lower().endswith(".obj"):
-        raise InputError(f"{args.out!r}: the mesh is written as OBJ (use a .obj name)", "--out")
+        raise InputError("name an output: --out MESH.obj|HEAD.glb|HEAD.gltf and/or --fdp-out FACE.wrl", "export")
+    gltf = bool(args.out) and args.out.lower().endswith((".glb", ".gltf"))
+    if args.out and not gltf and not args.out.lower().endswith(".obj"):
+        raise InputError(f"{args.out!r}: the mesh is written as OBJ, or as glTF 2.0 (.glb, .gltf)", "--out")
     if args.out:
         check_writable(args.out)
     if args.fp_json:
@@ -315,11 +316,13 @@ def cmd_export(args) -> int:
         tol = args.fdp_tolerance
         if tol is not None and not (np.isfinite(tol) and 0.0001 <= tol <= 10):
             raise InputError(f"--fdp-tolerance {tol:g}: give 0.0001 .. 10 (%% of the head's height)", "--fdp-tolerance")
-    head, rig = head_and_rig(args, need_rig=bool(args.fap or args.fdp_out))
+    head, rig = head_and_rig(args, need_rig=bool(args.fap or args.fdp_out or gltf))
     if args.fdp_out:
         _export_fdp(args, head, rig)
         if not args.out:
             return EXIT_OK
+    if gltf:
+        return _export_gltf(args, head, rig)
     positions = head.positions
     what = f"head personalised by {args.fdp}" if args.fdp else "generic head (CC0 MakeHuman)"
     note = f"mpeg4face {what}, neutral"
@@ -354,6 +357,30 @@ def cmd_export(args) -> int:
         with atomic_output(args.fp_json, "w") as fh:
             json.dump(doc, fh, indent=1)
             fh.write("\n")
+    return EXIT_OK
+
+
+def _export_gltf(args, head, rig) -> int:
+    from ..decoder.atomic import atomic_output
+    from ..decoder.errors import InputError
+    from ..decoder.face.rig import FaceRig
+    from ..gltf_export import build_gltf, gltf_bytes
+
+    if not isinstance(rig, FaceRig):
+        raise InputError(f"{args.fdp}: a substitute model has no FAP rig of this project to export as glTF",
+                         "--out")
+    values, fps = None, 25.0
+    if args.fap:
+        seq = load_fap(args.fap)
+        values, fps = stream_values(seq, args, rig)[:, :68], seq.fps
+    doc = build_gltf(head, rig, values, fps)
+    data = gltf_bytes(doc, binary=args.out.lower().endswith(".glb"))
+    with atomic_output(args.out, "wb") as fh:
+        fh.write(data)
+    prim = doc.meshes[0].primitives[0]
+    tell(f"mpeg4face: wrote {args.out} ({len(data) / 1e6:.1f} MB: {len(prim.targets)} morph "
+         f"targets, {len(doc.skins[0].joints)} joints" + (f", an animation of {len(values)} frames" if values is not None
+                                                           else "") + ")")
     return EXIT_OK
 
 

@@ -1,0 +1,320 @@
+"""glTF 2.0 export: the (personalised) head with its FAPs as morph targets and joints,
+optionally with a FAP stream as an animation, for glTF viewers, three.js, Blender,
+Unity and Unreal.
+
+What the file holds (built with ``pygltflib``; one binary buffer):
+
+* **One mesh** of every part of the head (one primitive; vertex colours, or the texture
+  atlas of a textured head), with normals.
+* **Joints** for what the rig does rigidly (:func:`~.decoder.personalise.bake.sample_rig`):
+  ``head_yaw`` at 7.1 (FAP 49) with ``head_pitch_roll`` under it (48 then 50, so the head
+  turns as ``yaw @ pitch @ roll``), ``eye_l`` / ``eye_r`` at the eyeball centres (yaw
+  then pitch; thrust as translation) and ``jaw`` at the chin 2.1 (open_jaw turns it
+  about x; open_jaw, thrust_jaw and shift_jaw translate it), all under ``root``.  Every
+  vertex is bound to one joint with weight 1: skin and upper teeth to
+  ``head_pitch_roll``, eyes to theirs, lower teeth and tongue to ``jaw``.
+* **Morph targets** for everything else, named by the standard: a FAP whose field is
+  linear (the lips, brows, cheeks, nose, ears) is one target, ``raise_b_midlip``, at
+  FAP value 1024 (weight = value / 1024, negative for negative values).  A FAP that
+  moves vertices nonlinearly (the eyelids over the eyeballs, the jaw's pull on the
+  skin, the tongue's roll, the lower neck that turns less than the head) is one target
+  per sampled interval, ``close_t_l_eyelid[0:270]``, whose weight runs 0..1 across it.
+  ``mesh.extras.targetNames`` lists the names (three.js and Blender read them);
+  ``mesh.extras.mpeg4face`` says which FAP and interval each is.
+* **An animation** (``--fap``): morph weights and joint rotations / translations per
+  frame, linear between frames, from the stream as the player resolves it.
+
+Units: model units (decimetres for the generic head), radians; +y up, +z forward.
+"""
+from __future__ import annotations
+
+import base64
+import json
+
+import numpy as np
+
+from .decoder.face import tables
+
+__all__ = ["JOINTS", "LINEAR_WEIGHT_SCALE", "build_gltf", "gltf_bytes"]
+
+#: a linear FAP's morph target is its displacement at this FAP value (FAP units)
+LINEAR_WEIGHT_SCALE = 1024.0
+#: the joints: name -> (the rig transform it carries, its parent); the root carries none
+JOINTS = {"root": (None, None), "head_yaw": ("HeadYaw", "root"), "head_pitch_roll": ("HeadPitchRoll", "head_yaw"),
+          "eye_l": ("EyeL", "head_pitch_roll"), "eye_r": ("EyeR", "head_pitch_roll"),
+          "jaw": ("Jaw", "head_pitch_roll")}
+#: the joint each part is bound to
+_PART_JOINT = {"skin": "head_pitch_roll", "teeth_upper": "head_pitch_roll", "eye_l": "eye_l", "eye_r": "eye_r",
+               "teeth_lower": "jaw", "tongue": "jaw"}
+#: sampling of the nonlinear FAPs for morph targets: the bound (fraction of the head's height), splits per FAP
+GLTF_TOLERANCE = 5e-4
+GLTF_SPLITS = 10
+#: a FAP's two sides are one linear target when they differ by less than this over the range
+#: (a fraction of the head's height)
+LINEAR_MERGE = 2e-6
+#: the head rotations' morph targets (the lower neck's) cover +-60 degrees, where heads turn
+#: (beyond it the neck keeps the last interval's shape while the joints turn on)
+HEAD_TURN_LIMIT = np.pi / 3
+
+
+def _quaternion(R: np.ndarray) -> list[float]:
+    """(x, y, z, w) of a rotation matrix."""
+    m = R
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = np.sqrt(tr + 1.0) * 2
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    q = np.asarray(q, float)
+    q /= np.linalg.norm(q)
+    return (q if q[3] >= 0 else -q).tolist()
+
+
+def _morphs(sampled, height: float) -> list[dict]:
+    """Morph targets: name, FAP, kind ("linear": weight = value / scale; "interval":
+    weight 0..1 across [lo, hi]), and the (N, 3) displacement."""
+    out = []
+    for fap, fs in sorted(sampled.faps.items()):
+        name = tables.fap(fap).name
+        b, slopes = fs.borders, fs.slopes
+        pos = b[:-1] >= 0
+        # one field on both sides (to the rig's float32 rounding over the range): one target
+        reach = float(np.abs(b).max())
+        if np.abs(slopes - slopes[:, -1:]).max() * reach <= LINEAR_MERGE * height:
+            out.append({"name": name, "fap": fap, "kind": "linear", "scale": LINEAR_WEIGHT_SCALE,
+                        "target": slopes[:, -1] * LINEAR_WEIGHT_SCALE})
+            continue
+        for i in range(len(b) - 1):
+            lo, hi = float(b[i]), float(b[i + 1])
+            width = hi - lo
+            # from 0 outwards: a positive interval's target is the motion from lo to hi, a
+            # negative one's from hi down to lo (both weights then run 0..1)
+            target = slopes[:, i] * (width if pos[i] else -width)
+            out.append({"name": f"{name}[{lo:g}:{hi:g}]", "fap": fap, "kind": "interval", "lo": lo, "hi": hi,
+                        "target": target})
+    return out
+
+
+def morph_weights(morphs: list[dict], values: np.ndarray) -> np.ndarray:
+    """``(F, M)`` morph weights for ``(F, 68)`` clamped FAP values."""
+    v = np.atleast_2d(values)
+    w = np.zeros((len(v), len(morphs)), np.float32)
+    for k, m in enumerate(morphs):
+        f = v[:, m["fap"] - 1]
+        if m["kind"] == "linear":
+            w[:, k] = f / m["scale"]
+        elif m["lo"] >= 0:
+            w[:, k] = (np.clip(f, m["lo"], m["hi"]) - m["lo"]) / (m["hi"] - m["lo"])
+        else:
+            w[:, k] = (m["hi"] - np.clip(f, m["lo"], m["hi"])) / (m["hi"] - m["lo"])
+    return w
+
+
+def joint_pose(sampled, values: np.ndarray, rest: dict) -> dict:
+    """Each joint's local (translation (3,), rotation (3, 3)) for one frame's clamped FAP
+    values (``rest``: the joints' rest translations)."""
+    out = {}
+    for name, (tname, _) in JOINTS.items():
+        if tname is None:
+            out[name] = (rest[name], np.eye(3))
+            continue
+        t = sampled.transforms[tname]
+        R = np.eye(3)
+        for fap, axis, rate in sorted(t.rotations, key=lambda r: r[0]):
+            a = rate * values[fap - 1]
+            if a:
+                c, s = np.cos(a), np.sin(a)
+                x, y, z = axis
+                C = 1 - c
+                R = R @ np.array([[c + x * x * C, x * y * C - z * s, x * z * C + y * s],
+                                  [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
+                                  [z * x * C - y * s, z * y * C + x * s, c + z * z * C]])
+        shift = sum((d * values[fap - 1] for fap, d in t.translations), np.zeros(3))
+        out[name] = (rest[name] + shift, R)
+    return out
+
+
+def _normals(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    p = positions[triangles]
+    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    out = np.zeros_like(positions)
+    for k in range(3):
+        np.add.at(out, triangles[:, k], n)
+    length = np.linalg.norm(out, axis=1, keepdims=True)
+    return np.where(length > 0, out / np.maximum(length, 1e-30), np.array([0.0, 0.0, 1.0]))
+
+
+def build_gltf(head, rig, values: np.ndarray | None = None, fps: float = 25.0, name: str = "mpeg4face head"):
+    """A ``pygltflib.GLTF2`` of ``head`` and its :class:`~.decoder.face.rig.FaceRig`;
+    with ``values`` ``(F, 68)`` (FAP units, as :func:`~.decoder.stream.high_level.resolve_sequence`
+    gives them) an animation of them at ``fps``."""
+    import pygltflib as g
+
+    from .decoder.personalise.bake import eye_uv, sample_rig, vertex_colors
+    from .decoder.personalise.colour import srgb_to_linear
+
+    height = float(np.ptp(head.positions[:, 1]))
+    turn = HEAD_TURN_LIMIT / tables.AU
+    sampled = sample_rig(head, rig, GLTF_TOLERANCE * height, GLTF_SPLITS, {f: (-turn, turn) for f in (48, 49, 50)})
+    morphs = _morphs(sampled, height)
+    tex = head.texture
+    if tex is not None:
+        vmap = np.asarray(tex.vertex, np.int64)
+        triangles = np.asarray(tex.triangles, np.uint32)
+        uv = np.asarray(tex.uv, np.float64).copy()
+        for part in ("eye_l", "eye_r"):
+            a, b = head.part_ranges[part]
+            sel = (vmap >= a) & (vmap < b)
+            uv[sel] = eye_uv(head, slice(0, head.n_vertices), tex.eye_rect, float(tex.eye_theta_max),
+                             float(tex.eye_iris_angle), float(tex.eye_pupil_angle))[vmap[sel]]
+    else:
+        vmap = np.arange(head.n_vertices)
+        triangles = np.asarray(head.triangles, np.uint32)
+        uv = None
+    positions = np.asarray(head.positions, np.float64)[vmap]
+    normals = _normals(positions, triangles.astype(np.int64))
+    joint_names = list(JOINTS)
+    part_of = np.empty(head.n_vertices, np.int64)
+    for part, joint in _PART_JOINT.items():
+        a, b = head.part_ranges[part]
+        part_of[a:b] = joint_names.index(joint)
+    joints = np.zeros((len(vmap), 4), np.uint8)
+    joints[:, 0] = part_of[vmap]
+    weights = np.zeros((len(vmap), 4), np.float32)
+    weights[:, 0] = 1.0
+    # joint positions at rest (world) and their local translations
+    world = {"root": np.zeros(3)}
+    for jname, (tname, _) in JOINTS.items():
+        if tname is not None:
+            world[jname] = np.asarray(sampled.transforms[tname].center, float)
+    rest = {j: world[j] - (world[p] if p else 0.0) for j, (_, p) in JOINTS.items()}
+
+    blob = bytearray()
+    doc = g.GLTF2(asset=g.Asset(generator="mpeg4face", version="2.0"))
+
+    def view(data: bytes, target=None) -> int:
+        while len(blob) % 4:
+            blob.append(0)
+        doc.bufferViews.append(g.BufferView(buffer=0, byteOffset=len(blob), byteLength=len(data), target=target))
+        blob.extend(data)
+        return len(doc.bufferViews) - 1
+
+    def accessor(array: np.ndarray, kind: str, ctype: int, target=None, minmax: bool = False) -> int:
+        a = np.ascontiguousarray(array)
+        acc = g.Accessor(bufferView=view(a.tobytes(), target), componentType=ctype, count=len(a), type=kind)
+        if minmax:
+            acc.min = np.atleast_1d(a.min(axis=0)).astype(float).tolist()
+            acc.max = np.atleast_1d(a.max(axis=0)).astype(float).tolist()
+        doc.accessors.append(acc)
+        return len(doc.accessors) - 1
+
+    attrs = g.Attributes(
+        POSITION=accessor(positions.astype(np.float32), g.VEC3, g.FLOAT, g.ARRAY_BUFFER, True),
+        NORMAL=accessor(normals.astype(np.float32), g.VEC3, g.FLOAT, g.ARRAY_BUFFER),
+        JOINTS_0=accessor(joints, g.VEC4, g.UNSIGNED_BYTE, g.ARRAY_BUFFER),
+        WEIGHTS_0=accessor(weights, g.VEC4, g.FLOAT, g.ARRAY_BUFFER))
+    if uv is not None:
+        attrs.TEXCOORD_0 = accessor(uv.astype(np.float32), g.VEC2, g.FLOAT, g.ARRAY_BUFFER)
+    else:
+        colors = srgb_to_linear(vertex_colors(head))[vmap]
+        attrs.COLOR_0 = accessor(colors.astype(np.float32), g.VEC3, g.FLOAT, g.ARRAY_BUFFER)
+    # morph targets: sparse accessors (only the vertices a target moves)
+    targets = []
+    index_type = g.UNSIGNED_SHORT if len(vmap) < 65536 else g.UNSIGNED_INT
+    for m in morphs:
+        d = np.asarray(m["target"], np.float32)[vmap]
+        moved = np.flatnonzero(np.abs(d).max(axis=1) > 0).astype(np.uint16 if index_type == g.UNSIGNED_SHORT
+                                                                  else np.uint32)
+        acc = g.Accessor(componentType=g.FLOAT, count=len(vmap), type=g.VEC3,
+                         min=np.minimum(d.min(axis=0), 0).astype(float).tolist(),
+                         max=np.maximum(d.max(axis=0), 0).astype(float).tolist())
+        acc.byteOffset = None                            # no bufferView: zeros, then the sparse values
+        if len(moved):
+            acc.sparse = g.Sparse(count=len(moved),
+                                  indices=g.AccessorSparseIndices(bufferView=view(moved.tobytes()), componentType=index_type),
+                                  values=g.AccessorSparseValues(bufferView=view(np.ascontiguousarray(d[moved]).tobytes())))
+        doc.accessors.append(acc)
+        targets.append({"POSITION": len(doc.accessors) - 1})
+    prim = g.Primitive(attributes=attrs, indices=accessor(triangles.ravel(), g.SCALAR, g.UNSIGNED_INT,
+                                                          g.ELEMENT_ARRAY_BUFFER, True),
+                       material=0, mode=g.TRIANGLES)
+    prim.targets = [g.Attributes(POSITION=t["POSITION"]) for t in targets]
+    names = [m["name"] for m in morphs]
+    info = [{k: m[k] for k in ("fap", "kind", "scale", "lo", "hi") if k in m} for m in morphs]
+    doc.meshes.append(g.Mesh(name="head", primitives=[prim], weights=[0.0] * len(morphs),
+                             extras={"targetNames": names, "mpeg4face": {"targets": info, "units": head.units}}))
+    pbr = g.PbrMetallicRoughness(baseColorFactor=[1, 1, 1, 1], metallicFactor=0.0, roughnessFactor=0.6)
+    if tex is not None:
+        import io
+
+        from PIL import Image
+
+        png = io.BytesIO()
+        Image.fromarray(np.asarray(tex.atlas, np.uint8)).save(png, format="PNG")
+        doc.images.append(g.Image(bufferView=view(png.getvalue()), mimeType="image/png"))
+        doc.samplers.append(g.Sampler(magFilter=g.LINEAR, minFilter=g.LINEAR_MIPMAP_LINEAR))
+        doc.textures.append(g.Texture(sampler=0, source=0))
+        pbr.baseColorTexture = g.TextureInfo(index=0)
+    doc.materials.append(g.Material(name="face", pbrMetallicRoughness=pbr, doubleSided=True))
+    # nodes: 0 the mesh, then the joints
+    doc.nodes.append(g.Node(name="head", mesh=0, skin=0))
+    jindex = {}
+    for jname in joint_names:
+        jindex[jname] = len(doc.nodes)
+        doc.nodes.append(g.Node(name=jname, translation=rest[jname].tolist()))
+    for jname, (_, parent) in JOINTS.items():
+        if parent is not None:
+            doc.nodes[jindex[parent]].children.append(jindex[jname])
+    ibm = np.zeros((len(joint_names), 4, 4), np.float32)
+    for k, jname in enumerate(joint_names):
+        m = np.eye(4)
+        m[:3, 3] = -world[jname]
+        ibm[k] = m.T                                     # glTF matrices are column-major
+    doc.skins.append(g.Skin(name="rig", joints=[jindex[j] for j in joint_names], skeleton=jindex["root"],
+                            inverseBindMatrices=accessor(ibm.reshape(-1, 16), g.MAT4, g.FLOAT)))
+    doc.scenes.append(g.Scene(name=name, nodes=[0, jindex["root"]]))
+    doc.scene = 0
+    if values is not None and len(values):
+        clamped = np.stack([rig.clamp(np.asarray(v, float)) for v in values])
+        times = (np.arange(len(clamped)) / float(fps)).astype(np.float32)
+        t_acc = accessor(times, g.SCALAR, g.FLOAT, minmax=True)
+        anim = g.Animation(name="FAP stream")
+        w = morph_weights(morphs, clamped)
+        anim.samplers.append(g.AnimationSampler(input=t_acc, output=accessor(w.ravel(), g.SCALAR, g.FLOAT),
+                                                interpolation="LINEAR"))
+        anim.channels.append(g.AnimationChannel(sampler=0, target=g.AnimationChannelTarget(node=0, path="weights")))
+        poses = [joint_pose(sampled, v, rest) for v in clamped]
+        for jname in joint_names[1:]:
+            rot = np.asarray([_quaternion(p[jname][1]) for p in poses], np.float32)
+            trans = np.asarray([p[jname][0] for p in poses], np.float32)
+            for path, data, kind in (("rotation", rot, g.VEC4), ("translation", trans, g.VEC3)):
+                if np.ptp(data, axis=0).max() == 0:
+                    continue                             # this joint never moves this way
+                anim.samplers.append(g.AnimationSampler(input=t_acc, output=accessor(data, kind, g.FLOAT),
+                                                        interpolation="LINEAR"))
+                anim.channels.append(g.AnimationChannel(sampler=len(anim.samplers) - 1,
+                                                        target=g.AnimationChannelTarget(node=jindex[jname],
+                                                                                        path=path)))
+        doc.animations.append(anim)
+    doc.buffers.append(g.Buffer(byteLength=len(blob)))
+    doc.set_binary_blob(bytes(blob))
+    return doc
+
+
+def gltf_bytes(doc, binary: bool = True) -> bytes:
+    """The document as a ``.glb`` (``binary``) or a ``.gltf`` with its buffer as a data URI."""
+    if binary:
+        return b"".join(doc.save_to_bytes())
+    blob = doc.binary_blob()
+    text = json.loads(doc.to_json())
+    text["buffers"] = [{"byteLength": len(blob),
+                        "uri": "data:application/octet-stream;base64," + base64.b64encode(blob).decode()}]
+    return json.dumps(text, separators=(",", ":")).encode()

@@ -1,0 +1,131 @@
+"""glTF 2.0 export (issue 18, first part): the head with FAP morph targets and joints,
+checked by the Khronos validator, and played back from the file alone (tests/gltfkit.py)
+against the project's rig."""
+import json
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import gltfkit
+import numpy as np
+import pygltflib
+import pytest
+from conftest import run_cli
+from mpeg4face.decoder.face import tables
+from mpeg4face.decoder.face.rig import generic_rig
+from mpeg4face.decoder.stream.fap_file import read_fap
+from mpeg4face.decoder.stream.high_level import resolve_sequence
+
+from mpeg4face.gltf_export import LINEAR_WEIGHT_SCALE, build_gltf, gltf_bytes
+
+ROOT = Path(__file__).parents[1]
+SAMPLES = ROOT / "samples"
+VALIDATOR = ROOT / ".node" / "node_modules"
+
+
+def validate(path) -> dict:
+    """The Khronos validator's report (scripts/test.sh installs it into .node/)."""
+    assert shutil.which("node") and (VALIDATOR / "gltf-validator").is_dir(), \
+        "the glTF validator is missing: run scripts/test.sh (it installs Node.js and gltf-validator)"
+    r = subprocess.run(["node", str(ROOT / "tests" / "gltf_validate.js"), str(path)], capture_output=True, text=True,
+                       env={**os.environ, "NODE_PATH": str(VALIDATOR)}, timeout=120, check=False)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
+@pytest.fixture(scope="module")
+def speech_glb(tmp_path_factory):
+    rig = generic_rig()
+    values = resolve_sequence(read_fap(SAMPLES / "speech.fap"))
+    path = tmp_path_factory.mktemp("gltf") / "speech.glb"
+    path.write_bytes(gltf_bytes(build_gltf(rig.head, rig, values, 25.0)))
+    return path, values
+
+
+def _height(rig):
+    return float(np.ptp(rig.head.positions[:, 1]))
+
+
+def test_the_glb_passes_the_khronos_validator(speech_glb):
+    report = validate(speech_glb[0])
+    assert report["issues"]["numErrors"] == 0 and report["issues"]["numWarnings"] == 0, report["issues"]["messages"]
+    info = report["info"]
+    assert info["hasMorphTargets"] and info["hasSkins"] and info["animationCount"] == 1
+    assert info["totalVertexCount"] == generic_rig().head.n_vertices
+
+
+def test_morph_targets_are_named_by_the_standard(speech_glb):
+    doc = pygltflib.GLTF2().load(str(speech_glb[0]))
+    mesh = doc.meshes[0]
+    names = mesh.extras["targetNames"]
+    assert len(names) == len(mesh.primitives[0].targets) == len(mesh.extras["mpeg4face"]["targets"])
+    for name in ("raise_b_midlip", "stretch_l_cornerlip", "raise_l_i_eyebrow", "puff_r_cheek", "raise_nose",
+                 "pull_l_ear"):
+        assert name in names
+    # nonlinear FAPs come as intervals, named by FAP and borders
+    assert any(n.startswith("close_t_l_eyelid[") for n in names)
+    assert any(n.startswith("open_jaw[") for n in names)
+    fap_names = {f.name for f in tables.faps()}
+    assert all(n.split("[")[0] in fap_names for n in names)
+    assert [doc.nodes[j].name for j in doc.skins[0].joints] == ["root", "head_yaw", "head_pitch_roll", "eye_l",
+                                                               "eye_r", "jaw"]
+
+
+def test_translational_faps_are_reproduced_exactly():
+    rig = generic_rig()
+    linear = [f.number for f in tables.faps()[2:] if f.number in (4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 16, 17, 31, 32,
+                                                                   33, 34, 35, 36, 37, 38, 39, 40, 61, 62, 63, 64)]
+    rng = np.random.default_rng(8)
+    values = np.zeros((6, 68))
+    for k in range(6):
+        for fap in linear:
+            lo, hi = tables.fap(fap).intra_range
+            values[k, fap - 1] = rng.uniform(0.3 * lo, 0.3 * hi)
+    doc = build_gltf(rig.head, rig, values, 25.0)
+    back = pygltflib.GLTF2.load_from_bytes(gltf_bytes(doc))
+    names = back.meshes[0].extras["targetNames"]
+    assert all(tables.fap(f).name in names for f in linear)             # each one target, not intervals
+    for k in range(6):
+        err = np.linalg.norm(gltfkit.pose(back, k) - rig.pose(values[k]).positions, axis=1).max()
+        assert err <= 1e-5 * _height(rig), (k, err)
+    # a weight is the FAP value over 1024
+    w = gltfkit.accessor(back, back.animations[0].samplers[0].output).reshape(6, -1)
+    j = names.index("raise_b_midlip")
+    assert np.allclose(w[:, j], values[:, 4] / LINEAR_WEIGHT_SCALE, atol=1e-6)
+
+
+@pytest.mark.parametrize("stream", sorted(p.name for p in SAMPLES.glob("*.fap")))
+def test_the_sample_streams_play_from_the_file_as_on_the_rig(stream, tmp_path):
+    rig = generic_rig()
+    values = resolve_sequence(read_fap(SAMPLES / stream))
+    path = tmp_path / "a.glb"
+    path.write_bytes(gltf_bytes(build_gltf(rig.head, rig, values, 25.0)))
+    doc = pygltflib.GLTF2().load(str(path))
+    assert np.abs(gltfkit.pose(doc) - rig.head.positions).max() < 1e-5 * _height(rig)       # the rest pose
+    e = np.stack([np.linalg.norm(gltfkit.pose(doc, i) - rig.pose(values[i]).positions, axis=1)
+                  for i in range(0, len(values), 4)])
+    print(f"{stream}: max {e.max() / _height(rig) * 100:.3f} %, mean {e.mean() / _height(rig) * 100:.5f} %")
+    assert e.max() <= 0.005 * _height(rig)
+
+
+def test_a_textured_head_exports_as_gltf_with_its_atlas(tmp_path):
+    out = tmp_path / "astro.gltf"
+    r = run_cli("export", "--fdp", str(SAMPLES / "astronaut.json"), "--out", str(out), timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "morph targets" in r.stderr
+    report = validate(out)
+    assert report["issues"]["numErrors"] == 0 and report["info"]["hasTextures"]
+    doc = pygltflib.GLTF2().load(str(out))
+    assert doc.images and doc.materials[0].pbrMetallicRoughness.baseColorTexture is not None
+    uv = gltfkit.accessor(doc, doc.meshes[0].primitives[0].attributes.TEXCOORD_0)
+    assert uv.min() >= 0 and uv.max() <= 1
+
+
+def test_cli_gltf_export_and_its_errors(tmp_path):
+    glb = tmp_path / "anim.glb"
+    r = run_cli("export", "--fap", str(SAMPLES / "blink.fap"), "--out", str(glb), timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "an animation of" in r.stderr and glb.read_bytes()[:4] == b"glTF"
+    r = run_cli("export", "--out", str(tmp_path / "x.stl"))
+    assert r.returncode == 2 and ".glb" in r.stderr and "Traceback" not in r.stderr
