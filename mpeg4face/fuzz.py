@@ -39,7 +39,7 @@ import time
 import numpy as np
 
 PARSERS = ("fap", "fba-file", "fba-stream", "fdp-text", "fdp-json", "fdp-vrml", "fdp-files", "obj", "vrml-surface",
-           "net-client", "net-receiver", "fdp-wire")
+           "net-client", "net-receiver", "fdp-wire", "arkit-csv")
 # the tracker's video input, with the track extra (MediaPipe, OpenCV)
 if __import__("importlib").util.find_spec("mediapipe") is not None:
     PARSERS += ("video",)
@@ -75,6 +75,11 @@ def _corpus(parser: str) -> list[bytes]:
     rng = np.random.default_rng(1)
     samples = os.path.join(_ROOT, "samples")
     out: list[bytes] = []
+    if parser == "arkit-csv":
+        path = os.path.join(samples, "arkit_sample.csv")
+        with open(path, "rb") as fh:
+            lines = fh.read().splitlines()
+        return [b"\n".join(lines[:40]) + b"\n", b"\n".join(lines[:1] + lines[60:70]) + b"\n"]
     if parser in ("fap", "fba-file", "fba-stream"):
         seqs = []
         for name in ("smile", "blink", "speech", "look_around", "head_turn"):
@@ -346,6 +351,13 @@ def _fap(data, rng):
     _finite_sequence(seq)
 
 
+def _arkit_csv(data, rng):
+    from .encoder.arkit import parse_arkit_csv
+
+    seq = parse_arkit_csv(data.decode("utf-8", errors="replace"), "fuzz.csv")
+    _finite_sequence(seq)
+
+
 def _fba_file(data, rng):
     from .decoder.errors import InputError
     from .decoder.stream.bitstream import decode_fba
@@ -594,7 +606,8 @@ def _video(data, rng):
 
 _TARGETS = {"fap": _fap, "fba-file": _fba_file, "fba-stream": _fba_stream, "fdp-text": _fdp, "fdp-json": _fdp,
             "fdp-vrml": _fdp, "fdp-files": _fdp_files, "obj": _surface(".obj"), "vrml-surface": _surface(".wrl"),
-            "net-client": _net_client, "net-receiver": _net_receiver, "fdp-wire": _fdp_wire, "video": _video}
+            "net-client": _net_client, "net-receiver": _net_receiver, "fdp-wire": _fdp_wire, "video": _video,
+            "arkit-csv": _arkit_csv}
 
 
 #: targets whose first call loads models (FaceMesh's; the generic head and its rig for

@@ -19,8 +19,11 @@ What the file holds (built with ``pygltflib``; one binary buffer):
   moves vertices nonlinearly (the eyelids over the eyeballs, the jaw's pull on the
   skin, the tongue's roll, the lower neck that turns less than the head) is one target
   per sampled interval, ``close_t_l_eyelid[0:270]``, whose weight runs 0..1 across it.
-  ``mesh.extras.targetNames`` lists the names (three.js and Blender read them);
-  ``mesh.extras.mpeg4face`` says which FAP and interval each is.
+  After them come **Apple ARKit's 52 blendshapes** (``jawOpen``, ``eyeBlinkLeft``, ... in
+  Apple's spelling), each the rig's pose for the FAP vector the ARKit table gives it
+  (``docs/arkit.md``), so the head drops into any ARKit-driven tool; the FAP animation
+  leaves their weights at 0.  ``mesh.extras.targetNames`` lists the names (three.js and
+  Blender read them); ``mesh.extras.mpeg4face`` says which FAP and interval each is.
 * **An animation** (``--fap``): morph weights and joint rotations / translations per
   frame, linear between frames, from the stream as the player resolves it.
 
@@ -108,6 +111,8 @@ def morph_weights(morphs: list[dict], values: np.ndarray) -> np.ndarray:
     v = np.atleast_2d(values)
     w = np.zeros((len(v), len(morphs)), np.float32)
     for k, m in enumerate(morphs):
+        if m["kind"] == "arkit":
+            continue                                 # driven by ARKit coefficients, not by FAPs
         f = v[:, m["fap"] - 1]
         if m["kind"] == "linear":
             w[:, k] = f / m["scale"]
@@ -165,6 +170,14 @@ def build_gltf(head, rig, values: np.ndarray | None = None, fps: float = 25.0, n
     turn = HEAD_TURN_LIMIT / tables.AU
     sampled = sample_rig(head, rig, GLTF_TOLERANCE * height, GLTF_SPLITS, {f: (-turn, turn) for f in (48, 49, 50)})
     morphs = _morphs(sampled, height)
+    # the second set: Apple ARKit's 52 blendshapes, each the rig's pose for its FAP vector
+    # (tables.arkit_faps) less the rest pose, so ARKit-driven tools drive the head directly
+    rest_positions = np.asarray(head.positions, np.float64)
+    for name, row in zip(tables.ARKIT_NAMES, tables.arkit_faps()):
+        target = (np.asarray(rig.pose(row).positions, np.float64) - rest_positions) if row.any() \
+            else np.zeros_like(rest_positions)
+        target[np.abs(target) < 1e-6] = 0.0
+        morphs.append({"name": name, "fap": None, "kind": "arkit", "target": target})
     tex = head.texture
     if tex is not None:
         vmap = np.asarray(tex.vertex, np.int64)
@@ -248,7 +261,7 @@ def build_gltf(head, rig, values: np.ndarray | None = None, fps: float = 25.0, n
                        material=0, mode=g.TRIANGLES)
     prim.targets = [g.Attributes(POSITION=t["POSITION"]) for t in targets]
     names = [m["name"] for m in morphs]
-    info = [{k: m[k] for k in ("fap", "kind", "scale", "lo", "hi") if k in m} for m in morphs]
+    info = [{k: m[k] for k in ("fap", "kind", "scale", "lo", "hi") if k in m and m[k] is not None} for m in morphs]
     doc.meshes.append(g.Mesh(name="head", primitives=[prim], weights=[0.0] * len(morphs),
                              extras={"targetNames": names, "mpeg4face": {"targets": info, "units": head.units}}))
     pbr = g.PbrMetallicRoughness(baseColorFactor=[1, 1, 1, 1], metallicFactor=0.0, roughnessFactor=0.6)

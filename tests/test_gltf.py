@@ -67,7 +67,7 @@ def test_morph_targets_are_named_by_the_standard(speech_glb):
     assert any(n.startswith("close_t_l_eyelid[") for n in names)
     assert any(n.startswith("open_jaw[") for n in names)
     fap_names = {f.name for f in tables.faps()}
-    assert all(n.split("[")[0] in fap_names for n in names)
+    assert all(n.split("[")[0] in fap_names for n in names[:-52])       # then ARKit's 52
     assert [doc.nodes[j].name for j in doc.skins[0].joints] == ["root", "head_yaw", "head_pitch_roll", "eye_l",
                                                                "eye_r", "jaw"]
 
@@ -129,3 +129,20 @@ def test_cli_gltf_export_and_its_errors(tmp_path):
     assert "an animation of" in r.stderr and glb.read_bytes()[:4] == b"glTF"
     r = run_cli("export", "--out", str(tmp_path / "x.stl"))
     assert r.returncode == 2 and ".glb" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_the_arkit_blendshapes_are_a_second_morph_set(speech_glb):
+    doc = pygltflib.GLTF2().load(str(speech_glb[0]))
+    names = doc.meshes[0].extras["targetNames"]
+    assert names[-52:] == list(tables.ARKIT_NAMES)
+    rig = generic_rig()
+    prim = doc.meshes[0].primitives[0]
+    base = gltfkit.accessor(doc, prim.attributes.POSITION)
+    k = names.index("jawOpen")
+    jaw = gltfkit.accessor(doc, prim.targets[k]["POSITION"] if isinstance(prim.targets[k], dict)
+                           else prim.targets[k].POSITION)
+    want = rig.pose(tables.arkit_faps()[tables.ARKIT_NAMES.index("jawOpen")]).positions
+    assert np.abs(base + jaw - want).max() < 1e-5 * _height(rig)
+    # the FAP animation leaves them at 0
+    w = gltfkit.accessor(doc, doc.animations[0].samplers[0].output).reshape(-1, len(names))
+    assert not w[:, -52:].any() and w[:, :-52].any()

@@ -403,3 +403,42 @@ def interpolation_rules() -> tuple[tuple[int, int, float, str], ...]:
         out.append((fap(row["target"].strip()).number, fap(row["source"].strip()).number,
                     float(row["factor"]), kind))
     return tuple(out)
+
+
+#: Apple ARKit's 52 blendshape names (its spelling), in the order of its documentation
+ARKIT_NAMES = (
+    "eyeBlinkLeft", "eyeLookDownLeft", "eyeLookInLeft", "eyeLookOutLeft", "eyeLookUpLeft", "eyeSquintLeft",
+    "eyeWideLeft", "eyeBlinkRight", "eyeLookDownRight", "eyeLookInRight", "eyeLookOutRight", "eyeLookUpRight",
+    "eyeSquintRight", "eyeWideRight", "jawForward", "jawLeft", "jawRight", "jawOpen", "mouthClose", "mouthFunnel",
+    "mouthPucker", "mouthLeft", "mouthRight", "mouthSmileLeft", "mouthSmileRight", "mouthFrownLeft",
+    "mouthFrownRight", "mouthDimpleLeft", "mouthDimpleRight", "mouthStretchLeft", "mouthStretchRight",
+    "mouthRollLower", "mouthRollUpper", "mouthShrugLower", "mouthShrugUpper", "mouthPressLeft", "mouthPressRight",
+    "mouthLowerDownLeft", "mouthLowerDownRight", "mouthUpperUpLeft", "mouthUpperUpRight", "browDownLeft",
+    "browDownRight", "browInnerUp", "browOuterUpLeft", "browOuterUpRight", "cheekPuff", "cheekSquintLeft",
+    "cheekSquintRight", "noseSneerLeft", "noseSneerRight", "tongueOut")
+
+
+@functools.cache
+def arkit_faps():
+    """``(52, 68)`` float64: the FAP values (FAP units) of each ARKit blendshape at weight
+    1, rows in :data:`ARKIT_NAMES` order (``arkit_faps.csv``, derived from the ICT Face
+    Model by ``tools/make_arkit_map.py``; see ``docs/arkit.md``)."""
+    import numpy as np
+
+    out = np.zeros((len(ARKIT_NAMES), FAP_COUNT))
+    index = {n: k for k, n in enumerate(ARKIT_NAMES)}
+    for row in read_table("arkit_faps.csv"):
+        name = row["arkit"].strip()
+        if name not in index:
+            raise ValueError(f"arkit_faps.csv: unknown blendshape {name!r}")
+        out[index[name], fap(row["fap"].strip()).number - 1] = float(row["value"])
+    out.setflags(write=False)
+    return out
+
+
+@functools.cache
+def arkit_fit() -> dict[str, float | None]:
+    """ARKit name -> the residual of its FAP vector (``arkit_fit.csv``: the part of the ICT
+    shape's feature-point motion its FAPs cannot make; None where there is no shape)."""
+    return {row["arkit"].strip(): (float(row["residual"]) if row["residual"].strip() else None)
+            for row in read_table("arkit_fit.csv")}

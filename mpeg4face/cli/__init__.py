@@ -23,7 +23,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 from .. import __version__  # noqa: E402
-from . import benchmark, bitstream, call, speech, track, view  # noqa: E402
+from . import benchmark, bitstream, call, convert, speech, track, view  # noqa: E402
 from .common import EXIT_INTERNAL, EXIT_OK, EXIT_USAGE  # noqa: E402
 
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_INTERNAL", "EXIT_USAGE"]
@@ -41,7 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"mpeg4face {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for group in (view, speech, bitstream, call, track, benchmark):
+    for group in (view, speech, bitstream, call, track, convert, benchmark):
         group.add_commands(sub)
     return parser
 
