@@ -686,6 +686,9 @@ def run_benchmarks(size=(512, 512), repeat: int = 5, frames: int = 120,
     from .bench_substitute import substitute_rows
 
     rows += substitute_rows(repeat, frames)
+    from .bench_gltf import gltf_rows
+
+    rows += gltf_rows(repeat)
     renderer = r.ctx.info.get("GL_RENDERER", "?")
     rows.append({"metric": "OpenGL renderer", "median": renderer, "unit": "", "target": "", "runs": 0})
     r.release()
