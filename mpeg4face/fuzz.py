@@ -39,7 +39,7 @@ import time
 import numpy as np
 
 PARSERS = ("fap", "fba-file", "fba-stream", "fdp-text", "fdp-json", "fdp-vrml", "fdp-files", "obj", "vrml-surface",
-           "net-client", "net-receiver", "fdp-wire", "arkit-csv")
+           "net-client", "net-receiver", "fdp-wire", "arkit-csv", "vmc-datagram")
 # the tracker's video input, with the track extra (MediaPipe, OpenCV)
 if __import__("importlib").util.find_spec("mediapipe") is not None:
     PARSERS += ("video",)
@@ -75,6 +75,22 @@ def _corpus(parser: str) -> list[bytes]:
     rng = np.random.default_rng(1)
     samples = os.path.join(_ROOT, "samples")
     out: list[bytes] = []
+    if parser == "vmc-datagram":
+        from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
+        from pythonosc.osc_message_builder import OscMessageBuilder
+
+        def msg(address, *args):
+            b = OscMessageBuilder(address=address)
+            for a in args:
+                b.add_arg(a)
+            return b.build()
+
+        bundle = OscBundleBuilder(IMMEDIATELY)
+        for name, v in (("jawOpen", 0.6), ("EyeBlinkLeft", 1.0), ("mouthSmileRight", 0.3)):
+            bundle.add_content(msg("/VMC/Ext/Blend/Val", name, v))
+        bundle.add_content(msg("/VMC/Ext/Blend/Apply"))
+        return [msg("/VMC/Ext/Blend/Val", "jawOpen", 0.5).dgram, msg("/VMC/Ext/Blend/Apply").dgram,
+                bundle.build().dgram]
     if parser == "arkit-csv":
         path = os.path.join(samples, "arkit_sample.csv")
         with open(path, "rb") as fh:
@@ -351,6 +367,16 @@ def _fap(data, rng):
     _finite_sequence(seq)
 
 
+def _vmc_datagram(data, rng):
+    from .encoder.vmc import VmcFaces
+
+    faces = VmcFaces()
+    faces.feed(data)
+    faces.feed(data)
+    if not np.all(np.isfinite(faces.latest())) or np.abs(faces.latest()).max() > 1:
+        raise Failure("a face with coefficients that are not finite or beyond 0..1")
+
+
 def _arkit_csv(data, rng):
     from .encoder.arkit import parse_arkit_csv
 
@@ -607,7 +633,7 @@ def _video(data, rng):
 _TARGETS = {"fap": _fap, "fba-file": _fba_file, "fba-stream": _fba_stream, "fdp-text": _fdp, "fdp-json": _fdp,
             "fdp-vrml": _fdp, "fdp-files": _fdp_files, "obj": _surface(".obj"), "vrml-surface": _surface(".wrl"),
             "net-client": _net_client, "net-receiver": _net_receiver, "fdp-wire": _fdp_wire, "video": _video,
-            "arkit-csv": _arkit_csv}
+            "arkit-csv": _arkit_csv, "vmc-datagram": _vmc_datagram}
 
 
 #: targets whose first call loads models (FaceMesh's; the generic head and its rig for

@@ -31,7 +31,7 @@ STAGES = {
     f"{D}.receiver": ((D,), ("numpy",)),
     D: ((), ()),                                   # decoder/__init__.py
     # the tracker's MediaPipe and OpenCV come with the [track] extra (imported lazily)
-    "mpeg4face.encoder": ((D,), ("numpy", "scipy", "PIL", "mediapipe", "cv2")),
+    "mpeg4face.encoder": ((D,), ("numpy", "scipy", "PIL", "mediapipe", "cv2", "pythonosc")),
     "mpeg4face.render": ((D, "mpeg4face.shaders"), ("numpy", "moderngl", "glfw", "pyrr", "PIL")),
     # the network edge: asyncio, websockets and NATS; messages decoded through decoder/
     "mpeg4face.net": ((D,), ("websockets", "nats")),

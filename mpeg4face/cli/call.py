@@ -112,6 +112,12 @@ def _add_source(p, required: bool) -> None:
                          "send it: the FDP from its first second (neutral, looking into the camera), then FAPs "
                          "(needs the track extra)")
         src.add_argument("--camera", type=int, metavar="N", help="the same from camera N (OpenCV capture)")
+        src.add_argument("--vmc-listen", metavar="HOST:PORT", help="receive ARKit blendshapes live over the VMC "
+                         "protocol (OSC over UDP: /VMC/Ext/Blend/Val and /VMC/Ext/Blend/Apply, as face-capture "
+                         "apps send them, e.g. 127.0.0.1:39539) and send them as FAPs (docs/arkit.md)")
+        p.add_argument("--vmc-fps", type=float, default=30.0, metavar="FPS",
+                       help="with --vmc-listen: frames a second sent (the latest applied face each time; "
+                       "default 30)")
 
 
 def _add_samples(p) -> None:
@@ -387,6 +393,8 @@ def cmd_send(args) -> int:
     _check_ranges(args)
     if getattr(args, "track", None) is not None or getattr(args, "camera", None) is not None:
         return _send_tracked(args, endpoint)
+    if getattr(args, "vmc_listen", None) is not None:
+        return _send_vmc(args, endpoint)
     seq, fba, source = _load_source(args, need=True)
     blob = _fdp_blob(args)
     fps, units, encoder = plan_units(seq, fba, source, args.quant, args.intra_every, args.max_error)
@@ -416,6 +424,96 @@ def cmd_send(args) -> int:
              f"{report.payload_bytes * 8 / seconds / 1000:.2f} kbit/s, with framing "
              f"{report.wire_bytes * 8 / seconds / 1000:.2f} kbit/s, {report.intra} intra; "
              f"{client.stats.connects} connection(s)")
+        return EXIT_OK
+
+    return asyncio.run(main())
+
+
+def _vmc_address(text: str) -> tuple[str, int]:
+    from ..decoder.errors import InputError
+
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise InputError(f"{text!r}: give HOST:PORT, e.g. 127.0.0.1:39539", "--vmc-listen")
+    return host.strip("[]"), int(port)
+
+
+def _send_vmc(args, endpoint) -> int:
+    """``send --vmc-listen HOST:PORT``: the latest face a VMC sender applied, as FAPs,
+    ``--vmc-fps`` times a second."""
+    import numpy as np
+
+    from ..decoder.errors import InputError
+    from ..decoder.face import tables
+    from ..decoder.stream import protocol as proto
+    from ..decoder.stream.live import LiveEncoder, LiveRateEncoder
+    from ..encoder.arkit import arkit_to_faps
+    from ..encoder.vmc import MAX_DATAGRAM, VmcFaces
+    from ..net.client import CallClient
+
+    host, port = _vmc_address(args.vmc_listen)
+    fps = args.vmc_fps
+    if not (math.isfinite(fps) and 1 <= fps <= 120):
+        raise InputError(f"--vmc-fps {fps:g}: give 1 .. 120", "--vmc-fps")
+    blob = _fdp_blob(args)
+    faces = VmcFaces()
+    if args.max_error is not None:
+        encoder = LiveRateEncoder(fps, args.max_error, intra_every=args.intra_every)
+    else:
+        encoder = LiveEncoder(fps, args.quant, args.intra_every)
+    mask = np.any(tables.arkit_faps() != 0, axis=0)
+    no_vis, no_expr = np.zeros(4, np.int16), np.zeros(6, np.int16)
+
+    class Listener(asyncio.DatagramProtocol):
+        def datagram_received(self, data, addr):
+            faces.feed(bytes(data[:MAX_DATAGRAM + 1]))
+
+    async def main() -> int:
+        loop = asyncio.get_running_loop()
+        try:
+            transport, _ = await loop.create_datagram_endpoint(Listener, local_addr=(host, port))
+        except OSError as exc:
+            raise InputError(f"cannot listen on {host}:{port} ({exc.strerror or exc})", "--vmc-listen") from None
+        live = encoder.encoder if isinstance(encoder, LiveRateEncoder) else encoder
+        meta = proto.SessionMeta(endpoint.name, fps, live.quant, live.intra_every, 0.0, secrets.token_hex(8),
+                                 {"client": "mpeg4face send --vmc-listen"})
+        client = CallClient(endpoint, fallbacks=tuple(args.fallback), token=_token(args), send=True,
+                            receive=False, ssl=_client_ssl(args))
+        task = asyncio.ensure_future(client.run())
+        meta.start = time.time() + args.start_delay
+        client.header = proto.header(meta, blob)
+        tell(f"mpeg4face send: listening for VMC on {host}:{port}")
+        sent = total = 0
+        try:
+            await _connected(client, task, args.connect_timeout)
+            client.on_intra_request = lambda: encoder.request_intra()
+            base = time.monotonic() + args.start_delay
+            deadline = base + args.exit_after if args.exit_after else None
+            number = 0
+            while deadline is None or time.monotonic() < deadline:
+                await asyncio.sleep(max(0.0, base + number / fps - time.monotonic()))
+                v = arkit_to_faps(faces.latest()[None])[0]
+                if isinstance(encoder, LiveRateEncoder):
+                    coded = [au for au, _ in encoder.push(number, mask, v, no_vis, no_expr)]
+                else:
+                    coded = [encoder.encode(number, mask, v, no_vis, no_expr)[0]]
+                for au in coded:
+                    total += 1
+                    if await client.send(proto.au(au.frame, au.payload, au.random_access)):
+                        sent += 1
+                number += 1
+                if task.done():
+                    task.result()
+            if isinstance(encoder, LiveRateEncoder):
+                for au, _ in encoder.flush():
+                    total += 1
+                    if await client.send(proto.au(au.frame, au.payload, au.random_access)):
+                        sent += 1
+        finally:
+            transport.close()
+        await client.bye("done", task)
+        tell(f"mpeg4face send: {sent}/{total} frames to {endpoint.url()} from VMC: {faces.faces} faces, "
+             f"{faces.values} values, {faces.ignored} ignored, {faces.malformed} malformed")
         return EXIT_OK
 
     return asyncio.run(main())
