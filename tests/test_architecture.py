@@ -38,7 +38,7 @@ STAGES = {
     "mpeg4face.shaders": ((), ()),
     # the command line, the benchmark and audio I/O sit on top of everything
     "mpeg4face": (("mpeg4face",), ("numpy", "scipy", "PIL", "sounddevice", "fast_simplification", "websockets",
-                                    "pygltflib")),
+                                    "pygltflib", "pythonosc")),
 }
 
 
