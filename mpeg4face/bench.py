@@ -25,8 +25,8 @@ import time
 import numpy as np
 
 from .benchrows import median_time as _median_time
-from .benchrows import synthetic_fap_stream
 from .benchrows import row as _row
+from .benchrows import synthetic_fap_stream
 
 
 def _personalisation_rows(head, repeat: int) -> list[dict]:

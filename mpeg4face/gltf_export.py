@@ -173,11 +173,11 @@ def build_gltf(head, rig, values: np.ndarray | None = None, fps: float = 25.0, n
     # the second set: Apple ARKit's 52 blendshapes, each the rig's pose for its FAP vector
     # (tables.arkit_faps) less the rest pose, so ARKit-driven tools drive the head directly
     rest_positions = np.asarray(head.positions, np.float64)
-    for name, row in zip(tables.ARKIT_NAMES, tables.arkit_faps()):
+    for shape, row in zip(tables.ARKIT_NAMES, tables.arkit_faps()):
         target = (np.asarray(rig.pose(row).positions, np.float64) - rest_positions) if row.any() \
             else np.zeros_like(rest_positions)
         target[np.abs(target) < 1e-6] = 0.0
-        morphs.append({"name": name, "fap": None, "kind": "arkit", "target": target})
+        morphs.append({"name": shape, "fap": None, "kind": "arkit", "target": target})
     tex = head.texture
     if tex is not None:
         vmap = np.asarray(tex.vertex, np.int64)
