@@ -217,3 +217,18 @@ def test_fap_vector_of_a_viseme_is_finite_on_the_rig(rig):
     for k in range(15):
         assert np.isfinite(rig.pose(viseme_values(k)).positions).all()
     assert np.isfinite(rig.pose(fap_vector({})).positions).all()
+
+
+def test_a_decoder_retargeted_to_another_face_keeps_the_stream_and_restores_the_built_in_tables():
+    from mpeg4face.decoder.stream.high_level import HighLevelDecoder, viseme_table
+
+    dec = HighLevelDecoder(True, tabled=((1, 3),))
+    assert not dec.visemes[3].any()                       # the substitute face's own table plays viseme 3
+    mask = np.zeros(68, bool)
+    mask[2] = True
+    v = np.zeros(68)
+    v[2] = 300
+    dec.frame(v, mask)
+    dec.retarget(())
+    assert np.array_equal(dec.visemes[3], viseme_table()[3])
+    assert dec.frame(np.zeros(68), np.zeros(68, bool))[2] == 300      # open_jaw still held

@@ -156,6 +156,10 @@ class HighLevelDecoder:
 
         if tuple(tabled) == self.tabled and fit is self.fit:
             return
+        for fap, k in set(self.tabled) - set(tabled):       # the old face's tables: the built-in definitions again
+            table, default = (self.visemes, viseme_table()) if fap == 1 else (self.expressions, expression_table())
+            if 0 < k < len(table):
+                table[k] = default[k]
         self.tabled, self.fit = tuple(tabled), fit
         self._interp = FapInterpolator(fit=fit) if self.interpolate else None
         for fap, k in self.tabled:
