@@ -48,6 +48,14 @@ def _column(name: str) -> str:
     return name[:1].upper() + name[1:]
 
 
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def arkit_to_faps(coefficients: np.ndarray) -> np.ndarray:
     """``(F, 52)`` ARKit coefficients -> ``(F, 68)`` FAP values (FAP units)."""
     return np.asarray(coefficients, float) @ tables.arkit_faps()
@@ -113,16 +121,16 @@ def parse_arkit_csv(text: str, source: str = "<csv>", fps: float = 60.0,
         times[i] = _time(cells[col["Timecode"]], fps, source, k)
         if i and times[i] <= times[i - 1]:
             raise InputError(f"timecode {cells[col['Timecode']]!r} does not come after the frame before", source, k)
-        for j, c in enumerate(shape_cols):
-            try:
-                v = float(cells[c])
-            except ValueError:
-                raise InputError(f"column {header[c]}: {cells[c][:40]!r} is not a number", source, k) from None
-            if not math.isfinite(v):
-                raise InputError(f"column {header[c]}: {cells[c][:40]!r} is not finite", source, k)
-            if v < 0 or v > 1:
-                clipped += 1
-            coeffs[i, j] = min(max(v, 0.0), 1.0)
+        try:                                    # the row's numbers in one conversion ...
+            row = np.array([cells[c] for c in shape_cols], dtype=np.float64)
+        except ValueError:                      # ... and the cell to blame when one is not
+            bad = next(c for c in shape_cols if not _is_number(cells[c]))
+            raise InputError(f"column {header[bad]}: {cells[bad][:40]!r} is not a number", source, k) from None
+        if not np.all(np.isfinite(row)):
+            bad = shape_cols[int(np.flatnonzero(~np.isfinite(row))[0])]
+            raise InputError(f"column {header[bad]}: {cells[bad][:40]!r} is not finite", source, k)
+        clipped += int(np.count_nonzero((row < 0) | (row > 1)))
+        coeffs[i] = np.clip(row, 0.0, 1.0)
         for fap, c in rot_cols.items():
             try:
                 v = float(cells[c]) * scale
