@@ -48,14 +48,6 @@ def _column(name: str) -> str:
     return name[:1].upper() + name[1:]
 
 
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
-
-
 def arkit_to_faps(coefficients: np.ndarray) -> np.ndarray:
     """``(F, 52)`` ARKit coefficients -> ``(F, 68)`` FAP values (FAP units)."""
     return np.asarray(coefficients, float) @ tables.arkit_faps()
@@ -123,9 +115,13 @@ def parse_arkit_csv(text: str, source: str = "<csv>", fps: float = 60.0,
             raise InputError(f"timecode {cells[col['Timecode']]!r} does not come after the frame before", source, k)
         try:                                    # the row's numbers in one conversion ...
             row = np.array([cells[c] for c in shape_cols], dtype=np.float64)
-        except ValueError:                      # ... and the cell to blame when one is not
-            bad = next(c for c in shape_cols if not _is_number(cells[c]))
-            raise InputError(f"column {header[bad]}: {cells[bad][:40]!r} is not a number", source, k) from None
+        except ValueError:                      # ... or cell by cell, to blame the one that is not
+            row = np.empty(len(shape_cols))
+            for j, c in enumerate(shape_cols):
+                try:
+                    row[j] = float(cells[c])
+                except ValueError:
+                    raise InputError(f"column {header[c]}: {cells[c][:40]!r} is not a number", source, k) from None
         if not np.all(np.isfinite(row)):
             bad = shape_cols[int(np.flatnonzero(~np.isfinite(row))[0])]
             raise InputError(f"column {header[bad]}: {cells[bad][:40]!r} is not finite", source, k)
