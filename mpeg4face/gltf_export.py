@@ -131,18 +131,7 @@ def joint_pose(sampled, values: np.ndarray, rest: dict) -> dict:
         if tname is None:
             out[name] = (rest[name], np.eye(3))
             continue
-        t = sampled.transforms[tname]
-        R = np.eye(3)
-        for fap, axis, rate in sorted(t.rotations, key=lambda r: r[0]):
-            a = rate * values[fap - 1]
-            if a:
-                c, s = np.cos(a), np.sin(a)
-                x, y, z = axis
-                C = 1 - c
-                R = R @ np.array([[c + x * x * C, x * y * C - z * s, x * z * C + y * s],
-                                  [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
-                                  [z * x * C - y * s, z * y * C + x * s, c + z * z * C]])
-        shift = sum((d * values[fap - 1] for fap, d in t.translations), np.zeros(3))
+        R, shift = sampled.transforms[tname].motion(values)
         out[name] = (rest[name] + shift, R)
     return out
 

@@ -29,8 +29,14 @@ import zlib
 import numpy as np
 
 from ..errors import InputError
-from ..limits import (MAX_FDP_FILE_BYTES, MAX_FDP_WIRE_BYTES, MAX_IMAGE_FILE_BYTES, MAX_MESH_TRIANGLES,
-                      MAX_MESH_VERTICES, MAX_SCENE_IMAGES)
+from ..limits import (
+    MAX_FDP_FILE_BYTES,
+    MAX_FDP_WIRE_BYTES,
+    MAX_IMAGE_FILE_BYTES,
+    MAX_MESH_TRIANGLES,
+    MAX_MESH_VERTICES,
+    MAX_SCENE_IMAGES,
+)
 from . import fat, vrml
 from .definition import FaceDefinition, format_fdp_vrml, parse_fdp
 
@@ -100,6 +106,17 @@ def _inflate(blob: bytes, source: str) -> bytes:
     return raw
 
 
+def _parse_part(data: bytes, begins: str, what: str, not_it: str, source: str) -> FaceDefinition:
+    """A text part (UTF-8, starting with ``begins``) read by :func:`parse_fdp`."""
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise InputError(f"{what} is not UTF-8", source) from None
+    if not text.lstrip().startswith(begins):
+        raise InputError(not_it, source)
+    return parse_fdp(text, source)
+
+
 def unpack_fdp(blob: bytes, source: str = "<network>") -> FaceDefinition:
     """Read an FDP blob back into a complete :class:`FaceDefinition` (nothing is read
     from files).  A malformed or hostile blob raises :class:`InputError` naming
@@ -131,13 +148,7 @@ def unpack_fdp(blob: bytes, source: str = "<network>") -> FaceDefinition:
         raise InputError("substitute model images (part 6) without a substitute model (part 5)", source)
     if FDP_JSON not in parts:
         raise InputError("the FDP has no feature points (part 1)", source)
-    try:
-        text = parts[FDP_JSON].decode("utf-8")
-    except UnicodeDecodeError:
-        raise InputError("the FDP's JSON is not UTF-8", source) from None
-    if not text.lstrip().startswith("{"):
-        raise InputError("the FDP's part 1 is not a JSON object", source)
-    fdp = parse_fdp(text, source)
+    fdp = _parse_part(parts[FDP_JSON], "{", "the FDP's JSON", "the FDP's part 1 is not a JSON object", source)
     if TEXTURE in parts:
         if not fdp.texture_coords:
             raise InputError("a texture image without texture coordinates", source)
@@ -180,13 +191,8 @@ def _unpack_substitute(parts: dict, source: str) -> FaceDefinition:
     if extra:
         raise InputError(f"a substitute model (part 5) comes with parts {extra}: it carries its own mesh and "
                          "images (parts 5 and 6 only)", source)
-    try:
-        text = parts[FDP_SCENE].decode("utf-8")
-    except UnicodeDecodeError:
-        raise InputError("the substitute model's VRML is not UTF-8", source) from None
-    if not text.lstrip().startswith("#VRML"):
-        raise InputError("part 5 is not VRML text (#VRML V2.0 utf8)", source)
-    fdp = parse_fdp(text, source)
+    fdp = _parse_part(parts[FDP_SCENE], "#VRML", "the substitute model's VRML", "part 5 is not VRML text "
+                      "(#VRML V2.0 utf8)", source)
     if not fdp.is_substitute:
         raise InputError("part 5 holds no substitute model (a faceSceneGraph with faceDefTables); other FDPs "
                          "travel as JSON (part 1)", source)

@@ -65,12 +65,20 @@ class RigTransform:
     rotations: list = field(default_factory=list)      # (fap, axis (3,), radians per FAP unit)
     translations: list = field(default_factory=list)   # (fap, (3,) model units per FAP unit)
 
-    def matrix(self, fap: int, value: float) -> np.ndarray:
+    def motion(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(R (3, 3), t (3,))`` for a FAP vector ``values`` (68,): the rotations composed
+        in FAP order, the translations added."""
         R = np.eye(3)
         for f, axis, rate in sorted(self.rotations, key=lambda r: r[0]):
-            if f == fap and value:
-                R = R @ vrml.rotation_matrix((*axis, rate * value))
-        t = sum((d * value for f, d in self.translations if f == fap), np.zeros(3))
+            if values[f - 1]:
+                R = R @ vrml.rotation_matrix((*axis, rate * values[f - 1]))
+        t = sum((d * values[f - 1] for f, d in self.translations), np.zeros(3))
+        return R, t
+
+    def matrix(self, fap: int, value: float) -> np.ndarray:
+        v = np.zeros(tables.FAP_COUNT)
+        v[fap - 1] = value
+        R, t = self.motion(v)
         return vrml.compose_transform(t, self.center, (0, 0, 1, 0), (0, 0, 1, 0), (1, 1, 1), rotation_matrix=R)
 
 

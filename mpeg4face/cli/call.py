@@ -429,6 +429,48 @@ def cmd_send(args) -> int:
     return asyncio.run(main())
 
 
+def _live_encoder(args, fps: float):
+    """The live coder of a camera or VMC source: --max-error's rate control, or --quant."""
+    from ..decoder.stream.live import LiveEncoder, LiveRateEncoder
+
+    if args.max_error is not None:
+        return LiveRateEncoder(fps, args.max_error, intra_every=args.intra_every)
+    return LiveEncoder(fps, args.quant, args.intra_every)
+
+
+async def _send_units(client, units) -> tuple[int, int]:
+    """Send coded access units: (how many, how many the connection took)."""
+    from ..decoder.stream import protocol as proto
+
+    sent = 0
+    for au in units:
+        if await client.send(proto.au(au.frame, au.payload, au.random_access)):
+            sent += 1
+    return len(units), sent
+
+
+async def _code_and_send(client, encoder, number: int, mask, values) -> tuple[int, int]:
+    """Code one frame (FAP units, low-level FAPs only) and send what comes out."""
+    import numpy as np
+
+    from ..decoder.stream.live import LiveRateEncoder
+
+    no_vis, no_expr = np.zeros(4, np.int16), np.zeros(6, np.int16)
+    if isinstance(encoder, LiveRateEncoder):
+        units = [au for au, _ in encoder.push(number, mask, values, no_vis, no_expr)]
+    else:
+        units = [encoder.encode(number, mask, values, no_vis, no_expr)[0]]
+    return await _send_units(client, units)
+
+
+async def _flush(client, encoder) -> tuple[int, int]:
+    from ..decoder.stream.live import LiveRateEncoder
+
+    if not isinstance(encoder, LiveRateEncoder):
+        return 0, 0
+    return await _send_units(client, [au for au, _ in encoder.flush()])
+
+
 def _vmc_address(text: str) -> tuple[str, int]:
     from ..decoder.errors import InputError
 
@@ -446,7 +488,7 @@ def _send_vmc(args, endpoint) -> int:
     from ..decoder.errors import InputError
     from ..decoder.face import tables
     from ..decoder.stream import protocol as proto
-    from ..decoder.stream.live import LiveEncoder, LiveRateEncoder
+    from ..decoder.stream.live import LiveRateEncoder
     from ..encoder.arkit import arkit_to_faps
     from ..encoder.vmc import MAX_DATAGRAM, VmcFaces
     from ..net.client import CallClient
@@ -457,12 +499,8 @@ def _send_vmc(args, endpoint) -> int:
         raise InputError(f"--vmc-fps {fps:g}: give 1 .. 120", "--vmc-fps")
     blob = _fdp_blob(args)
     faces = VmcFaces()
-    if args.max_error is not None:
-        encoder = LiveRateEncoder(fps, args.max_error, intra_every=args.intra_every)
-    else:
-        encoder = LiveEncoder(fps, args.quant, args.intra_every)
+    encoder = _live_encoder(args, fps)
     mask = np.any(tables.arkit_faps() != 0, axis=0)
-    no_vis, no_expr = np.zeros(4, np.int16), np.zeros(6, np.int16)
 
     class Listener(asyncio.DatagramProtocol):
         def datagram_received(self, data, addr):
@@ -493,22 +531,13 @@ def _send_vmc(args, endpoint) -> int:
             while deadline is None or time.monotonic() < deadline:
                 await asyncio.sleep(max(0.0, base + number / fps - time.monotonic()))
                 v = arkit_to_faps(faces.latest()[None])[0]
-                if isinstance(encoder, LiveRateEncoder):
-                    coded = [au for au, _ in encoder.push(number, mask, v, no_vis, no_expr)]
-                else:
-                    coded = [encoder.encode(number, mask, v, no_vis, no_expr)[0]]
-                for au in coded:
-                    total += 1
-                    if await client.send(proto.au(au.frame, au.payload, au.random_access)):
-                        sent += 1
+                n, k = await _code_and_send(client, encoder, number, mask, v)
+                total, sent = total + n, sent + k
                 number += 1
                 if task.done():
                     task.result()
-            if isinstance(encoder, LiveRateEncoder):
-                for au, _ in encoder.flush():
-                    total += 1
-                    if await client.send(proto.au(au.frame, au.payload, au.random_access)):
-                        sent += 1
+            n, k = await _flush(client, encoder)         # the frames still in a look-ahead
+            total, sent = total + n, sent + k
         finally:
             transport.close()
         await client.bye("done", task)
@@ -531,7 +560,7 @@ def _send_tracked(args, endpoint) -> int:
     from ..decoder.errors import InputError
     from ..decoder.fdp.wire import pack_fdp
     from ..decoder.stream import protocol as proto
-    from ..decoder.stream.live import LiveEncoder, LiveRateEncoder
+    from ..decoder.stream.live import LiveRateEncoder
     from ..encoder.camera_fdp import camera_fdp
     from ..encoder.track import LiveTracker
     from ..encoder.tracker import VideoSource, require_tracking
@@ -580,13 +609,9 @@ def _send_tracked(args, endpoint) -> int:
     else:
         blob = pack_fdp(camera_fdp(tracker.neutral, tracker.pick.image, tracker.pick.landmarks, size,
                                    args.track or f"camera {args.camera}"))
-    if args.max_error is not None:
-        encoder = LiveRateEncoder(fps, args.max_error, intra_every=args.intra_every)
-    else:
-        encoder = LiveEncoder(fps, args.quant, args.intra_every)
+    encoder = _live_encoder(args, fps)
     mask = np.zeros(68, bool)
     mask[[k - 1 for k in TRACKED_FAPS]] = True
-    no_vis, no_expr = np.zeros(4, np.int16), np.zeros(6, np.int16)
     out: queue.Queue = queue.Queue(maxsize=8)
     stop_flag = threading.Event()
     latencies: list[float] = []
@@ -634,22 +659,13 @@ def _send_tracked(args, endpoint) -> int:
                 if item is None or (deadline is not None and time.monotonic() >= deadline):
                     break
                 number, v, captured = item
-                if isinstance(encoder, LiveRateEncoder):
-                    coded = [au for au, _ in encoder.push(number, mask, v, no_vis, no_expr)]
-                else:
-                    coded = [encoder.encode(number, mask, v, no_vis, no_expr)[0]]
-                for au in coded:
-                    total += 1
-                    if await client.send(proto.au(au.frame, au.payload, au.random_access)):
-                        sent += 1
+                n, k = await _code_and_send(client, encoder, number, mask, v)
+                total, sent = total + n, sent + k
                 latencies.append(time.monotonic() - captured)
                 if task.done():
                     task.result()
-            if isinstance(encoder, LiveRateEncoder):
-                for au, _ in encoder.flush():              # the frames still in the look-ahead
-                    total += 1
-                    if await client.send(proto.au(au.frame, au.payload, au.random_access)):
-                        sent += 1
+            n, k = await _flush(client, encoder)         # the frames still in a look-ahead
+            total, sent = total + n, sent + k
         finally:
             stop_flag.set()
         await client.bye("done", task)
