@@ -488,12 +488,18 @@ class Receiver:
             fps = self._fps.get(name, 25.0)
         return sequence_of(frames, fps, f"live:{name}")
 
+    def head_of(self, name: str):
+        """``(head, rig, key)`` of ``name`` (the last it had, if it has left), or None;
+        ``key`` changes whenever the head does (the generic head standing in, then the
+        personalised one)."""
+        with self._lock:
+            p = self._by_name.get(name)
+            return (p.head, p.rig, (p.name, p.generation)) if p is not None else self._gone_heads.get(name)
+
     def pose_of(self, name: str, values: np.ndarray):
         """``(head, pose, key)``: ``values`` on ``name``'s head (the last one it had, if it
         has left): for rendering every frame of :meth:`take`."""
-        with self._lock:
-            p = self._by_name.get(name)
-            got = (p.head, p.rig, (p.name, p.generation)) if p is not None else self._gone_heads.get(name)
+        got = self.head_of(name)
         if got is None:
             return None
         return got[0], got[1].pose(values), got[2]

@@ -686,9 +686,10 @@ def run_benchmarks(size=(512, 512), repeat: int = 5, frames: int = 120,
     from .bench_substitute import substitute_rows
 
     rows += substitute_rows(repeat, frames)
-    from .bench_gltf import gltf_rows
+    from .bench_gltf import gltf_rows, viewer_rows
 
     rows += gltf_rows(repeat)
+    rows += viewer_rows(6.0 if repeat >= 3 else 3.0)
     renderer = r.ctx.info.get("GL_RENDERER", "?")
     rows.append({"metric": "OpenGL renderer", "median": renderer, "unit": "", "target": "", "runs": 0})
     r.release()

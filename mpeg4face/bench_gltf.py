@@ -1,4 +1,4 @@
-"""Benchmark rows of the glTF export and the ARKit conversion (issue 18)."""
+"""Benchmark rows of the glTF export, the ARKit conversion and the browser viewer (issue 18)."""
 from __future__ import annotations
 
 import os
@@ -31,4 +31,84 @@ def gltf_rows(repeat: int = 3) -> list[dict]:
         med, s = median_time(lambda: read_arkit_csv(sample), repeat)
         rows.append(row("convert --from arkit: the 180-frame Live Link Face sample", med * 1e3, "ms", "",
                         [x * 1e3 for x in s]))
+    return rows
+
+
+def viewer_rows(seconds: float = 6.0) -> list[dict]:
+    """The browser viewer in headless Chromium (SwiftShader WebGL), one participant
+    sending speech.fap live at 25 frames/s through a room server in this process: the
+    page's frame rate (at the display's 60 Hz, and unthrottled), the time from opening
+    the page to the head shown, and the bytes a decoded frame takes on the wire."""
+    import asyncio
+    import statistics
+    import threading
+    import time
+
+    from .benchrows import row
+    from .browser import HeadlessBrowser, find_chromium
+
+    if find_chromium() is None:
+        return [row("browser viewer: not measured (no Chromium; apt install chromium)", float("nan"), "", "", None)]
+    from .decoder.stream import protocol as proto
+    from .decoder.stream.fap_file import read_fap
+    from .decoder.stream.live import LiveEncoder
+    from .gltf_export import head_glb
+    from .net.client import CallClient, Endpoint, send_stream
+    from .net.server import RoomServer
+
+    loop = asyncio.new_event_loop()
+    thread = threading.Thread(target=loop.run_forever, daemon=True)
+    thread.start()
+
+    def run(coro, timeout=60):
+        return asyncio.run_coroutine_threadsafe(coro, loop).result(timeout)
+
+    async def start():
+        srv = RoomServer(export=head_glb)
+        port = await srv.start("127.0.0.1", 0)
+        seq = read_fap(os.path.join(ROOT, "samples", "speech.fap"))
+        enc = LiveEncoder(seq.fps)
+        meta = proto.SessionMeta("bench", enc.fps, 1, enc.intra_every, time.time() + 0.2, "bench")
+        client = CallClient(Endpoint.parse(f"ws://127.0.0.1:{port}/bench/bench"), send=True, receive=False,
+                            header=proto.header(meta, b""))
+        task = asyncio.ensure_future(client.run())
+        await asyncio.wait_for(client.connected.wait(), 10)
+        sending = asyncio.ensure_future(send_stream(client, meta, seq, encoder=enc, loop=True))
+        return srv, port, client, task, sending
+
+    srv, port, client, task, sending = run(start())
+    rows = []
+    try:
+        for unthrottled in (False, True):
+            with HeadlessBrowser((512, 512), unthrottled=unthrottled) as b:
+                t0 = time.perf_counter()
+                b.open(f"http://127.0.0.1:{port}/bench?hud=0")
+                b.wait_for("window.mpeg4face && window.mpeg4face.faces().some(f => f.loaded && f.frame !== null)",
+                           60, every=0.02)
+                shown = time.perf_counter() - t0
+                time.sleep(2.0)                           # past the first second's compilation
+                rates = []
+                for _ in range(int(seconds)):
+                    time.sleep(1.0)
+                    rates.append(float(b.evaluate("window.mpeg4face.stats.fps")))
+                st = b.evaluate("window.mpeg4face.stats")
+            if not unthrottled:
+                rows.append(row("browser viewer: frames/s in headless Chromium (SwiftShader WebGL), one head, "
+                                "512x512 antialiased, a live 25 fps stream", statistics.median(rates), "frames/s",
+                                ">= 30", rates))
+                rows.append(row("browser viewer: page opened to the head shown (glTF built, sent, loaded)", shown,
+                                "s", "", None))
+                rows.append(row("browser viewer: bytes per decoded frame on the page's WebSocket",
+                                st["bytes"] / max(1, st["frames"]), "B", "", None))
+            else:
+                rows.append(row("browser viewer: the same unthrottled (no 60 Hz cap): what the page could draw",
+                                statistics.median(rates), "frames/s", "", rates))
+    finally:
+        async def stop():
+            sending.cancel()
+            await client.aclose(task)
+            await srv.close()
+        run(stop())
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join(10)
     return rows

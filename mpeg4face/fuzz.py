@@ -39,7 +39,7 @@ import time
 import numpy as np
 
 PARSERS = ("fap", "fba-file", "fba-stream", "fdp-text", "fdp-json", "fdp-vrml", "fdp-files", "obj", "vrml-surface",
-           "net-client", "net-receiver", "fdp-wire", "arkit-csv", "vmc-datagram")
+           "net-client", "net-receiver", "fdp-wire", "arkit-csv", "vmc-datagram", "viewer-page")
 # the tracker's video input, with the track extra (MediaPipe, OpenCV)
 if __import__("importlib").util.find_spec("mediapipe") is not None:
     PARSERS += ("video",)
@@ -75,6 +75,11 @@ def _corpus(parser: str) -> list[bytes]:
     rng = np.random.default_rng(1)
     samples = os.path.join(_ROOT, "samples")
     out: list[bytes] = []
+    if parser == "viewer-page":
+        # an HTTP path (the first line) and a page's hello (the rest)
+        return [b"/r\n{}", b"/r/alice?x=1\n{\"token\": \"s3cret\", \"version\": 1}",
+                b"/.static/three/three.module.js\n{\"token\": null}", b"/.glb/0123456789abcdef.glb?token=t\n{}",
+                b"/\n[]"]
     if parser == "vmc-datagram":
         from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
         from pythonosc.osc_message_builder import OscMessageBuilder
@@ -377,6 +382,33 @@ def _vmc_datagram(data, rng):
         raise Failure("a face with coefficients that are not finite or beyond 0..1")
 
 
+_VIEWER = []
+
+
+def _viewer_page(data, rng):
+    """The browser viewer's two inputs from a page: the HTTP path it asks for and its
+    hello (net/watch.py)."""
+    import collections
+
+    from .net import watch
+
+    if not _VIEWER:
+        class Server:
+            token, id, stats = "s3cret", "fuzz", collections.Counter()
+        _VIEWER.append(watch.WatchGateway(Server(), None))
+    gateway = _VIEWER[0]
+    line, _, rest = data.partition(b"\n")
+    path, _, query = line.decode("latin-1").partition("?")
+    status, ctype, body = gateway.http(path, query)
+    if status not in (200, 403, 404) or not isinstance(body, bytes) or not ctype:
+        raise Failure(f"an HTTP answer that is not one: {status} {ctype!r}")
+    hello = watch.page_hello(rest.decode("utf-8", errors="replace"))
+    if hello is not None and not isinstance(hello, dict):
+        raise Failure("a hello that is not a JSON object")
+    if hello is not None:
+        gateway.token_ok(hello.get("token"))
+
+
 def _arkit_csv(data, rng):
     from .encoder.arkit import parse_arkit_csv
 
@@ -633,7 +665,7 @@ def _video(data, rng):
 _TARGETS = {"fap": _fap, "fba-file": _fba_file, "fba-stream": _fba_stream, "fdp-text": _fdp, "fdp-json": _fdp,
             "fdp-vrml": _fdp, "fdp-files": _fdp_files, "obj": _surface(".obj"), "vrml-surface": _surface(".wrl"),
             "net-client": _net_client, "net-receiver": _net_receiver, "fdp-wire": _fdp_wire, "video": _video,
-            "arkit-csv": _arkit_csv, "vmc-datagram": _vmc_datagram}
+            "arkit-csv": _arkit_csv, "vmc-datagram": _vmc_datagram, "viewer-page": _viewer_page}
 
 
 #: targets whose first call loads models (FaceMesh's; the generic head and its rig for

@@ -38,7 +38,7 @@ import numpy as np
 
 from .decoder.face import tables
 
-__all__ = ["JOINTS", "LINEAR_WEIGHT_SCALE", "build_gltf", "gltf_bytes"]
+__all__ = ["JOINTS", "LINEAR_WEIGHT_SCALE", "build_gltf", "gltf_bytes", "head_glb"]
 
 #: a linear FAP's morph target is its displacement at this FAP value (FAP units)
 LINEAR_WEIGHT_SCALE = 1024.0
@@ -133,6 +133,40 @@ def joint_pose(sampled, values: np.ndarray, rest: dict) -> dict:
             continue
         R, shift = sampled.transforms[tname].motion(values)
         out[name] = (rest[name] + shift, R)
+    return out
+
+
+def _joint_spec(sampled, rest: dict) -> dict:
+    """How each joint follows the FAPs, for players that drive the file with FAP values
+    (the browser viewer): its rest translation (model units), its rotations (FAP, unit
+    axis, radians per FAP unit; composed in FAP order) and translations (FAP, model
+    units per FAP unit; added to the rest); an empty list is left out of the file.
+    :func:`joint_pose` in data."""
+    out = {}
+    for name, (tname, _) in JOINTS.items():
+        if tname is None:
+            continue
+        t = sampled.transforms[tname]
+        out[name] = {"rest": [float(c) for c in rest[name]],
+                     "rotations": [[int(f), *(float(a) for a in axis), float(rate)]
+                                   for f, axis, rate in sorted(t.rotations, key=lambda r: r[0])],
+                     "translations": [[int(f), *(float(c) for c in d)] for f, d in t.translations]}
+    return out
+
+
+def _feature_point_spec(head, vmap: np.ndarray) -> dict:
+    """The feature points on the file's vertices: label -> vertices (indices into the
+    file's vertex list), weights and offset (model units), so a player can follow them
+    (a point off the surface along its normal is given at its surface anchor)."""
+    first = np.full(head.n_vertices, -1, np.int64)
+    first[vmap[::-1]] = np.arange(len(vmap))[::-1]
+    fp = head.feature_points
+    out = {}
+    for k, label in enumerate(fp.labels):
+        w = fp.weights[k]
+        used = w != 0
+        out[label] = {"vertices": [int(first[v]) for v in fp.vertices[k][used]],
+                      "weights": [float(x) for x in w[used]], "offset": [float(c) for c in fp.offsets[k]]}
     return out
 
 
@@ -251,8 +285,10 @@ def build_gltf(head, rig, values: np.ndarray | None = None, fps: float = 25.0, n
     prim.targets = [g.Attributes(POSITION=t["POSITION"]) for t in targets]
     names = [m["name"] for m in morphs]
     info = [{k: m[k] for k in ("fap", "kind", "scale", "lo", "hi") if k in m and m[k] is not None} for m in morphs]
+    extras = {"targets": info, "units": head.units, "joints": _joint_spec(sampled, rest),
+              "featurePoints": _feature_point_spec(head, vmap)}
     doc.meshes.append(g.Mesh(name="head", primitives=[prim], weights=[0.0] * len(morphs),
-                             extras={"targetNames": names, "mpeg4face": {"targets": info, "units": head.units}}))
+                             extras={"targetNames": names, "mpeg4face": extras}))
     pbr = g.PbrMetallicRoughness(baseColorFactor=[1, 1, 1, 1], metallicFactor=0.0, roughnessFactor=0.6)
     if tex is not None:
         import io
@@ -320,3 +356,8 @@ def gltf_bytes(doc, binary: bool = True) -> bytes:
     text["buffers"] = [{"byteLength": len(blob),
                         "uri": "data:application/octet-stream;base64," + base64.b64encode(blob).decode()}]
     return json.dumps(text, separators=(",", ":")).encode()
+
+
+def head_glb(head, rig) -> bytes:
+    """``head`` and its rig as a ``.glb`` without animation (what the browser viewer loads)."""
+    return gltf_bytes(build_gltf(head, rig, name="mpeg4face viewer"))

@@ -162,7 +162,9 @@ class _Connection:
 class RoomServer:
     """Rooms in memory, optionally shared with other processes through a bus."""
 
-    def __init__(self, bus=None, token: str | None = None, server_id: str | None = None):
+    def __init__(self, bus=None, token: str | None = None, server_id: str | None = None, export=None):
+        """``export(head, rig) -> bytes`` (a head as a ``.glb``) turns on the browser
+        viewer (:mod:`.watch`): ``http://HOST:PORT/ROOM`` is a page showing the room."""
         self.bus = bus if bus is not None else LocalBus()
         self.token = token
         self.id = server_id or secrets.token_hex(4)
@@ -180,6 +182,11 @@ class RoomServer:
         self.owners: dict[tuple[str, str], list] = {}
         self.port: int | None = None
         self.connections = 0
+        self.viewer = None
+        if export is not None:
+            from .watch import WatchGateway
+
+            self.viewer = WatchGateway(self, export)
 
     # ---------------------------------------------------------------- lifetime
     async def start(self, host: str = "127.0.0.1", port: int = 8765, ssl=None) -> int:
@@ -193,13 +200,15 @@ class RoomServer:
                 self._slot(room, name)
         self._server = await serve(self._handle, host, port, ssl=ssl, max_size=MAX_MESSAGE_BYTES, max_queue=4,
                                    compression=None, ping_interval=5, ping_timeout=10, close_timeout=2,
-                                   write_limit=256 * 1024)
+                                   write_limit=256 * 1024, process_request=self._http)
         self.port = self._server.sockets[0].getsockname()[1]
         self._spawn(self._watch())
         self._pool.submit(_warm_fdp_reader)
         return self.port
 
     async def close(self) -> None:
+        if self.viewer is not None:
+            self.viewer.close()
         for t in list(self._tasks):
             t.cancel()
         if self._server is not None:
@@ -223,6 +232,53 @@ class RoomServer:
                 for name, s in list(senders.items()):
                     if now - s.last_data > TIMEOUT:
                         self._remove(s, "timeout", f"no data for {TIMEOUT:g} s")
+
+    # ---------------------------------------------------------------- in-process readers
+    def tap(self, room: str, sink):
+        """Receive what a receiver of ``room`` would, in this process: ``sink(bytes)`` is
+        called with each server message (through the same bounded queue, cuts and
+        catch-up as a connection).  Returns a handle for :meth:`untap`."""
+        c = _Connection(self, _TapSocket(sink), room, None, "in-process")
+        c.writer = self._spawn(c.write_loop())
+        self.conns[room].add(c)
+        self.catch_up(c)
+        return c
+
+    def untap(self, handle) -> None:
+        handle.closed = True
+        handle.wake.set()
+        self.conns[handle.room].discard(handle)
+        self._tidy(handle.room)
+
+    @staticmethod
+    def tap_alive(handle) -> bool:
+        """False once the tap was dropped (it fell behind too often)."""
+        return not handle.closed
+
+    def _http(self, connection, request):
+        """Plain HTTP GETs (not WebSocket upgrades): the browser viewer's page, its
+        scripts and the participants' glTF heads."""
+        if request.headers.get("Upgrade", "").lower() == "websocket":
+            return None
+        from email.utils import formatdate
+
+        from websockets.datastructures import Headers
+        from websockets.http11 import Response
+
+        path, _, query = request.path.partition("?")
+        if self.viewer is None:
+            status, ctype, body = 404, "text/plain; charset=utf-8", b"this server has no browser viewer\n"
+        else:
+            status, ctype, body = self.viewer.http(path, query)
+        self.stats["http"] += 1
+        headers = Headers([("Date", formatdate(usegmt=True)), ("Connection", "close"),
+                           ("Content-Length", str(len(body))), ("Content-Type", ctype),
+                           ("Cache-Control", "no-store"), ("X-Content-Type-Options", "nosniff"),
+                           ("Referrer-Policy", "no-referrer")])
+        if self.viewer is not None and ctype.startswith("text/html"):
+            headers["Content-Security-Policy"] = self.viewer.csp()
+        reason = {200: "OK", 403: "Forbidden", 404: "Not Found"}.get(status, "Error")
+        return Response(status, reason, headers, body)
 
     # ---------------------------------------------------------------- rooms
     def _slot(self, room: str, name: str) -> int | None:
@@ -369,6 +425,11 @@ class RoomServer:
         try:
             if self.connections > MAX_CONNECTIONS:
                 raise Busy("the server is full")
+            if parts and parts[0] == ".watch" and self.viewer is not None and 2 <= len(parts) <= 3:
+                room = proto.check_name(parts[1], "room")
+                only = proto.check_name(parts[2], "participant name") if len(parts) == 3 else None
+                await self.viewer.page(ws, room, only)
+                return
             if not 1 <= len(parts) <= 2:
                 raise proto.ProtocolError(f"the path must be /ROOM or /ROOM/NAME, not {path[:80]!r}")
             room = proto.check_name(parts[0], "room")
@@ -570,6 +631,22 @@ class RoomServer:
         return {"server": self.id, "bus": self.bus.kind, "rooms": {r: sorted(s) for r, s in self.senders.items() if s},
                 "connections": sum(len(c) for c in self.conns.values()), "relay_p50_ms": pick(0.5),
                 "relay_p95_ms": pick(0.95), **self.stats}
+
+
+class _TapSocket:
+    """What a connection writes to, for an in-process reader (:meth:`RoomServer.tap`)."""
+
+    remote_address = ("in-process", 0)
+
+    def __init__(self, sink):
+        self.sink = sink
+
+    async def send(self, message) -> None:
+        if isinstance(message, (bytes, bytearray)):
+            self.sink(bytes(message))
+
+    async def close(self, code: int = 1000, reason: str = "") -> None:
+        pass
 
 
 def _joined(slot: int, header_body: bytes) -> bytes:

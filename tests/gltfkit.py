@@ -45,9 +45,48 @@ def _matrix(t, q) -> np.ndarray:
     return M
 
 
-def pose(doc, frame: int | None = None) -> np.ndarray:
+def _axis_angle(axis, angle) -> np.ndarray:
+    a = np.asarray(axis, float)
+    a = a / np.linalg.norm(a)
+    return np.r_[a * np.sin(angle / 2), np.cos(angle / 2)]
+
+
+def _qmul(p, q) -> np.ndarray:
+    x1, y1, z1, w1 = p
+    x2, y2, z2, w2 = q
+    return np.array([w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2, w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2, w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2])
+
+
+def driven(doc, values) -> tuple[np.ndarray, dict]:
+    """Morph weights and joint (translation, quaternion) for FAP values ``values`` (68,)
+    from the file's ``mesh.extras.mpeg4face`` alone: what a player that drives the file
+    with FAP values (the browser viewer) computes."""
+    ex = doc.meshes[0].extras["mpeg4face"]
+    v = np.asarray(values, float)
+    w = np.zeros(len(ex["targets"]))
+    for k, t in enumerate(ex["targets"]):
+        if t["kind"] == "linear":
+            w[k] = v[t["fap"] - 1] / t["scale"]
+        elif t["kind"] == "interval":
+            f = np.clip(v[t["fap"] - 1], t["lo"], t["hi"])
+            w[k] = (f - t["lo"]) / (t["hi"] - t["lo"]) if t["lo"] >= 0 else (t["hi"] - f) / (t["hi"] - t["lo"])
+    joints = {}
+    for name, j in ex["joints"].items():
+        q = np.array([0.0, 0.0, 0.0, 1.0])
+        for fap, ax, ay, az, rate in j.get("rotations", ()):
+            if v[fap - 1]:
+                q = _qmul(q, _axis_angle((ax, ay, az), rate * v[fap - 1]))
+        t = np.asarray(j["rest"], float).copy()
+        for fap, dx, dy, dz in j.get("translations", ()):
+            t += v[fap - 1] * np.array([dx, dy, dz])
+        joints[name] = (t, q)
+    return w, joints
+
+
+def pose(doc, frame: int | None = None, values=None) -> np.ndarray:
     """The skinned mesh's vertex positions at keyframe ``frame`` of the first animation
-    (None: the rest pose)."""
+    (None: the rest pose), or driven by FAP values ``values`` (:func:`driven`)."""
     mesh_node = next(k for k, n in enumerate(doc.nodes) if n.mesh is not None)
     prim = doc.meshes[doc.nodes[mesh_node].mesh].primitives[0]
     base = accessor(doc, prim.attributes.POSITION)
@@ -64,6 +103,11 @@ def pose(doc, frame: int | None = None) -> np.ndarray:
                 trs[ch.target.node] = (trs[ch.target.node][0], out[frame])
             elif ch.target.path == "translation":
                 trs[ch.target.node] = (out[frame], trs[ch.target.node][1])
+    if values is not None:
+        weights, joints = driven(doc, values)
+        for k, n in enumerate(doc.nodes):
+            if n.name in joints:
+                trs[k] = joints[n.name]
     morphed = base.copy()
     for w, t in zip(weights, prim.targets):
         if w:

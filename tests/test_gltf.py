@@ -109,6 +109,34 @@ def test_the_sample_streams_play_from_the_file_as_on_the_rig(stream, tmp_path):
     assert e.max() <= 0.005 * _height(rig)
 
 
+def test_the_file_says_how_fap_values_drive_it(speech_glb):
+    """mesh.extras.mpeg4face (target FAPs and intervals, joint axes and rates) lets a
+    player drive the file with FAP values alone (the browser viewer does): the same
+    poses as the animation the exporter wrote, and as the rig."""
+    path, values = speech_glb
+    doc = pygltflib.GLTF2().load(str(path))
+    rig = generic_rig()
+    ex = doc.meshes[0].extras["mpeg4face"]
+    assert set(ex["joints"]) == {"head_yaw", "head_pitch_roll", "eye_l", "eye_r", "jaw"}
+    assert [r[0] for r in ex["joints"]["head_pitch_roll"]["rotations"]] == [48, 50]
+    turned = np.zeros(68)
+    turned[[2, 22, 48]] = (300, 20000, -20000)           # jaw, eye yaw, head yaw
+    for k in list(range(0, len(values), 10)) + [None]:
+        v = rig.clamp(values[k]) if k is not None else rig.clamp(turned)
+        got = gltfkit.pose(doc, values=v)
+        if k is not None:
+            assert np.abs(got - gltfkit.pose(doc, k)).max() < 1e-5 * _height(rig)
+        assert np.linalg.norm(got - rig.pose(v).positions, axis=1).max() <= 0.005 * _height(rig)
+    # the feature points on the file's vertices
+    fp = ex["featurePoints"]
+    assert len(fp) == 84
+    base = gltfkit.accessor(doc, doc.meshes[0].primitives[0].attributes.POSITION)
+    want = rig.head.feature_point_positions()
+    for label in ("2.1", "8.3", "4.1", "3.5"):
+        p = np.asarray(fp[label]["weights"]) @ base[fp[label]["vertices"]] + fp[label]["offset"]
+        assert np.allclose(p, want[label], atol=1e-5 * _height(rig)), label
+
+
 def test_a_textured_head_exports_as_gltf_with_its_atlas(tmp_path):
     out = tmp_path / "astro.gltf"
     r = run_cli("export", "--fdp", str(SAMPLES / "astronaut.json"), "--out", str(out), timeout=300)

@@ -33,6 +33,9 @@ def add_commands(sub) -> None:
     p.add_argument("--key", metavar="KEY.pem", help="... and this private key (default: in --cert)")
     p.add_argument("--exit-after", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--stats", metavar="STATS.json", help="write the server's counters here when it stops")
+    p.add_argument("--no-viewer", action="store_true",
+                   help="do not serve the browser viewer (by default http://HOST:PORT/ROOM is a page that shows "
+                   "the room's participants as glTF heads, animated live; the token, if any, goes after #token=)")
     p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser("send", help="join a room and send a face (FDP) and a FAP stream, paced in real time",
@@ -348,7 +351,10 @@ def cmd_serve(args) -> int:
     async def main() -> int:
         import signal
 
-        server = RoomServer(bus, token)
+        export = None
+        if not args.no_viewer:
+            from ..gltf_export import head_glb as export
+        server = RoomServer(bus, token, export=export)
         try:
             actual = await server.start(host, port, ssl_ctx)
         except OSError as exc:
@@ -360,6 +366,10 @@ def cmd_serve(args) -> int:
         print(f"{scheme}://{host}:{actual}", flush=True)
         tell(f"mpeg4face serve: listening on {scheme}://{host}:{actual} (server {server.id}; rooms "
              + (f"shared on NATS {args.nats})" if args.nats else "in memory)"))
+        if server.viewer is not None:
+            web = "https" if ssl_ctx else "http"
+            tell(f"mpeg4face serve: the browser viewer of room ROOM is {web}://{host}:{actual}/ROOM"
+                 + ("#token=..." if token else ""))
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):

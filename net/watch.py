@@ -1,0 +1,459 @@
+"""The browser viewer's side of the room server: ``http://HOST:PORT/ROOM`` is a page
+(three.js, ``net/web/``) that shows every participant of ROOM as a glTF head, animated
+live.
+
+Why the server decodes and the page does not: the FBA planes are arithmetic-coded and
+predictive, and a frame only becomes what the rig plays after the high-level decoder
+(held FAPs, interpolation of the FAPs not sent, visemes and expressions, the FDP's own
+Face Interpolation Table).  Doing that once, here, with the decoder every other player
+of the project uses, keeps one implementation of the standard; the page only applies
+the 66 low-level values to the glTF through the file's own description of its morph
+targets and joints (``mesh.extras.mpeg4face``).  The cost is bytes: a frame is about
+100 to 300 bytes instead of 10 to 40, which is nothing for a browser on a LAN or the
+internet, and the server decodes each sender once per room however many pages watch.
+
+How it fits the room server:
+
+* a room that has at least one page gets a *tap*: an in-process receiver of the room
+  (the same queue, cuts and catch-up as a connection), whose messages feed a
+  :class:`~..decoder.receiver.Receiver`;
+* each participant's head (the generic head while its FDP is personalised, then its
+  own) is exported once to glTF (by the ``export`` function the command line passes:
+  :func:`mpeg4face.gltf_export.head_glb`, in a worker thread) and served at ``/.glb/ID.glb`` (ID: 128 random bits, the server's token
+  still asked for);
+* a page connects to ``ws://HOST:PORT/.watch/ROOM`` (or ``/.watch/ROOM/NAME`` for one
+  participant), says hello (a JSON text: ``{"token": ...}``) and then receives
+  JSON texts for participants (``participant``: name, slot, glb URL; ``left``) and one
+  binary message per decoded frame, coalesced: a page that falls behind gets each
+  participant's newest frame, never a backlog.
+
+Frame message (little-endian): ``u8 1, u8 slot, u32 frame number, 9 bytes mask (bit
+i: FAP i + 1 present, LSB first), float32 value per set bit`` (FAP units, clamped to
+the rig's ranges; FAPs 1 and 2 are already resolved into the others).
+"""
+from __future__ import annotations
+
+import asyncio
+import collections
+import concurrent.futures
+import hmac
+import json
+import logging
+import secrets
+import struct
+import time
+from importlib import resources
+
+import numpy as np
+
+from ..decoder.face.tables import FAP_COUNT
+from ..decoder.receiver import Receiver
+
+log = logging.getLogger("mpeg4face.serve")
+
+FRAME = 1
+#: pages per room, and on the whole server
+MAX_ROOM_WATCHERS = 64
+MAX_WATCHERS = 256
+#: glTF heads kept (each a few MB), and built at once
+MAX_GLBS = 16
+#: JSON events queued for one page beyond which it is closed as too slow
+MAX_EVENTS = 256
+#: a page's own messages: size (bytes), and how many a second
+MAX_PAGE_MESSAGE = 4096
+MAX_PAGE_MESSAGES_PER_SECOND = 20
+HELLO_TIMEOUT = 5.0
+#: seconds between checks for heads that changed and participants that left
+POLL = 0.2
+#: seconds a page's send may take before it counts as stuck and is closed
+SEND_TIMEOUT = 10.0
+
+_STATIC_TYPES = {".js": "text/javascript; charset=utf-8", ".html": "text/html; charset=utf-8",
+                 ".css": "text/css; charset=utf-8", "": "text/plain; charset=utf-8"}
+
+
+def pack_frame(slot: int, frame: int, values: np.ndarray) -> bytes:
+    """One frame message (module notes) of ``values`` (68,) FAP units."""
+    v = np.asarray(values, np.float32)[:FAP_COUNT]
+    present = v != 0
+    mask = np.packbits(np.r_[present, np.zeros(72 - FAP_COUNT, bool)], bitorder="little")
+    return struct.pack("<BBI", FRAME, slot, frame & 0xFFFFFFFF) + mask.tobytes() + v[present].astype("<f4").tobytes()
+
+
+def unpack_frame(data: bytes) -> tuple[int, int, np.ndarray]:
+    """``(slot, frame, values (68,))`` of a frame message (for tests and tools)."""
+    kind, slot, frame = struct.unpack_from("<BBI", data)
+    if kind != FRAME:
+        raise ValueError("not a frame message")
+    present = np.unpackbits(np.frombuffer(data, np.uint8, 9, 6), bitorder="little")[:FAP_COUNT].astype(bool)
+    values = np.zeros(FAP_COUNT, np.float32)
+    values[present] = np.frombuffer(data, "<f4", int(present.sum()), 15)
+    return slot, frame, values
+
+
+class _Page:
+    """One browser page watching a room."""
+
+    def __init__(self, ws, only: str | None):
+        self.ws, self.only = ws, only
+        self.events: collections.deque = collections.deque()
+        self.frames: dict[int, bytes] = {}             # slot -> its newest frame message
+        self.wake = asyncio.Event()
+        self.closed = False
+
+    def event(self, doc: dict) -> None:
+        if self.closed:
+            return
+        if len(self.events) >= MAX_EVENTS:
+            self.closed = True
+            self.wake.set()
+            return
+        self.events.append(json.dumps(doc, separators=(",", ":")))
+        self.wake.set()
+
+    def frame(self, slot: int, message: bytes) -> None:
+        if not self.closed:
+            self.frames[slot] = message
+            self.wake.set()
+
+    async def write_loop(self) -> None:
+        try:
+            while not self.closed:
+                if not self.events and not self.frames:
+                    self.wake.clear()
+                    await self.wake.wait()
+                    continue
+                if self.events:
+                    await asyncio.wait_for(self.ws.send(self.events.popleft()), SEND_TIMEOUT)
+                    continue
+                frames, self.frames = self.frames, {}
+                for message in frames.values():
+                    await asyncio.wait_for(self.ws.send(message), SEND_TIMEOUT)
+        except Exception:                              # noqa: BLE001 - the page went away or is stuck
+            self.closed = True
+
+
+class _Participant:
+    def __init__(self, name: str, slot: int):
+        self.name, self.slot = name, slot
+        self.key = None                 # the Receiver's head key last announced
+        self.glb: str | None = None     # its glTF's id, once built
+        self.rig = None
+        self.building = False
+        self.personalised = False       # the head announced is the participant's own
+        self.frame = None               # the newest frame message
+
+
+class _RoomWatch:
+    """A room's tap, its decoded participants and the pages watching it."""
+
+    def __init__(self, gateway: WatchGateway, room: str):
+        self.gateway, self.room = gateway, room
+        self.rx = Receiver(personalise=True, background=True)
+        self.pages: set[_Page] = set()
+        self.people: dict[str, _Participant] = {}
+        self.tap = None
+        self.poller: asyncio.Task | None = None
+
+    def start(self) -> None:
+        self.tap = self.gateway.server.tap(self.room, self.feed)
+        self.poller = asyncio.ensure_future(self._poll())
+
+    def stop(self) -> None:
+        if self.tap is not None:
+            self.gateway.server.untap(self.tap)
+        if self.poller is not None:
+            self.poller.cancel()
+        self.rx.close()
+
+    def feed(self, message: bytes) -> None:
+        self.rx.feed(message)
+        self.update()
+
+    async def _poll(self) -> None:
+        while True:
+            await asyncio.sleep(POLL)
+            if self.tap is not None and not self.gateway.server.tap_alive(self.tap):
+                # dropped as too slow: a fresh tap catches up from the last intra planes
+                self.tap = self.gateway.server.tap(self.room, self.feed)
+            self.update()
+
+    def _slot(self) -> int:
+        used = {p.slot for p in self.people.values()}
+        return next(i for i in range(256) if i not in used)
+
+    def update(self) -> None:
+        """Announce new heads and departures, and pass each participant's newest frame on."""
+        names = set(self.rx.names())
+        for name in list(self.people):
+            if name not in names:
+                p = self.people.pop(name)
+                for page in self.pages:
+                    page.event({"type": "left", "name": name, "slot": p.slot})
+        for name in sorted(names):
+            p = self.people.get(name)
+            if p is None:
+                if len(self.people) >= 255:
+                    continue
+                p = self.people[name] = _Participant(name, self._slot())
+            got = self.rx.head_of(name)
+            if got is None:
+                continue
+            head, rig, key = got
+            if key != p.key and not p.building:
+                p.key, p.building = key, True
+                asyncio.ensure_future(self._export(p, head, rig, key))
+            frames = self.rx.take(name)
+            if frames and p.rig is not None:
+                number, _, values = frames[-1]
+                v = np.asarray(p.rig.clamp(np.asarray(values[:FAP_COUNT], float)), np.float32)
+                p.frame = pack_frame(p.slot, number, v)
+                for page in self.pages:
+                    if page.only in (None, name):
+                        page.frame(p.slot, p.frame)
+
+    async def _export(self, p: _Participant, head, rig, key) -> None:
+        try:
+            glb = await self.gateway.glb_for(head, rig)
+        except Exception as exc:                       # noqa: BLE001 - one face that cannot be exported
+            log.warning("cannot export the head of %s to glTF: %s", p.name, exc)
+            glb = None
+        p.building = False
+        if self.people.get(p.name) is not p:
+            return
+        if glb is None:
+            for page in self.pages:
+                page.event({"type": "error", "name": p.name, "error": "this face cannot be shown in the browser"})
+            return
+        # the head is the participant's own if it still is the current one and the
+        # receiver says the current one is personalised (read in that order: a head
+        # personalised meanwhile has a new key)
+        h = self.rx.health(p.name)
+        now = self.rx.head_of(p.name)
+        p.glb, p.rig = glb, rig
+        p.personalised = bool(h is not None and h.personalised and now is not None and now[2] == key)
+        for page in self.pages:
+            self.introduce(page, p)
+        self.update()                                  # the head may have changed meanwhile
+
+    def introduce(self, page: _Page, p: _Participant) -> None:
+        if p.glb is None or page.only not in (None, p.name):
+            return
+        page.event({"type": "participant", "name": p.name, "slot": p.slot, "glb": f"/.glb/{p.glb}.glb",
+                    "personalised": p.personalised})
+        if p.frame is not None:
+            page.frame(p.slot, p.frame)
+
+
+class WatchGateway:
+    """Pages, taps and glTF heads of one :class:`~.server.RoomServer`."""
+
+    def __init__(self, server, export):
+        """``export(head, rig) -> bytes``: a head as a ``.glb`` (run in a worker thread)."""
+        self.server = server
+        self.export = export
+        self.rooms: dict[str, _RoomWatch] = {}
+        self.pages = 0
+        self._pool = concurrent.futures.ThreadPoolExecutor(1, "gltf")
+        self._glbs: collections.OrderedDict = collections.OrderedDict()     # id -> bytes
+        self._by_head: dict[int, tuple] = {}           # id(head) -> (head, id) of built heads
+        self._building: dict[int, asyncio.Future] = {}
+        self._static = _static_files()
+
+    def close(self) -> None:
+        for w in list(self.rooms.values()):
+            w.stop()
+        self.rooms.clear()
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+    # ---------------------------------------------------------------- glTF heads
+    async def glb_for(self, head, rig) -> str:
+        """The id of ``head``'s glTF (built once per head, kept for the last MAX_GLBS)."""
+        known = self._by_head.get(id(head))
+        if known is not None and known[0] is head and known[1] in self._glbs:
+            self._glbs.move_to_end(known[1])
+            return known[1]
+        pending = self._building.get(id(head))
+        if pending is None:
+            pending = asyncio.get_running_loop().run_in_executor(self._pool, self.export, head, rig)
+            self._building[id(head)] = pending
+            try:
+                data = await pending
+            finally:
+                self._building.pop(id(head), None)
+            gid = secrets.token_hex(16)
+            self._glbs[gid] = data
+            self._by_head[id(head)] = (head, gid)
+            while len(self._glbs) > MAX_GLBS:
+                old, _ = self._glbs.popitem(last=False)
+                for k, (_, g) in list(self._by_head.items()):
+                    if g == old:
+                        del self._by_head[k]
+            return gid
+        await pending
+        return self._by_head[id(head)][1]
+
+    # ---------------------------------------------------------------- HTTP
+    def http(self, path: str, query: str) -> tuple[int, str, bytes]:
+        """``(status, content type, body)`` for a plain HTTP GET."""
+        parts = [p for p in path.split("/") if p]
+        if not parts:
+            return 200, _STATIC_TYPES[".html"], self._static["index.html"]
+        if parts[0] == ".static":
+            body = self._static.get("/".join(parts[1:]))
+            if body is None:
+                return 404, _STATIC_TYPES[""], b"no such file\n"
+            suffix = "." + parts[-1].rsplit(".", 1)[-1] if "." in parts[-1] else ""
+            return 200, _STATIC_TYPES.get(suffix, "application/octet-stream"), body
+        if parts[0] == ".glb" and len(parts) == 2 and parts[1].endswith(".glb"):
+            if not self.token_ok(_query_value(query, "token")):
+                return 403, _STATIC_TYPES[""], b"wrong or missing token\n"
+            body = self._glbs.get(parts[1][:-4])
+            if body is None:
+                return 404, _STATIC_TYPES[""], b"no such head (gone, or not built yet)\n"
+            return 200, "model/gltf-binary", body
+        from ..decoder.stream import protocol as proto
+
+        try:
+            if len(parts) > 2:
+                raise proto.ProtocolError("too long")
+            for p in parts:
+                proto.check_name(p)
+        except proto.ProtocolError:
+            return 404, _STATIC_TYPES[""], b"the viewer is at /ROOM or /ROOM/NAME\n"
+        return 200, _STATIC_TYPES[".html"], self._static["viewer.html"]
+
+    def token_ok(self, token) -> bool:
+        want = self.server.token
+        return want is None or (isinstance(token, str) and hmac.compare_digest(token.encode(), want.encode()))
+
+    def csp(self) -> str:
+        """The pages' Content-Security-Policy (the viewer's import map by its hash)."""
+        return self._static[".csp"].decode()
+
+    # ---------------------------------------------------------------- pages
+    async def page(self, ws, room: str, only: str | None) -> None:
+        """Serve one page's WebSocket until it goes (``room`` and ``only`` checked)."""
+        if self.pages >= MAX_WATCHERS:
+            await _refuse(ws, "the server has as many viewers as it takes", retry=True)
+            return
+        try:
+            first = await asyncio.wait_for(ws.recv(), HELLO_TIMEOUT)
+        except asyncio.TimeoutError:
+            await _refuse(ws, f"no hello within {HELLO_TIMEOUT:g} s")
+            return
+        hello = page_hello(first)
+        if hello is None:
+            await _refuse(ws, "the first message must be a JSON hello")
+            return
+        if not self.token_ok(hello.get("token")):
+            self.server.stats["bad_token"] += 1
+            await _refuse(ws, "wrong or missing token")
+            return
+        w = self.rooms.get(room)
+        if w is not None and len(w.pages) >= MAX_ROOM_WATCHERS:
+            await _refuse(ws, "the room has as many viewers as it takes", retry=True)
+            return
+        if w is None:
+            w = self.rooms[room] = _RoomWatch(self, room)
+            w.start()
+        page = _Page(ws, only)
+        w.pages.add(page)
+        self.pages += 1
+        self.server.stats["viewers"] += 1
+        writer = asyncio.ensure_future(page.write_loop())
+        try:
+            page.event({"type": "welcome", "room": room, "only": only, "server": self.server.id})
+            for p in list(w.people.values()):
+                w.introduce(page, p)
+            w.update()
+            budget = _Budget(MAX_PAGE_MESSAGES_PER_SECOND)
+            while not page.closed:
+                try:
+                    data = await asyncio.wait_for(ws.recv(), 1.0)
+                except asyncio.TimeoutError:
+                    continue
+                if len(data) > MAX_PAGE_MESSAGE or not budget.take():
+                    await _refuse(ws, "a viewer sends hellos and keep-alives only")
+                    break
+        except Exception:                              # noqa: BLE001 - the page went away
+            pass
+        finally:
+            page.closed = True
+            page.wake.set()
+            writer.cancel()
+            w.pages.discard(page)
+            self.pages -= 1
+            if not w.pages and self.rooms.get(room) is w:
+                w.stop()
+                del self.rooms[room]
+
+
+class _Budget:
+    def __init__(self, per_second: float):
+        self.rate, self.tokens, self.t = float(per_second), float(per_second), time.monotonic()
+
+    def take(self) -> bool:
+        now = time.monotonic()
+        self.tokens = min(self.rate, self.tokens + (now - self.t) * self.rate)
+        self.t = now
+        if self.tokens < 1:
+            return False
+        self.tokens -= 1
+        return True
+
+
+def page_hello(first) -> dict | None:
+    """A page's first message as a JSON object, or None when it is not one."""
+    if isinstance(first, bytes) or len(first) > MAX_PAGE_MESSAGE:
+        return None
+    try:
+        doc = json.loads(first)
+    except ValueError:
+        return None
+    return doc if isinstance(doc, dict) else None
+
+
+async def _refuse(ws, why: str, retry: bool = False) -> None:
+    try:
+        await ws.send(json.dumps({"type": "error", "error": why, "fatal": True, "retry": retry}))
+        await ws.close(1008, why[:100])
+    except Exception:                                  # noqa: BLE001
+        pass
+
+
+def _query_value(query: str, key: str) -> str | None:
+    import urllib.parse
+
+    try:
+        values = urllib.parse.parse_qs(query, max_num_fields=16).get(key)
+    except ValueError:                                 # more fields than any page sends
+        return None
+    return values[0] if values else None
+
+
+def _static_files() -> dict[str, bytes]:
+    """The page and the vendored three.js, read once (package data, net/web/), and the
+    Content-Security-Policy that admits the viewer's inline import map."""
+    import base64
+    import hashlib
+    import re
+
+    root = resources.files(__package__).joinpath("web")
+    out = {}
+
+    def walk(node, prefix=""):
+        for child in node.iterdir():
+            if child.is_dir():
+                walk(child, prefix + child.name + "/")
+            elif child.name.endswith((".js", ".html", ".css")) or child.name == "LICENSE":
+                out[prefix + child.name] = child.read_bytes()
+
+    walk(root)
+    hashes = []
+    for m in re.finditer(rb'<script type="importmap">(.*?)</script>', out.get("viewer.html", b""), re.DOTALL):
+        hashes.append("'sha256-" + base64.b64encode(hashlib.sha256(m.group(1)).digest()).decode() + "'")
+    out[".csp"] = ("default-src 'none'; script-src 'self' " + " ".join(hashes) + "; connect-src 'self' ws: wss: blob:; "
+                   "img-src 'self' blob: data:; style-src 'self' 'unsafe-inline'; base-uri 'none'; "
+                   "form-action 'self'").encode()
+    return out
