@@ -37,8 +37,9 @@ def gltf_rows(repeat: int = 3) -> list[dict]:
 def viewer_rows(seconds: float = 6.0) -> list[dict]:
     """The browser viewer in headless Chromium (SwiftShader WebGL), one participant
     sending speech.fap live at 25 frames/s through a room server in this process: the
-    page's frame rate (at the display's 60 Hz, and unthrottled), the time from opening
-    the page to the head shown, and the bytes a decoded frame takes on the wire."""
+    page's frame rate (at the display's 60 Hz) and a frame's cost, without and with
+    multisampling, the time from opening the page to the head shown, and the bytes a
+    decoded frame takes on the wire."""
     import asyncio
     import statistics
     import threading
@@ -77,12 +78,12 @@ def viewer_rows(seconds: float = 6.0) -> list[dict]:
         return srv, port, client, task, sending
 
     srv, port, client, task, sending = run(start())
-    rows = []
+    rows = [_tap_row()]
     try:
-        for unthrottled in (False, True):
-            with HeadlessBrowser((512, 512), unthrottled=unthrottled) as b:
+        for aa in ("", "1"):
+            with HeadlessBrowser((512, 512)) as b:
                 t0 = time.perf_counter()
-                b.open(f"http://127.0.0.1:{port}/bench?hud=0")
+                b.open(f"http://127.0.0.1:{port}/bench?hud=0" + (f"&aa={aa}" if aa else ""))
                 b.wait_for("window.mpeg4face && window.mpeg4face.faces().some(f => f.loaded && f.frame !== null)",
                            60, every=0.02)
                 shown = time.perf_counter() - t0
@@ -92,17 +93,18 @@ def viewer_rows(seconds: float = 6.0) -> list[dict]:
                     time.sleep(1.0)
                     rates.append(float(b.evaluate("window.mpeg4face.stats.fps")))
                 st = b.evaluate("window.mpeg4face.stats")
-            if not unthrottled:
-                rows.append(row("browser viewer: frames/s in headless Chromium (SwiftShader WebGL), one head, "
-                                "512x512 antialiased, a live 25 fps stream", statistics.median(rates), "frames/s",
-                                ">= 30", rates))
+                drawn = [float(b.evaluate("window.mpeg4face.timeFrames(10)")) for _ in range(3)]
+            what = "no multisampling (the default with software WebGL)" if not aa else "4x multisampling (aa=1)"
+            rows.append(row(f"browser viewer: frames/s in headless Chromium (SwiftShader WebGL), one head, 512x512, "
+                            f"{what}, a live 25 fps stream", statistics.median(rates), "frames/s",
+                            ">= 30" if not aa else "", rates))
+            rows.append(row(f"browser viewer: one frame drawn and read back, {what}", statistics.median(drawn), "ms",
+                            "", drawn))
+            if not aa:
                 rows.append(row("browser viewer: page opened to the head shown (glTF built, sent, loaded)", shown,
                                 "s", "", None))
                 rows.append(row("browser viewer: bytes per decoded frame on the page's WebSocket",
                                 st["bytes"] / max(1, st["frames"]), "B", "", None))
-            else:
-                rows.append(row("browser viewer: the same unthrottled (no 60 Hz cap): what the page could draw",
-                                statistics.median(rates), "frames/s", "", rates))
     finally:
         async def stop():
             sending.cancel()
@@ -112,3 +114,41 @@ def viewer_rows(seconds: float = 6.0) -> list[dict]:
         loop.call_soon_threadsafe(loop.stop)
         thread.join(10)
     return rows
+
+
+def _tap_row() -> dict:
+    """What the server spends per access unit of a watched room: decoding it (the
+    Receiver: FBA plane, high-level decoder), clamping and packing the page's frame."""
+    import time
+
+    import numpy as np
+
+    from .benchrows import row
+    from .decoder.receiver import Receiver
+    from .decoder.stream import protocol as proto
+    from .decoder.stream.fap_file import read_fap
+    from .decoder.stream.live import LiveEncoder
+    from .net.watch import pack_frame
+
+    seq = read_fap(os.path.join(ROOT, "samples", "speech.fap"))
+    enc = LiveEncoder(seq.fps)
+    meta = proto.SessionMeta("a", enc.fps, 1, enc.intra_every, time.time(), "s")
+    messages = []
+    for i in range(len(seq)):
+        au = enc.encode(seq.frame_numbers[i], seq.masks[i], seq.values[i], seq.visemes[i], seq.expressions[i])[0]
+        messages.append(proto.relayed_au(0, proto.au(au.frame, au.payload, au.random_access)))
+    times = []
+    for _ in range(3):
+        rx = Receiver(personalise=False)
+        rx.feed(proto.joined(0, meta, b""))
+        _, rig, _ = rx.head_of("a")
+        t0 = time.perf_counter()
+        for m in messages:
+            rx.feed(m)
+            frames = rx.take("a")
+            if frames:
+                pack_frame(0, frames[-1][0], rig.clamp(np.asarray(frames[-1][2][:68], float)))
+        times.append((time.perf_counter() - t0) / len(messages) * 1e3)
+        rx.close()
+    return row("browser viewer: the server's work per access unit of a watched room (decode, clamp, pack)",
+               sorted(times)[1], "ms", "", times)

@@ -46,12 +46,8 @@ def find_chromium() -> str | None:
 class HeadlessBrowser:
     """One headless Chromium with one page (``size``: its viewport, CSS pixels at scale 1)."""
 
-    def __init__(self, size: tuple[int, int] = (512, 512), executable: str | None = None,
-                 unthrottled: bool = False):
-        """``unthrottled``: frames as fast as they can be drawn, not at the display's 60 Hz
-        (for measuring how much faster than the display a page could go)."""
+    def __init__(self, size: tuple[int, int] = (512, 512), executable: str | None = None):
         self.size = (int(size[0]), int(size[1]))
-        self.unthrottled = unthrottled
         self.executable = executable or find_chromium()
         if self.executable is None:
             raise InputError("no Chromium found (apt install chromium, or set MPEG4FACE_CHROMIUM)", "the browser")
@@ -78,8 +74,7 @@ class HeadlessBrowser:
              "--ignore-gpu-blocklist", "--remote-debugging-port=0", "--remote-allow-origins=*",
              f"--user-data-dir={self._dir}", f"--window-size={w},{h}", "--force-device-scale-factor=1",
              "--no-first-run", "--no-default-browser-check", "--disable-extensions", "--mute-audio",
-             "--disable-background-timer-throttling", "--disable-renderer-backgrounding"]
-            + (["--disable-gpu-vsync", "--disable-frame-rate-limit"] if self.unthrottled else []) + ["about:blank"],
+             "--disable-background-timer-throttling", "--disable-renderer-backgrounding", "about:blank"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         port_file = os.path.join(self._dir, "DevToolsActivePort")
         end = time.monotonic() + START_TIMEOUT

@@ -9,8 +9,9 @@
 // (model units per FAP unit, added to its rest translation).
 //
 // URL: /ROOM (everyone) or /ROOM/NAME (one participant); #token=SECRET for a server with a
-// token. Query: view=front|left|right|three-quarter, background=RRGGBB, hud=0, and for
-// tests hold=N (stop at the first frame numbered N or later).
+// token. Query: view=front|left|right|three-quarter, background=RRGGBB, hud=0, aa=0|1
+// (multisampling; default: on a GPU only), and for tests hold=N (stop at the first frame
+// numbered N or later).
 import * as THREE from 'three';
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 
@@ -35,7 +36,22 @@ document.getElementById('room').textContent = room + (only ? ' / ' + only : '');
 const statusLine = document.getElementById('status');
 const peopleList = document.getElementById('people');
 
-const renderer = new THREE.WebGLRenderer({ canvas, antialias: query.get('aa') !== '0' });
+// Multisampling doubles a frame's cost with software WebGL (SwiftShader, llvmpipe), where
+// it would halve the frame rate: on by default only on a GPU (aa=1 / aa=0 to choose).
+function softwareWebGL() {
+	try {
+		const gl = document.createElement('canvas').getContext('webgl2');
+		const info = gl.getExtension('WEBGL_debug_renderer_info');
+		const name = String(gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER));
+		const lose = gl.getExtension('WEBGL_lose_context');
+		if (lose) lose.loseContext();
+		return /swiftshader|llvmpipe|softpipe|software/i.test(name);
+	} catch (e) {
+		return false;
+	}
+}
+const antialias = query.has('aa') ? query.get('aa') !== '0' : !softwareWebGL();
+const renderer = new THREE.WebGLRenderer({ canvas, antialias });
 renderer.setPixelRatio(window.devicePixelRatio);
 renderer.setScissorTest(true);
 const loader = new GLTFLoader();
@@ -107,7 +123,7 @@ function faceMaterial(gltfMaterial) {
 			skyColor: { value: new THREE.Color(0.62, 0.62, 0.64) },
 			groundColor: { value: new THREE.Color(0.4, 0.37, 0.35) },
 		},
-		side: THREE.FrontSide,
+		side: THREE.FrontSide,      // every part is a closed or outward-facing surface, as the project draws it
 	});
 }
 
@@ -330,6 +346,18 @@ let lastPeople = 0;
 
 function draw(now) {
 	requestAnimationFrame(draw);
+	render();
+	stats.renders += 1;
+	rendersThisSecond += 1;
+	if (now - lastSecond >= 1000) {
+		stats.fps = rendersThisSecond * 1000 / (now - lastSecond);
+		rendersThisSecond = 0;
+		lastSecond = now;
+	}
+	if (now - lastPeople > 500) { showPeople(); lastPeople = now; }
+}
+
+function render() {
 	const width = canvas.clientWidth;
 	const height = canvas.clientHeight;
 	if (canvas.width !== Math.floor(width * renderer.getPixelRatio()) || canvas.height !== Math.floor(height * renderer.getPixelRatio())) {
@@ -350,14 +378,22 @@ function draw(now) {
 		renderer.setScissor(x, y, w, h);
 		renderer.render(face.scene, face.camera);
 	});
-	stats.renders += 1;
-	rendersThisSecond += 1;
-	if (now - lastSecond >= 1000) {
-		stats.fps = rendersThisSecond * 1000 / (now - lastSecond);
-		rendersThisSecond = 0;
-		lastSecond = now;
+}
+
+// timeFrames(n): milliseconds per frame of n frames drawn back to back, each one waited
+// for (a pixel read back), every face's pose applied again each time: what a frame
+// costs, apart from the display's 60 Hz and the page's compositing
+function timeFrames(n) {
+	const gl = renderer.getContext();
+	const pixel = new Uint8Array(4);
+	gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, pixel);
+	const t0 = performance.now();
+	for (let i = 0; i < n; i++) {
+		for (const f of faces.values()) f.dirty = !!f.mesh;
+		render();
+		gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, pixel);
 	}
-	if (now - lastPeople > 500) { showPeople(); lastPeople = now; }
+	return (performance.now() - t0) / n;
 }
 
 // ------------------------------------------------------------------ for tests and tools
@@ -391,6 +427,7 @@ window.mpeg4face = {
 	faces: () => [...faces.values()].map((f) => ({ name: f.name, slot: f.slot, loaded: !!f.mesh, frame: f.frame, held: f.held,
 		personalised: !!f.personalised && f.loadedUrl === f.url, values: Array.from(f.values), viewport: f.viewport || null })),
 	featurePoints,
+	timeFrames,
 };
 
 connect();
