@@ -339,3 +339,22 @@ def test_frame_messages_round_trip():
     assert len(m) == 15 + 4 * 20
     slot, frame, back = watch.unpack_frame(m)
     assert slot == 7 and frame == 123456 and np.array_equal(back, v)
+
+
+def test_serve_says_where_the_viewer_is_and_no_viewer_turns_it_off():
+    import subprocess
+    import sys
+
+    for extra, status in (((), 200), (("--no-viewer",), 404)):
+        proc = subprocess.Popen([sys.executable, "-m", "mpeg4face", "serve", "--listen", "127.0.0.1:0", "--token",
+                                 "tok", "--exit-after", "30", *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
+        try:
+            url = proc.stdout.readline().strip()
+            assert url.startswith("ws://127.0.0.1:"), proc.stderr.read()
+            http = url.replace("ws://", "http://")
+            assert _get(http + "/room1")[0] == status
+        finally:
+            proc.terminate()
+            _, err = proc.communicate(timeout=10)
+        assert ("browser viewer of room ROOM is http://127.0.0.1:" in err and "#token=" in err) == (not extra), err
