@@ -52,9 +52,21 @@ def _personalisation_rows(head, repeat: int) -> list[dict]:
     else:                                     # installed without the repository: a warped copy
         fp = head.feature_point_positions()
         fdp = FaceDefinition({k: v * (1.05, 0.97, 1.0) for k, v in fp.items()}, "warped")
+    from dataclasses import replace as _replace
+
+    from .decoder.personalise import prior as _prior
+
+    t0 = time.perf_counter()
+    _prior.prior_data.cache_clear()
+    _prior.identity_prior(_replace(head, _cache={}))
+    rows.append(_row("shape prior: its 60 modes read and put on the head (once per process)",
+                     (time.perf_counter() - t0) * 1e3, "ms", "", None))
+    personalise(head, fdp, weights)                   # the prior on this head, once
     med, s = _median_time(lambda: personalise(head, fdp, weights), repeat)
-    rows.append(_row("personalise from an FDP, cached weights (align, missing points, DFFD, FAPUs)",
-                     med * 1e3, "ms", "<= 100 ms", s))
+    rows.append(_row("personalise from an FDP with the shape prior, cached weights and registration (align + fit, "
+                     "DFFD, FAPUs)", med * 1e3, "ms", "<= 100 ms", s))
+    med, s = _median_time(lambda: personalise(head, fdp, weights, prior=False), repeat)
+    rows.append(_row("personalise from an FDP without the prior (--no-prior)", med * 1e3, "ms", "", s))
     result = personalise(head, fdp, weights)
     template = generic_rig()
     med, s = _median_time(lambda: FaceRig(result.head, template=template), repeat)
@@ -77,19 +89,28 @@ def _personalisation_rows(head, repeat: int) -> list[dict]:
             d = np.r_[surface_distance(a[idx], b, tri), surface_distance(b[idx], a, tri)]
             return float(np.sqrt((d ** 2).mean()))
 
-        ours, base = [], []
+        ours, base, plain = [], [], []
         for seed in range(1, 6):
             idn = ids.make_identity(seed)
-            res = personalise(head, ids.make_fdp(idn, seed), weights)
+            fdp = ids.make_fdp(idn, seed)
+            res = personalise(head, fdp, weights)
             truth = fit_similarity(idn.feature_points, res.targets).apply(idn.positions)
             ours.append(two_sided(res.head.positions, truth))
-            base.append(two_sided(fit_similarity(generic, res.targets).apply(p), truth))
+            res0 = personalise(head, fdp, weights, prior=False)
+            truth0 = fit_similarity(idn.feature_points, res0.targets).apply(idn.positions)
+            plain.append(two_sided(res0.head.positions, truth0))
+            base.append(two_sided(fit_similarity(generic, res0.targets).apply(p), truth0))
         ratio = [a / b for a, b in zip(ours, base)]
-        rows.append(_row("test identities: face surface RMS, personalised", statistics.median(ours) * 100, "mm", "", ours))
+        ratio0 = [a / b for a, b in zip(plain, base)]
+        rows.append(_row("test identities: face surface RMS, personalised (shape prior + DFFD)",
+                         statistics.median(ours) * 100, "mm", "", ours))
+        rows.append(_row("test identities: face surface RMS, DFFD alone (--no-prior)", statistics.median(plain) * 100,
+                         "mm", "", plain))
         rows.append(_row("test identities: face surface RMS, similarity fit only", statistics.median(base) * 100, "mm", "",
                          base))
-        rows.append(_row("test identities: personalised / similarity-only", statistics.median(ratio), "x",
+        rows.append(_row("test identities: personalised (prior + DFFD) / similarity-only", statistics.median(ratio), "x",
                          "<= 0.5", ratio))
+        rows.append(_row("test identities: DFFD alone / similarity-only", statistics.median(ratio0), "x", "", ratio0))
     return rows
 
 

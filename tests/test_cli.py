@@ -220,7 +220,7 @@ def test_fdp_on_every_command(tmp_path, head, xvfb):
     partial = os.path.join(SAMPLES, "person_partial.json")
     r = run_cli("render", "--fdp", partial, "--fap", os.path.join(SAMPLES, "smile.fap"), "--frame", "30",
                 "--out", str(tmp_path / "s.png"), "--size", "96x96")
-    assert r.returncode == 0 and "interpolated" in r.stderr, r.stderr
+    assert r.returncode == 0 and "were missing and taken from the fitted shape prior" in r.stderr, r.stderr
     r = run_cli_env("play", "--fdp", fdp, "--fap", os.path.join(SAMPLES, "blink.fap"), "--exit-after", "1",
                     "--size", "96x96", env={"DISPLAY": xvfb})
     assert r.returncode == 0, r.stderr

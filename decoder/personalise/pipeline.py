@@ -9,7 +9,11 @@ deformations for MPEG-4":
    similarity transform (scale, rotation, translation; least squares, no reflection)
    maps them onto the generic head's corresponding feature points.  Everything below
    happens in the generic head's frame; the personalised head is returned in it.
-2. **Missing points** (:mod:`.feature_points`, section 3.1.1): the generic feature points are projected on a
+2. **The shape prior** (:mod:`.prior`, on by default): the ICT Face Model's identity
+   modes are fitted to the given points together with the alignment; the head takes
+   that shape, and the missing points come from it.  Without it (``prior=False``,
+   ``--no-prior``), the seed's method:
+   **missing points** (:mod:`.feature_points`, section 3.1.1): the generic feature points are projected on a
    vertical cylinder around the head; the projections of the given points are
    Delaunay-triangulated; a missing point takes the displacement of the triangle that
    encloses its projection, blended by barycentric weights:
@@ -19,7 +23,8 @@ deformations for MPEG-4":
    boundary edge, blended between its two ends), so it moves with its neighbourhood
    instead of being extrapolated.
 3. **DFFD** (:mod:`.dffd`): the head's vertices move by the Sibson-interpolated
-   feature-point displacements.  The eyeballs, teeth and tongue move with the same field
+   feature-point displacements (with the prior: what is left between its shape and
+   the given points).  The eyeballs, teeth and tongue move with the same field
    and stay rigid: each eyeball translates so that its pupil point lands on the target;
    teeth and tongue follow the similarity transform that best fits the field over them.
    Feature points that are not single vertices are then snapped exactly onto their
@@ -45,6 +50,7 @@ from ..fdp.definition import FaceDefinition
 from .cylindrical import head_cylinder
 from .dffd import DffdWeights, dffd_weights
 from .feature_points import Similarity, fit_similarity, interpolate_missing
+from .prior import identity_prior
 from .repair import (
     correct_residual_smoothly,
     keep_lids_off_the_eyes,
@@ -66,10 +72,15 @@ class Personalisation:
     seconds: dict = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)   # what the texture fit decided, for the user
     calibration: object = None              # Calibration, when the FDP had a calibration mesh
+    prior: object = None                    # prior.PriorFit, when the shape prior was fitted
 
 
-def personalise(head: HeadModel, fdp: FaceDefinition, weights: DffdWeights | None = None) -> Personalisation:
-    """Turn ``head`` (the generic head) into the FDP's face; see the module docstring."""
+def personalise(head: HeadModel, fdp: FaceDefinition, weights: DffdWeights | None = None,
+                prior: bool = True) -> Personalisation:
+    """Turn ``head`` (the generic head) into the FDP's face; see the module docstring.
+    ``prior``: fit the statistical shape prior first (:mod:`.prior`; heads of the
+    generic topology, FDPs without a calibration mesh), else the seed's method alone
+    (cylindrical interpolation of the missing points, then the DFFD)."""
     t0 = time.perf_counter()
     labels_all = tables.feature_point_labels()
     fps = head.feature_points
@@ -81,15 +92,36 @@ def personalise(head: HeadModel, fdp: FaceDefinition, weights: DffdWeights | Non
     sim = fit_similarity(pts, generic[index])
     if not (np.isfinite(sim.scale) and sim.scale > 0):
         raise InputError("the feature points cannot be aligned to a face (degenerate)", fdp.source)
+    # with a calibration mesh the scan gives the shape, and the fit to it starts from the
+    # seed's deformation (a prior-shaped start puts ears on the wrong layer of the scan)
+    shape_prior = identity_prior(head) if prior and not fdp.has_calibration_mesh() else None
+    prior_fit = None
+    base, base_fp = head.positions, generic
+    if shape_prior is not None:
+        # the prior's shape fitted with the alignment; missing points come from it
+        prior_fit = shape_prior.fit(pts, index, generic)
+        if np.isfinite(prior_fit.weights).all() and np.isfinite(prior_fit.transform.scale) \
+                and prior_fit.transform.scale > 0:
+            sim = prior_fit.transform
+            base = head.positions + shape_prior.shape(prior_fit.weights)
+            base_fp = fps.positions(base)
+        else:
+            prior_fit = None
     aligned = sim.apply(pts)
-    cyl = head_cylinder(head.positions)
-    targets, missing = interpolate_missing(generic, dict(zip(index, aligned)), cyl.axis_xz, cyl.radius)
+    if prior_fit is not None:
+        targets = base_fp.copy()
+        targets[index] = aligned
+        missing = sorted(set(range(len(labels_all))) - set(index))
+    else:
+        cyl = head_cylinder(head.positions)
+        targets, missing = interpolate_missing(generic, dict(zip(index, aligned)), cyl.axis_xz, cyl.radius)
     t1 = time.perf_counter()
     if weights is None:
         weights = dffd_weights(head.positions, generic)
     t2 = time.perf_counter()
-    delta = targets - generic
-    pos = head.positions + weights.displacement(delta)
+    # the DFFD takes what is left (all of it without the prior): the given points exact
+    delta = targets - base_fp
+    pos = base + weights.displacement(delta)
     new_eye_centres = np.array(head.eye_centres, float)
     # rigid parts
     for k, (part, pupil) in enumerate((("eye_l", "3.5"), ("eye_r", "3.6"))):
@@ -140,7 +172,7 @@ def personalise(head: HeadModel, fdp: FaceDefinition, weights: DffdWeights | Non
     return Personalisation(new_head, sim, targets, [labels_all[i] for i in missing],
                            {"interpolation": t1 - t0, "weights": t2 - t1, "deformation": t3 - t2,
                             "calibration": t4 - t3, "texture": t5 - t4, "total": time.perf_counter() - t0}, notes,
-                           calibration)
+                           calibration, prior_fit)
 
 
 @dataclass

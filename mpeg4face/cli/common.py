@@ -27,6 +27,9 @@ _RESOLVED: dict[int, tuple] = {}
 def add_fdp(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fdp", metavar="FILE", help="facial definition parameters (FDP node .wrl/.txt, "
                    "feature-point text, or .json) that personalise the head first")
+    p.add_argument("--no-prior", dest="prior", action="store_false",
+                   help="with --fdp: personalise without the statistical shape prior (the missing feature points "
+                   "interpolated cylindrically, then the DFFD alone; docs/personalisation.md)")
 
 
 def head_and_rig(args, need_rig: bool = True):
@@ -54,10 +57,11 @@ def head_and_rig(args, need_rig: bool = True):
         tell(f"mpeg4face: {args.fdp}: a substitute model ({own.n_vertices:,} vertices, "
              f"{len(fdp.face_tables)} Face Animation Tables) animated by its own tables")
         return own, (rig if need_rig else None)
-    result = personalise(head, fdp)
+    result = personalise(head, fdp, prior=getattr(args, "prior", True))
     if result.interpolated:
-        print(f"mpeg4face: {args.fdp}: {len(result.interpolated)} feature points were missing and "
-              f"interpolated", file=sys.stderr)
+        how = "taken from the fitted shape prior" if result.prior is not None else "interpolated"
+        print(f"mpeg4face: {args.fdp}: {len(result.interpolated)} feature points were missing and {how}",
+              file=sys.stderr)
     for note in result.notes:
         tell(f"mpeg4face: {args.fdp}: {note}")
     rig = None
