@@ -203,6 +203,32 @@ def _texture_and_calibration_rows(head, repeat: int) -> list[dict]:
     rows.append(_row("calibration, fitted: flipped triangles", float(statistics.median(flip_fit)), "", "0", flip_fit))
     rows.append(_row("calibration, snapped to the nearest scan vertex: flipped triangles",
                      float(statistics.median(flip_snap)), "", "", flip_snap))
+    # face-only scans (cut in front of the ears and below the hairline): the shape prior
+    # completes the head; the face distance is measured where the scan reaches
+    from .decoder.personalise.prior import identity_prior
+
+    prior = identity_prior(head)
+    times, means = [], []
+    labels = head.feature_points.labels
+    for seed in range(1, 6):
+        idn = ids.make_identity(seed)
+        scan = ids.make_face_scan(idn, seed, triangles=10000)
+        res = personalise(head, ids.make_fdp(idn, seed), weights)
+        surf = Surface(res.transform.apply(scan.positions), scan.triangles)
+        t0 = time.perf_counter()
+        fit = fit_to_surface(res.head, surf, res.targets, weights, prior, head.positions)
+        times.append(time.perf_counter() - t0)
+        fp = idn.feature_points
+        covered = face & (idn.positions[:, 2] > max(fp[labels.index("10.9")][2], fp[labels.index("10.10")][2]) + 0.05) \
+            & (idn.positions[:, 1] < fp[labels.index("11.1")][1] - 0.05)
+        d1 = surface_distance(fit.positions[covered], surf.positions, surf.triangles)
+        _, near = cKDTree(res.head.positions).query(surf.positions)
+        d2 = surface_distance(surf.positions[covered[near]], fit.positions, outer)
+        means.append(float(np.r_[d1, d2].mean() / height * 100))
+    rows.append(_row("calibration, face-only scan completed by the shape prior (5 test identities)",
+                     statistics.median(times), "s", "<= 2 s", times))
+    rows.append(_row("calibration, face-only scan: face distance both ways where the scan reaches, mean (% of H)",
+                     statistics.median(means), "%", "<= 0.1 %", means))
     return rows
 
 

@@ -154,3 +154,23 @@ def make_scan(identity: Identity, seed: int, triangles: int = 10000, transform=N
     t3 = inv_perm[np.asarray(t2, np.int64)][rng.permutation(len(t2))]
     s, R, tr = transform or random_similarity(seed)
     return Surface(s * p3 @ R.T + tr, t3, source=f"scan-{seed}")
+
+
+def make_face_scan(identity: Identity, seed: int, triangles: int = 10000, transform=None):
+    """A calibration mesh of the face only, as a depth camera in front of the person sees
+    it: :func:`make_scan` cut in front of the ears (10.9, 10.10) and below the hairline
+    (11.1), in the same random frame as :func:`make_fdp` (same ``seed``)."""
+    from mpeg4face.decoder.face import tables
+    from mpeg4face.decoder.fdp.surface import Surface
+
+    scan = make_scan(identity, seed, triangles, transform=(1.0, np.eye(3), np.zeros(3)))
+    labels = tables.feature_point_labels()
+    fp = identity.feature_points
+    front = max(fp[labels.index("10.9")][2], fp[labels.index("10.10")][2]) + 0.05
+    top = fp[labels.index("11.1")][1] - 0.05
+    p = scan.positions
+    keep_v = (p[:, 2] > front) & (p[:, 1] < top) & (p[:, 1] > fp[labels.index("2.1")][1] - 0.25)
+    t = scan.triangles[np.all(keep_v[scan.triangles], axis=1)]
+    used, t = np.unique(t, return_inverse=True)
+    s, R, tr = transform or random_similarity(seed)
+    return Surface(s * p[used] @ R.T + tr, t.reshape(-1, 3), source=f"face-scan-{seed}")

@@ -57,6 +57,16 @@ FACING = 0.2
 ROUNDS = 3
 #: no vertex moves further than this fraction of the head's size
 MAX_MOVE = 0.15
+#: a scan that takes fewer outer skin vertices than this fraction is partial (a face scan):
+#: the rest of the head follows the shape prior fitted to what it covers
+PARTIAL_COVERAGE = 0.85
+#: the misfit allowed per covered vertex when the prior is fitted to a partial scan (a
+#: fraction of the head's height), and the rounds of that fit (alternating with a similarity)
+PARTIAL_NOISE = 0.03
+PARTIAL_ROUNDS = 3
+#: a closest point counts as inside a partial scan when the way to it is this close to
+#: the triangle's normal (cosine)
+BORDER_COS = 0.8
 #: the median distance of the skin feature points from the calibration mesh, as a
 #: fraction of the head's size, beyond which the mesh is taken to be in other units or
 #: another frame
@@ -72,6 +82,9 @@ class CalibrationFit:
     triangle: np.ndarray             # (N,) calibration triangle of each placed vertex, -1 otherwise
     barycentric: np.ndarray          # (N, 3) its barycentric coordinates there
     seconds: dict = field(default_factory=dict)
+    #: a partial scan: the shape prior's coefficients (standard deviations) fitted to what
+    #: it covers, which shape the rest of the head; None for a whole-head scan
+    prior_weights: np.ndarray | None = None
 
 
 # --------------------------------------------------------------------------- projection lookup
@@ -169,10 +182,14 @@ def project_onto_cylinder_triangles(points_uv: np.ndarray, near: np.ndarray, pos
 
 # --------------------------------------------------------------------------- the fit
 
-def fit_to_surface(head: HeadModel, surface: Surface, targets: np.ndarray, weights=None) -> CalibrationFit:
+def fit_to_surface(head: HeadModel, surface: Surface, targets: np.ndarray, weights=None, prior=None,
+                   rest: np.ndarray | None = None) -> CalibrationFit:
     """Fit ``head`` (personalised: its feature points on ``targets``) to ``surface``
     (already in the head's frame and units).  ``weights``: the head's DFFD weights, for
-    the exact feature-point correction."""
+    the exact feature-point correction.  ``prior`` (an :class:`~.prior.IdentityPrior`
+    on the generic head, whose positions are ``rest``): when the surface covers only
+    part of the head (a face scan), the rest of the head takes the prior's shape fitted
+    to the part it covers (see :func:`complete_with_prior`)."""
     from ..face.fap_fields import cotangent_laplacian, geodesic_distance
     from ..face.mesh import closest_surface_points
     from .texture_fit import expanded_triangulation
@@ -215,11 +232,20 @@ def fit_to_surface(head: HeadModel, surface: Surface, targets: np.ndarray, weigh
     L, _ = cotangent_laplacian(ps, sl_tri, ns)
     mean_op = neighbour_mean_operator(tri_outer, n)
     ref = pos.copy()
-    for _ in range(ROUNDS):
+    partial = False
+    prior_weights = None
+    for round_ in range(ROUNDS):
         new, placed, resolved, triangle, barycentric = _place(pt, surface, q, idx, ref, n, outer, tri_outer, n0, size,
-                                                              mean_op)
+                                                              mean_op, border_check=partial)
+        if round_ == 0 and prior is not None and rest is not None and placed[outer].mean() < PARTIAL_COVERAGE:
+            # a partial scan (a face): what it does not cover follows the prior's shape
+            # fitted to what it does, blended into the scan harmonically below
+            partial = True
+            completed, prior_weights = complete_with_prior(prior, np.asarray(rest, float), new, placed & outer)
+            ps = completed[skin]
         # the rest of the skin follows the placed vertices smoothly (harmonic in the
-        # displacement from the feature-point fit); far from all of them it keeps that fit
+        # displacement from the feature-point fit, or from the prior's completion of a
+        # partial scan); far from all of them it keeps that shape
         known = np.flatnonzero(placed[skin])
         filled = np.zeros(n, bool)
         if 0 < len(known) < ns:
@@ -235,8 +261,8 @@ def fit_to_surface(head: HeadModel, surface: Surface, targets: np.ndarray, weigh
         ref = new
     # outer vertices left to the interpolation go onto the surface too, wherever that
     # flips nothing (their closest point, from their smoothly interpolated place)
-    _snap_without_folds(new, np.flatnonzero(outer & ~placed), surface, n0, tri_outer, size,
-                        placed, resolved, filled, triangle, barycentric)
+    _snap_without_folds(new, np.flatnonzero(outer & ~placed), surface, n0, tri_outer, size, placed, resolved, filled,
+                        triangle, barycentric, border_check=partial)
     t2 = time.perf_counter()
     # 5. feature points exact, parts in place, lids off the eyes
     if weights is not None:
@@ -251,11 +277,13 @@ def fit_to_surface(head: HeadModel, surface: Surface, targets: np.ndarray, weigh
         anchors = np.zeros(n, bool)
         anchors[fps.vertices[fps.weights != 0]] = True
         again = repaired[outer[repaired] & ~anchors[repaired]]
-        _snap_without_folds(new, again, surface, n0, tri_outer, size, placed, resolved, filled, triangle, barycentric)
+        _snap_without_folds(new, again, surface, n0, tri_outer, size, placed, resolved, filled, triangle, barycentric,
+                            border_check=partial)
     unfold(head, new, fps)
     t3 = time.perf_counter()
     return CalibrationFit(new, placed, resolved, filled, triangle, barycentric,
-                          {"projection": t1 - t0, "placement": t2 - t1, "finish": t3 - t2, "total": t3 - t0})
+                          {"projection": t1 - t0, "placement": t2 - t1, "finish": t3 - t2, "total": t3 - t0},
+                          prior_weights)
 
 
 def _neighbour_average(mean_op, idx, values, valid, rounds: int = 4):
@@ -272,10 +300,48 @@ def _neighbour_average(mean_op, idx, values, valid, rounds: int = 4):
     return v[idx] / np.maximum(w[idx], 1e-12)[:, None]
 
 
-def _place(pt, surface, q, idx, ref, n, outer, tri_outer, n0, size, mean_op):
+def complete_with_prior(prior, rest: np.ndarray, positions: np.ndarray, covered: np.ndarray,
+                        noise: float = PARTIAL_NOISE) -> tuple[np.ndarray, np.ndarray]:
+    """The prior's shape (all its modes) and a similarity fitted to ``positions`` at the
+    ``covered`` vertices: ``(positions of the whole head (N, 3), mode coefficients)``.
+    ``rest``: the generic head the modes displace; ``noise``: the misfit allowed per
+    vertex, as a fraction of the head's height (it sets the Gaussian prior's weight)."""
+    from .feature_points import fit_similarity
+
+    sel = np.flatnonzero(covered)
+    K = len(prior.modes)
+    A = prior.modes[:, sel].reshape(K, -1).astype(np.float64).T             # (3P, K)
+    lam = (noise * prior.height) ** 2
+    G = A.T @ A + lam * np.eye(K)
+    model = rest.copy()
+    w = np.zeros(K)
+    sim = fit_similarity(model[sel], positions[sel])
+    for _ in range(PARTIAL_ROUNDS):
+        sim = fit_similarity(model[sel], positions[sel])
+        x = sim.inverse().apply(positions[sel])
+        w = np.linalg.solve(G, A.T @ (x - rest[sel]).ravel())
+        model = rest + prior.shape(w)
+    return sim.apply(model), w
+
+
+def _off_the_border(points, closest, triangle, surface, size):
+    """True where a closest surface point lies inside the surface, not on its border:
+    the way to it is along the triangle's normal (beyond a scan's edge, the closest point
+    is on the edge and the way to it slants)."""
+    t = surface.triangles[triangle]
+    p = surface.positions
+    nrm = np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
+    v = np.asarray(points, float) - closest
+    d = np.linalg.norm(v, axis=1)
+    return (d < 2e-3 * size) | (np.abs(np.einsum("ij,ij->i", v, nrm)) >= BORDER_COS * d)
+
+
+def _place(pt, surface, q, idx, ref, n, outer, tri_outer, n0, size, mean_op, border_check: bool = False):
     """One round: each outer vertex on the layer nearest to ``ref``; outliers and
     vertices of flipped triangles on the closest surface point instead; what still
-    flips is left unplaced."""
+    flips is left unplaced.  ``border_check`` (a partial scan): a closest point on the
+    scan's border does not count."""
     from ..face.mesh import closest_surface_points
 
     vn = _vertex_normals(ref, tri_outer, n)
@@ -309,6 +375,8 @@ def _place(pt, surface, q, idx, ref, n, outer, tri_outer, n0, size, mean_op):
         pos_in_idx = np.searchsorted(idx, bad)
         good = (np.linalg.norm(cp - expect[pos_in_idx], axis=1) < far) & \
             (np.linalg.norm(cp - ref[bad], axis=1) < MAX_MOVE * size)
+        if border_check:
+            good &= _off_the_border(ref[bad], cp, ct, surface, size)
         g = bad[good]
         new[g] = cp[good]
         placed[g] = resolved[g] = True
@@ -325,9 +393,11 @@ def _place(pt, surface, q, idx, ref, n, outer, tri_outer, n0, size, mean_op):
     return new, placed, resolved, triangle, barycentric
 
 
-def _snap_without_folds(new, verts, surface, n0, tri_outer, size, placed, resolved, filled, triangle, barycentric):
+def _snap_without_folds(new, verts, surface, n0, tri_outer, size, placed, resolved, filled, triangle, barycentric,
+                        border_check: bool = False):
     """Move ``verts`` to their closest points on the surface, except those whose move
-    would leave a triangle facing the other way (in place, on the arrays given)."""
+    would leave a triangle facing the other way (in place, on the arrays given);
+    ``border_check``: nor those whose closest point is on the scan's border."""
     from ..face.mesh import closest_surface_points
 
     if len(verts) == 0:
@@ -335,6 +405,8 @@ def _snap_without_folds(new, verts, surface, n0, tri_outer, size, placed, resolv
     verts = np.unique(verts)
     cp, d, ct = closest_surface_points(new[verts], surface.positions, surface.triangles)
     ok = d < MAX_MOVE * size
+    if border_check:
+        ok &= _off_the_border(new[verts], cp, ct, surface, size)
     trial = new.copy()
     trial[verts[ok]] = cp[ok]
     for _ in range(4):

@@ -151,7 +151,8 @@ def personalise(head: HeadModel, fdp: FaceDefinition, weights: DffdWeights | Non
     notes = []
     calibration = None
     if fdp.has_calibration_mesh():
-        new_head, calibration = _calibrate(new_head, head, fdp, sim, targets, weights)
+        new_head, calibration = _calibrate(new_head, head, fdp, sim, targets, weights,
+                                           identity_prior(head) if prior else None)
         notes.append(f"calibration mesh: {int(calibration.fit.placed.sum())} vertices placed on it, "
                      f"{int(calibration.fit.resolved.sum())} of them by the fold fallback, "
                      f"{int(calibration.fit.filled.sum())} interpolated")
@@ -181,14 +182,16 @@ class Calibration:
     fit: object                # calibration.CalibrationFit
 
 
-def _calibrate(new_head: HeadModel, generic: HeadModel, fdp: FaceDefinition, sim: Similarity, targets, weights):
-    """Fit the personalised head to the FDP's calibration mesh (see :mod:`.calibration`)."""
+def _calibrate(new_head: HeadModel, generic: HeadModel, fdp: FaceDefinition, sim: Similarity, targets, weights,
+               shape_prior=None):
+    """Fit the personalised head to the FDP's calibration mesh (see :mod:`.calibration`;
+    ``shape_prior`` completes a partial one)."""
     from ..fdp.surface import Surface
     from .calibration import fit_to_surface
 
     surface = fdp.calibration_surface()
     moved = Surface(sim.apply(surface.positions), surface.triangles, surface.corner_uv, surface.image, surface.source)
-    fit = fit_to_surface(new_head, moved, targets, weights)
+    fit = fit_to_surface(new_head, moved, targets, weights, shape_prior, generic.positions)
     pos = fit.positions
     if not np.all(np.isfinite(pos)):
         raise InputError("fitting the calibration mesh gave a mesh that is not finite", surface.source)
