@@ -39,7 +39,7 @@ class OffscreenRenderer:
     """
 
     def __init__(self, size: tuple[int, int] = (512, 512), samples: int = 4,
-                 head: HeadModel | None = None, ctx: moderngl.Context | None = None):
+                 head: HeadModel | None = None, ctx: moderngl.Context | None = None, look=None):
         check_size(size)
         self.size = (int(size[0]), int(size[1]))
         self.ctx = ctx or create_headless_context()
@@ -47,7 +47,7 @@ class OffscreenRenderer:
         if max(self.size) > limit:
             raise InputError(f"size {self.size[0]}x{self.size[1]} exceeds this OpenGL's limit of {limit}", "--size")
         self.head = head or load_generic_head()
-        self.scene = HeadScene(self.ctx, self.head)
+        self.scene = HeadScene(self.ctx, self.head, look)           # look: hair, brows, lashes (decoder.face.proxies.Look)
         self.target = RenderTarget(self.ctx, self.size, samples)
         self.samples = self.target.samples
 

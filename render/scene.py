@@ -14,8 +14,10 @@ import moderngl
 import numpy as np
 
 from ..decoder.face.head import IRIS_COLOR, MATERIALS, MOUTH_SOLID_MATERIALS, HeadModel
+from ..decoder.face.proxies import Look
 from .camera import Camera, gl_bytes
 from .context import check_gl_error
+from .proxies import ProxyLayer
 from .shaders import load_program
 
 BACKGROUND_TOP = (0.36, 0.38, 0.42)       # sRGB
@@ -35,9 +37,12 @@ class HeadScene:
     sharing one vertex layout, one dynamic buffer (positions + normals) and one static
     buffer (albedo, occlusion, material, eye direction, lip weight)."""
 
-    def __init__(self, ctx: moderngl.Context, head: HeadModel):
+    def __init__(self, ctx: moderngl.Context, head: HeadModel, look: Look | None = None):
         self.ctx = ctx
         self.head = head
+        # hair, eyebrows and eyelashes (``look``; None or a bare look: none)
+        self.look = look
+        self.proxy_layer = ProxyLayer(ctx, look) if look is not None and look.proxies() else None
         tex = head.texture
         self.textured = tex is not None
         self.programs = {
@@ -112,6 +117,8 @@ class HeadScene:
             d[:, 3:6] = self.head.normals(positions)[self._gather]
         self._dynamic.write(d)
         self.positions = positions
+        if self.proxy_layer is not None:
+            self.proxy_layer.set_positions(positions)
         # teeth, gums and tongue cannot show through sealed lips (the cavity walls are
         # always drawn, so the sub-pixel seam between the lips still looks dark)
         self.mouth_visible = not self.head.lips_sealed(positions)
@@ -166,6 +173,8 @@ class HeadScene:
         self._draw("cornea")
         fbo.depth_mask = True
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
+        if self.proxy_layer is not None:
+            self.proxy_layer.draw(view, proj)
         if backdrop:
             # at the far plane, last, so only uncovered pixels are shaded
             ctx.depth_func = "<="
@@ -199,3 +208,5 @@ class HeadScene:
             obj.release()
         if self.atlas is not None:
             self.atlas.release()
+        if self.proxy_layer is not None:
+            self.proxy_layer.release()

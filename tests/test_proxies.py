@@ -1,0 +1,119 @@
+"""Hair, eyebrows and eyelashes (MakeHuman proxies) follow the head: personalisation,
+FAP poses, head rotation."""
+import numpy as np
+import pytest
+from mpeg4face.decoder.face.head import MATERIALS
+from mpeg4face.decoder.face.mesh import closest_surface_points
+from mpeg4face.decoder.face.proxies import HAIR, load_proxy, proxy_names
+from mpeg4face.decoder.face.rig import FaceRig, fap_vector, generic_rig
+from mpeg4face.decoder.personalise.pipeline import personalise
+
+
+def _offsets_seen(proxy, positions):
+    """Each proxy vertex's offset from its base triangle, in that triangle's frame and
+    the head's scale, measured from the posed proxy (the inverse of the binding; its
+    own Gram-Schmidt frame)."""
+    q = proxy.positions(positions)
+    a, b, c = (positions[proxy.refs[:, k]] for k in range(3))
+    base = proxy.weights[:, :1] * a + proxy.weights[:, 1:2] * b + proxy.weights[:, 2:] * c
+    u = (b - a) / np.linalg.norm(b - a, axis=1, keepdims=True)
+    w = c - a - np.einsum("ij,ij->i", c - a, u)[:, None] * u
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    n = np.cross(u, w)
+    d = q - base
+    local = np.c_[np.einsum("ij,ij->i", d, u), np.einsum("ij,ij->i", d, w), np.einsum("ij,ij->i", d, n)]
+    pairs = proxy.scale_pairs
+    scale = np.mean(np.linalg.norm(positions[pairs[:, 0]] - positions[pairs[:, 1]], axis=1) / proxy.scale_lengths)
+    return local / scale, q
+
+
+@pytest.fixture(scope="module")
+def heads(head, identities):
+    idn = identities.make_identity(4)
+    res = personalise(head, identities.make_fdp(idn, 4))
+    rig = FaceRig(res.head, template=generic_rig())
+    pose = rig.pose(fap_vector({"open_jaw": 400, "raise_l_i_eyebrow": 200, "close_t_l_eyelid": 500,
+                                "head_yaw": 30000, "head_pitch": -20000})).positions.astype(float)
+    return {"generic": head.positions, "personalised": res.head.positions, "posed": pose}
+
+
+@pytest.mark.parametrize("name", proxy_names())
+def test_every_proxy_vertex_keeps_its_offset(head, heads, name):
+    proxy = load_proxy(name)
+    H = np.ptp(head.positions[:, 1])
+    for what, pos in heads.items():
+        local, q = _offsets_seen(proxy, np.asarray(pos, float))
+        err = np.abs(local - proxy.offsets).max() / H
+        assert np.all(np.isfinite(q))
+        assert err <= 1e-6, (what, err)
+
+
+def test_the_generic_fit_matches_makehuman(head):
+    """On the generic head, a hair vertex tied to head vertices lands where the .mhclo
+    puts it (weights and offset scaled per axis), within 1e-6 of the head's height."""
+    import os
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    sys.path.insert(0, os.path.join(root, "tools"))
+    import json
+
+    import build_proxies
+
+    with open(os.path.join(root, "assets", "makehuman", "mh_head_index_map.json"), encoding="utf-8") as f:
+        s2b = json.load(f)["skin_vertex_to_basemesh_vertex"]
+    lut = {int(v): int(k) for k, v in s2b.items()}
+    refs, w, off, scales = build_proxies.read_mhclo(os.path.join(root, "assets", "makehuman", "proxies", "hair",
+                                                                 "short02", "short02.mhclo"))
+    g = head.positions
+    # short02 is tied to skin vertices only; hm08 numbering is the head's for the skin
+    axis = np.array([abs(g[lut[scales[k][0]], k] - g[lut[scales[k][1]], k]) / scales[k][2] for k in range(3)])
+    refs = np.vectorize(lut.get)(refs)
+    want = np.einsum("pk,pkc->pc", w, g[refs]) + off * axis
+    got = load_proxy("short02").positions(g)
+    # except the few vertices lifted out of the skin (build_proxies.SCALP_GAP)
+    err = np.linalg.norm(got - want, axis=1)
+    lifted = err > 1e-6 * np.ptp(g[:, 1])
+    print(f"{lifted.sum()} of {len(err)} vertices lifted, at most {err.max():.4f} model units")
+    assert lifted.mean() < 0.2 and err.max() <= 0.04
+
+
+def test_lashes_stay_on_the_lid_margin_through_a_blink(head):
+    rig = generic_rig()
+    lashes = load_proxy("eyelashes01")
+    H = np.ptp(head.positions[:, 1])
+    for side, fap in (("l", 19), ("r", 20)):
+        contour = head.contours[f"lid_upper_{side}"]
+        q0 = lashes.positions(head.positions)
+        d0 = np.linalg.norm(q0[:, None] - head.positions[contour][None], axis=2).min(axis=1)
+        roots = np.flatnonzero(d0 < 0.004 * H)              # lash roots on this upper lid
+        assert len(roots) >= 5
+        for value in (300, 700, 1000):                      # half way to a closed lid
+            pose = rig.pose(fap_vector({fap: value})).positions.astype(float)
+            q = lashes.positions(pose)
+            d = np.linalg.norm(q[roots][:, None] - pose[contour][None], axis=2).min(axis=1)
+            moved = np.linalg.norm(q[roots] - q0[roots], axis=1).mean()
+            print(f"{side} lid, FAP {fap} = {value}: roots moved {100 * moved / H:.2f} % H, "
+                  f"off the margin at most {100 * d.max() / H:.3f} % H")
+            assert moved > 0.005 * H
+            assert d.max() <= 0.006 * H
+
+
+@pytest.mark.parametrize("name", HAIR)
+def test_hair_never_goes_inside_the_scalp(head, heads, name):
+    """No hair vertex is under the skin of the generic head (a signed distance from the
+    outer skin, the side its normal points to); on a personalised head and a pose,
+    none deeper than 0.1 % of the head's height (short02 dips 0.09 % by the temples
+    of test identity 4: the lift is made on the generic head only, for now)."""
+    hair = load_proxy(name)
+    t = head.part_triangles("skin")
+    t = t[np.all(head.material[t] == MATERIALS["skin"], axis=1)]
+    H = np.ptp(head.positions[:, 1])
+    for what, pos in heads.items():
+        pos = np.asarray(pos, float)
+        q = hair.positions(pos)
+        cp, d, ct = closest_surface_points(q, pos, t)
+        nrm = np.cross(pos[t[ct, 1]] - pos[t[ct, 0]], pos[t[ct, 2]] - pos[t[ct, 0]])
+        signed = np.sign(np.einsum("ij,ij->i", q - cp, nrm)) * d
+        print(f"{name} on the {what} head: deepest {100 * signed.min() / H:.3f} % H")
+        assert signed.min() >= (0.0 if what == "generic" else -0.001 * H)

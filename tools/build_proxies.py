@@ -1,0 +1,206 @@
+#!/usr/bin/env python3
+"""Build the hair, eyebrow and eyelash proxies (package data) from MakeHuman's CC0 proxies.
+
+    python tools/build_proxies.py            # writes decoder/face/data/proxies/*.npz
+
+Each proxy in ``assets/makehuman/proxies/`` is a mesh and a ``.mhclo`` fitting file that
+ties every proxy vertex to three vertices of the hm08 base mesh: barycentric weights and
+an offset (model units, scaled per axis by the ratio of two base-mesh vertices' distance
+to a reference distance).  The generic head keeps the hm08 skin vertices
+(``mh_head_index_map.json``), so the binding carries over:
+
+* a vertex tied to three head vertices keeps them and their weights; its offset, scaled
+  on the generic head, is stored in that triangle's own frame (edge, in-plane normal to
+  it, triangle normal), so it turns and stretches with the skin under personalisation and
+  every FAP pose (:mod:`decoder.face.proxies` rebuilds it);
+* a vertex tied to hm08 helper geometry that the head does not have (the eyelashes hang
+  on helper vertices) is placed where that helper vertex is, then bound the same way to
+  the nearest skin triangle of its eyelid.
+
+Faces are split into triangles, and a vertex that carries two texture coordinates
+becomes two drawn vertices (``corner`` names the proxy vertex of each drawn one).
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from decoder.face.head import MATERIALS, load_generic_head
+from decoder.face.mesh import closest_surface_points
+from decoder.face.proxies import triangle_frames
+
+ASSETS = os.path.join(ROOT, "assets", "makehuman")
+OUT_DIR = os.path.join(ROOT, "decoder", "face", "data", "proxies")
+# bob01 and ponytail01 hang partly on hm08 helper geometry; their rebinding is not right
+# yet (vertices deep inside the skull), so they are not shipped
+PROXIES = {                       # name -> (kind, folder)
+    "short02": ("hair", "hair/short02"), "short04": ("hair", "hair/short04"), "afro01": ("hair", "hair/afro01"),
+    "eyebrow001": ("eyebrows", "eyebrows/eyebrow001"), "eyebrow006": ("eyebrows", "eyebrows/eyebrow006"),
+    "eyelashes01": ("eyelashes", "eyelashes/eyelashes01"),
+}
+
+
+def read_mhclo(path: str):
+    """``(refs (P, 3) hm08 indices, weights (P, 3), offsets (P, 3), scales {axis: (a, b, ref)})``;
+    a vertex tied to one base vertex has weights (1, 0, 0) and no offset."""
+    refs, weights, offsets, scales = [], [], [], {}
+    in_verts = False
+    with open(path, encoding="utf-8") as f:
+        for line in f:
+            t = line.split()
+            if not t or t[0].startswith("#"):
+                continue
+            if t[0] in ("x_scale", "y_scale", "z_scale"):
+                scales["xyz".index(t[0][0])] = (int(t[1]), int(t[2]), float(t[3]))
+            elif t[0] == "verts":
+                in_verts = True
+            elif in_verts and t[0].lstrip("-").isdigit():
+                if len(t) == 9:
+                    refs.append([int(x) for x in t[:3]])
+                    weights.append([float(x) for x in t[3:6]])
+                    offsets.append([float(x) for x in t[6:9]])
+                elif len(t) == 1:
+                    refs.append([int(t[0])] * 3)
+                    weights.append([1.0, 0.0, 0.0])
+                    offsets.append([0.0, 0.0, 0.0])
+                else:
+                    raise ValueError(f"{path}: a verts line with {len(t)} fields")
+            elif in_verts and t[0] in ("delete_verts",):
+                break
+    return np.array(refs), np.array(weights), np.array(offsets), scales
+
+
+def read_proxy_obj(path: str):
+    """``(positions (V, 3), uv (T, 2), triangles as (v, vt) corners (F, 3, 2))``."""
+    v, vt, faces = [], [], []
+    with open(path, encoding="utf-8") as f:
+        for line in f:
+            t = line.split()
+            if not t:
+                continue
+            if t[0] == "v":
+                v.append([float(x) for x in t[1:4]])
+            elif t[0] == "vt":
+                vt.append([float(x) for x in t[1:3]])
+            elif t[0] == "f":
+                corners = [(int(c.split("/")[0]) - 1, int(c.split("/")[1]) - 1) for c in t[1:]]
+                for k in range(1, len(corners) - 1):
+                    faces.append([corners[0], corners[k], corners[k + 1]])
+    return np.array(v), np.array(vt), np.array(faces)
+
+
+#: hair stays this far (model units, 1 mm) outside the outer skin of the generic head
+SCALP_GAP = 0.01
+
+
+def _out_of_the_skin(head, rest: np.ndarray) -> np.ndarray:
+    """Hair vertices that MakeHuman lets dip under the skin (at the temples, by the
+    ears) moved out along the skin's normal to :data:`SCALP_GAP` above it."""
+    g = np.asarray(head.positions, float)
+    t = head.part_triangles("skin")
+    t = t[np.all(head.material[t] == MATERIALS["skin"], axis=1)]
+    cp, _, ct = closest_surface_points(rest, g, t)
+    nrm = np.cross(g[t[ct, 1]] - g[t[ct, 0]], g[t[ct, 2]] - g[t[ct, 0]])
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    signed = np.einsum("ij,ij->i", rest - cp, nrm)
+    low = signed < SCALP_GAP
+    out = rest.copy()
+    out[low] = cp[low] + SCALP_GAP * nrm[low]
+    return out
+
+
+def _read_base(path: str) -> np.ndarray:
+    with open(path, encoding="utf-8") as f:
+        return np.array([[float(x) for x in line.split()[1:4]] for line in f if line.startswith("v ")])
+
+
+def build_one(name: str, head, base: np.ndarray, b2s: dict[int, int]) -> dict:
+    kind, folder = PROXIES[name]
+    d = os.path.join(ASSETS, "proxies", folder)
+    refs, weights, offsets, scales = read_mhclo(os.path.join(d, f"{name}.mhclo"))
+    pos_obj, uv, faces = read_proxy_obj(os.path.join(d, f"{name}.obj"))
+    if len(refs) != len(pos_obj):
+        raise ValueError(f"{name}: {len(refs)} fitting lines for {len(pos_obj)} vertices")
+    g = np.asarray(head.positions, float)
+    # the per-axis offset scale, measured on the generic head (the pairs are head vertices)
+    scale_pairs = np.array([[b2s[scales[k][0]], b2s[scales[k][1]]] for k in range(3)])
+    scale_ref = np.array([scales[k][2] for k in range(3)])
+    axis_scale = np.abs(g[scale_pairs[:, 0], range(3)] - g[scale_pairs[:, 1], range(3)]) / scale_ref
+    lut = np.full(len(base), -1)
+    lut[list(b2s)] = list(b2s.values())
+    head_refs = lut[refs]
+    in_head = np.all(head_refs >= 0, axis=1)
+    head_refs[~in_head] = 0
+    w = weights.copy()
+    rest = np.einsum("pk,pkc->pc", w, g[head_refs]) + offsets * axis_scale
+    # degenerate binding triangles (repeated vertices) are rebound like the helper-tied ones
+    tri_p = g[head_refs]
+    area = np.linalg.norm(np.cross(tri_p[:, 1] - tri_p[:, 0], tri_p[:, 2] - tri_p[:, 0]), axis=1)
+    loose = ~in_head | (area < 1e-10)
+    if np.any(~in_head):
+        rest[~in_head] = np.einsum("pk,pkc->pc", weights[~in_head], base[refs[~in_head]]) + offsets[~in_head] * axis_scale
+    if np.any(loose):
+        t = head.part_triangles("skin")
+        t = t[np.all(head.material[t] == MATERIALS["skin"], axis=1)]
+        if kind == "eyelashes":
+            # the nearest skin of the eyelids: triangles within 3 mm of a lid contour
+            lid = np.concatenate([np.asarray(head.contours[c]) for c in head.contours if "lid" in c])
+            near = np.linalg.norm(g[t][:, :, None, :] - g[lid][None, None], axis=3).min(axis=(1, 2)) < 0.03
+            t = t[near]
+        cp, _, ct = closest_surface_points(rest[loose], g, t)
+        a, b, c = (g[t[ct, k]] for k in range(3))
+        # barycentric coordinates of the closest point in its triangle
+        v0, v1, v2 = b - a, c - a, cp - a
+        d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
+        d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
+        den = d00 * d11 - d01 * d01
+        bv = (d11 * d20 - d01 * d21) / den
+        bw = (d00 * d21 - d01 * d20) / den
+        head_refs[loose] = t[ct]
+        w[loose] = np.c_[1 - bv - bw, bv, bw]
+    if kind == "hair":
+        rest = _out_of_the_skin(head, rest)
+    base_point = np.einsum("pk,pkc->pc", w, g[head_refs])
+    frames = triangle_frames(g[head_refs])
+    local = np.einsum("pij,pj->pi", frames, rest - base_point)
+    # drawn vertices: one per distinct (vertex, texture coordinate) pair
+    pairs, inverse = np.unique(faces.reshape(-1, 2), axis=0, return_inverse=True)
+    return {
+        "kind": np.array(kind), "name": np.array(name),
+        "refs": head_refs.astype(np.int32), "weights": w, "offsets": local,
+        "scale_pairs": scale_pairs.astype(np.int32),
+        "scale_lengths": np.linalg.norm(g[scale_pairs[:, 0]] - g[scale_pairs[:, 1]], axis=1),
+        "corner": pairs[:, 0].astype(np.int32), "uv": uv[pairs[:, 1]].astype(np.float32),
+        "triangles": inverse.reshape(-1, 3).astype(np.int32),
+        "rebound": loose,
+    }
+
+
+def build(out_dir: str = OUT_DIR) -> list[str]:
+    head = load_generic_head()
+    base = _read_base(os.path.join(ASSETS, "base.obj"))
+    with open(os.path.join(ASSETS, "mh_head_index_map.json"), encoding="utf-8") as f:
+        m = json.load(f)["skin_vertex_to_basemesh_vertex"]
+    b2s = {int(v): int(k) for k, v in m.items()}
+    os.makedirs(out_dir, exist_ok=True)
+    written = []
+    for name in PROXIES:
+        data = build_one(name, head, base, b2s)
+        path = os.path.join(out_dir, f"{name}.npz")
+        tmp = path + ".tmp.npz"
+        np.savez_compressed(tmp, **data)
+        os.replace(tmp, path)
+        written.append(path)
+        print(f"{name}: {len(data['refs'])} vertices ({int(data['rebound'].sum())} rebound), "
+              f"{len(data['triangles'])} triangles")
+    return written
+
+
+if __name__ == "__main__":
+    build()
