@@ -669,6 +669,20 @@ def run_benchmarks(size=(512, 512), repeat: int = 5, frames: int = 120,
     rates = steady(poses)
     rows.append(_row(f"steady headless frames/s {size[0]}x{size[1]} 4x MSAA, head moving, lips sealed "
                      "(pose+draw+read)", statistics.median(rates), "frames/s", ">= 60", rates))
+    # ---- hair, brows and lashes (issue 20) --------------------------------------------
+    from .decoder.face.proxies import Look, load_proxy
+
+    bare = r
+    r = OffscreenRenderer(size, samples=4, ctx=bare.ctx, look=Look())
+    r.render()
+    rates = steady(poses)
+    rows.append(_row(f"steady headless frames/s {size[0]}x{size[1]} 4x MSAA, head moving, with hair (short02), "
+                     "brows and lashes (pose+draw+read)", statistics.median(rates), "frames/s", ">= 60", rates))
+    r.release()
+    r = bare
+    proxies = [load_proxy(n) for n in ("short02", "eyebrow001", "eyelashes01")]
+    med, s = _median_time(lambda: [p.positions(poses[k % len(poses)]) for k in range(8) for p in proxies], repeat)
+    rows.append(_row("proxies posed per frame (hair, brows, lashes; numpy)", med / 8 * 1e3, "ms", "", s))
     rng = np.random.default_rng(1)
     rough = [p + rng.normal(0.0, 0.002, p.shape) for p in poses]
     rates = steady(rough)

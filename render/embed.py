@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import moderngl
 
+from ..decoder.face.proxies import Look
 from .camera import Camera, frame_head
 from .scene import EyeState, HeadScene
 
@@ -33,7 +34,8 @@ class ParticipantRenderer:
         if got is None or got[0] != view.key:
             if got is not None:
                 got[1].release()
-            scene = HeadScene(self.ctx, view.head)
+            # each participant wears the hair their FDP chose (the default look otherwise)
+            scene = HeadScene(self.ctx, view.head, getattr(view.head, "look", None) or Look())
             got = [view.key, scene, frame_head(view.head.positions, "front"), None]
             self._scenes[view.name] = got
         return got[1], got[2]

@@ -7,86 +7,133 @@ from __future__ import annotations
 import moderngl
 import numpy as np
 
-from ..decoder.face.proxies import Look, Proxy
+from ..decoder.face.proxies import Look, Proxy, ProxySet
 from .shaders import load_program
 
 #: strands across one unit of texture u, per kind
-STRANDS = {"hair": 220.0, "eyebrows": 180.0, "eyelashes": 300.0}
+STRANDS = {"hair": 220.0, "eyebrows": 260.0, "eyelashes": 700.0}
 SHINE = {"hair": 1.0, "eyebrows": 0.3, "eyelashes": 0.2}
 MIN_ALPHA = {"hair": 0.85, "eyebrows": 0.3, "eyelashes": 0.0}
-OPACITY = {"hair": 1.0, "eyebrows": 0.8, "eyelashes": 0.6}
+WIDTH = {"hair": (0.55, 0.95), "eyebrows": (0.25, 0.55), "eyelashes": (0.3, 0.6)}
+OPACITY = {"hair": 1.0, "eyebrows": 0.8, "eyelashes": 0.8}
 ALPHA_CUT = 0.5
+GL_SAMPLE_ALPHA_TO_COVERAGE = 0x809E
+#: hair cards face outwards: their backs are culled (half the layers software GL must
+#: rasterise; brows and lashes are thin and stay two-sided)
+CULL = {"hair": "back"}
 
 
 class ProxyLayer:
-    def __init__(self, ctx: moderngl.Context, look: Look):
+    """The proxies of ``look`` on ``head`` (a HeadModel: the proxies are fitted to it, and
+    its rest pose gives each drawn vertex's strand
+    tangent and card normal, kept in its base triangle's frame so that a pose only
+    rotates them)."""
+
+    def __init__(self, ctx: moderngl.Context, look: Look, head):
         self.ctx = ctx
         self.look = look
-        self.proxies: list[Proxy] = look.proxies()
+        self.proxies: list[Proxy] = look.proxies(head)          # fitted to this head
+        self.texture = head.texture                              # photo colours, if any
+        head_positions = head.positions
+        self.set = ProxySet(self.proxies)
         self.program = load_program(ctx, "hair.vert", "hair.frag")
+        pos, frames = self.set.pose(head_positions)
+        local = np.zeros((len(pos), 2, 3))
+        self._data = np.zeros((len(pos), 9), "f4")
         self._items = []
-        for p in self.proxies:
-            n = len(p.corner)
-            data = np.zeros((n, 9), "f4")
-            dyn = ctx.buffer(reserve=data.nbytes, dynamic=True)
+        for p, rng in zip(self.proxies, self.set.ranges):
+            tangent, normal = _tangents(p, pos[rng])
+            local[rng, 0] = np.einsum("dij,dj->di", frames[rng], tangent)
+            local[rng, 1] = np.einsum("dij,dj->di", frames[rng], normal)
+            dyn = ctx.buffer(reserve=len(p.corner) * 36, dynamic=True)
             uv = ctx.buffer(np.ascontiguousarray(p.uv, "f4").tobytes())
-            ibo = ctx.buffer(np.ascontiguousarray(p.triangles, "i4").tobytes())
+            ibo = ctx.buffer(np.ascontiguousarray(p.triangles, "i4").tobytes(), dynamic=True)
             vao = ctx.vertex_array(self.program, [(dyn, "3f 3f 3f", "in_position", "in_tangent", "in_normal"),
                                                   (uv, "2f", "in_uv")], index_buffer=ibo, index_element_size=4,
                                    skip_errors=True)
-            self._items.append((p, data, dyn, uv, ibo, vao, p.corner_operator()))
+            self._items.append((p, rng, dyn, uv, ibo, vao))
+        self._local = local
 
     def set_positions(self, head_positions: np.ndarray) -> None:
         """Pose every proxy on the head's vertices (N, 3), model units."""
-        for p, data, dyn, _, _, _, op in self._items:
-            pos = p.drawn_positions(head_positions)
-            t = p.triangles
-            e1 = pos[t[:, 1]] - pos[t[:, 0]]
-            e2 = pos[t[:, 2]] - pos[t[:, 0]]
-            d1 = p.uv[t[:, 1]] - p.uv[t[:, 0]]
-            d2 = p.uv[t[:, 2]] - p.uv[t[:, 0]]
-            det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
-            det = np.where(np.abs(det) < 1e-12, 1e-12, det)
-            # the strand runs along texture v: dP/dv
-            tangent = (e2 * d1[:, :1] - e1 * d2[:, :1]) / det[:, None]
-            normal = np.cross(e1, e2)
-            data[:, 0:3] = pos
-            data[:, 3:6] = _unit(op @ tangent)
-            data[:, 6:9] = _unit(op @ normal)
-            dyn.write(data)
+        pos, frames = self.set.pose(head_positions)
+        d = self._data
+        d[:, 0:3] = pos
+        d[:, 3:9] = np.matmul(self._local, frames).reshape(-1, 6)
+        for _, rng, dyn, _, _, _ in self._items:
+            dyn.write(d[rng])
 
-    def draw(self, view: bytes, proj: bytes) -> None:
-        """Both passes into the bound framebuffer (after the head's opaque parts)."""
+    def draw(self, view: np.ndarray, proj: bytes) -> None:
+        """Draw into the bound framebuffer, after the head's opaque parts; ``view``: the
+        camera's 4x4 view matrix.  Multisampled: one pass, alpha to coverage, the cards
+        sorted front to back so that hidden layers fail the depth test before shading.
+        Single-sampled: an opaque pass (alpha >= 0.5, depth written, front to back), then
+        the fringe blended back to front without writing depth."""
+        from .camera import gl_bytes
+
         ctx = self.ctx
         prog = self.program
-        prog["u_view"].write(view)
+        prog["u_view"].write(gl_bytes(view))
         prog["u_proj"].write(proj)
         prog["u_alpha_cut"].value = ALPHA_CUT
+        eye = -np.asarray(view, float)[:3, :3].T @ np.asarray(view, float)[:3, 3]      # camera, model space
         ctx.disable(moderngl.CULL_FACE)
         ctx.enable(moderngl.DEPTH_TEST)
-        for pass_ in (0, 1):
+        coverage = ctx.fbo.samples > 1
+        passes = (2,) if coverage else (0, 1)
+        for pass_ in passes:
             prog["u_pass"].value = pass_
+            if pass_ == 2:
+                ctx.enable_direct(GL_SAMPLE_ALPHA_TO_COVERAGE)
             if pass_ == 1:
                 ctx.enable(moderngl.BLEND)
                 # premultiplied result: colour over, coverage accumulated in alpha
                 ctx.blend_func = (moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA, moderngl.ONE,
                                   moderngl.ONE_MINUS_SRC_ALPHA)
                 ctx.fbo.depth_mask = False
-            for p, _, _, _, _, vao, _ in self._items:
-                prog["u_color"].value = tuple(float(c) for c in self.look.color_of(p))
+            for p, rng, _, _, ibo, vao in self._items:
+                rel = self._data[rng, 0:3] - eye.astype("f4")
+                vd = np.einsum("ij,ij->i", rel, rel)
+                depth = vd[p.triangles].sum(axis=1)
+                order = np.argsort(depth if pass_ != 1 else -depth)
+                ibo.write(np.ascontiguousarray(p.triangles[order], "i4"))
+                prog["u_color"].value = tuple(float(c) for c in self.look.color_of(p, self.texture))
                 prog["u_strands"].value = STRANDS[p.kind]
                 prog["u_shine"].value = SHINE[p.kind]
                 prog["u_min_alpha"].value = MIN_ALPHA[p.kind]
                 prog["u_opacity"].value = OPACITY[p.kind]
+                prog["u_width"].value = WIDTH[p.kind]
+                if CULL.get(p.kind):
+                    ctx.enable(moderngl.CULL_FACE)
+                    ctx.cull_face = CULL[p.kind]
                 vao.render(moderngl.TRIANGLES)
+                ctx.disable(moderngl.CULL_FACE)
+            if pass_ == 2:
+                ctx.disable_direct(GL_SAMPLE_ALPHA_TO_COVERAGE)
         ctx.fbo.depth_mask = True
         ctx.disable(moderngl.BLEND)
+        ctx.cull_face = 'back'
 
     def release(self) -> None:
-        for _, _, dyn, uv, ibo, vao, _ in self._items:
+        for _, _, dyn, uv, ibo, vao in self._items:
             for obj in (vao, dyn, uv, ibo):
                 obj.release()
         self.program.release()
+
+
+def _tangents(p: Proxy, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit strand tangents (along texture v, dP/dv) and card normals of the drawn
+    vertices ``pos`` (D, 3), averaged over the triangles around each."""
+    t = p.triangles
+    e1 = pos[t[:, 1]] - pos[t[:, 0]]
+    e2 = pos[t[:, 2]] - pos[t[:, 0]]
+    d1 = p.uv[t[:, 1]] - p.uv[t[:, 0]]
+    d2 = p.uv[t[:, 2]] - p.uv[t[:, 0]]
+    det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
+    det = np.where(np.abs(det) < 1e-12, 1e-12, det)
+    tangent = (e2 * d1[:, :1] - e1 * d2[:, :1]) / det[:, None]
+    op = p.corner_operator()
+    return _unit(op @ tangent), _unit(op @ np.cross(e1, e2))
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

@@ -42,7 +42,7 @@ class HeadScene:
         self.head = head
         # hair, eyebrows and eyelashes (``look``; None or a bare look: none)
         self.look = look
-        self.proxy_layer = ProxyLayer(ctx, look) if look is not None and look.proxies() else None
+        self.proxy_layer = ProxyLayer(ctx, look, head) if look is not None and look.proxies() else None
         tex = head.texture
         self.textured = tex is not None
         self.programs = {
@@ -174,7 +174,7 @@ class HeadScene:
         fbo.depth_mask = True
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
         if self.proxy_layer is not None:
-            self.proxy_layer.draw(view, proj)
+            self.proxy_layer.draw(camera.view_matrix(), proj)
         if backdrop:
             # at the far plane, last, so only uncovered pixels are shaded
             ctx.depth_func = "<="

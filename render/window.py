@@ -63,10 +63,11 @@ class PlayerResult:
 
 
 class PlayerWindow:
-    def __init__(self, head, size=(800, 800), samples: int = 4, title: str = "mpeg4face", view: str = "front"):
+    def __init__(self, head, size=(800, 800), samples: int = 4, title: str = "mpeg4face", view: str = "front",
+                 look=None):
         self.window, self.ctx = open_window(size, title)
         self.head = head
-        self.scene = HeadScene(self.ctx, head)
+        self.scene = HeadScene(self.ctx, head, look)      # look: hair, brows, lashes (decoder.face.proxies.Look)
         self.target = RenderTarget(self.ctx, glfw.get_framebuffer_size(self.window), samples)
         self.hud = Hud(self.ctx)
         self.hud_visible = True

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from mpeg4face.decoder.face.head import MATERIALS
 from mpeg4face.decoder.face.mesh import closest_surface_points
-from mpeg4face.decoder.face.proxies import HAIR, load_proxy, proxy_names
+from mpeg4face.decoder.face.proxies import HAIR, Look, load_proxy, proxy_names
 from mpeg4face.decoder.face.rig import FaceRig, fap_vector, generic_rig
 from mpeg4face.decoder.personalise.pipeline import personalise
 
@@ -34,7 +34,7 @@ def heads(head, identities):
     rig = FaceRig(res.head, template=generic_rig())
     pose = rig.pose(fap_vector({"open_jaw": 400, "raise_l_i_eyebrow": 200, "close_t_l_eyelid": 500,
                                 "head_yaw": 30000, "head_pitch": -20000})).positions.astype(float)
-    return {"generic": head.positions, "personalised": res.head.positions, "posed": pose}
+    return {"generic": head.positions, "personalised": res.head.positions, "posed": pose, "model": res.head}
 
 
 @pytest.mark.parametrize("name", proxy_names())
@@ -42,6 +42,8 @@ def test_every_proxy_vertex_keeps_its_offset(head, heads, name):
     proxy = load_proxy(name)
     H = np.ptp(head.positions[:, 1])
     for what, pos in heads.items():
+        if what == "model":
+            continue
         local, q = _offsets_seen(proxy, np.asarray(pos, float))
         err = np.abs(local - proxy.offsets).max() / H
         assert np.all(np.isfinite(q))
@@ -78,6 +80,26 @@ def test_the_generic_fit_matches_makehuman(head):
     assert lifted.mean() < 0.2 and err.max() <= 0.04
 
 
+@pytest.mark.parametrize("name", ["eyebrow001", "eyebrow006"])
+@pytest.mark.parametrize("fap, point", [(31, "4.1"), (32, "4.2"), (33, "4.3"), (34, "4.4"), (35, "4.5"),
+                                        (36, "4.6")])
+def test_brows_ride_the_brow_faps(head, name, fap, point):
+    """The brow hairs at a brow feature point rise by the FAP's value x ENS (5 %), up and
+    down; the brow is laid onto its three feature points at build time."""
+    rig = generic_rig()
+    brows = load_proxy(name)
+    fp0 = head.feature_point_positions()[point]
+    q0 = brows.positions(head.positions)
+    near = np.argsort(np.linalg.norm(q0 - fp0, axis=1))[:3]
+    assert np.linalg.norm(q0[near] - fp0, axis=1).max() < 0.015 * np.ptp(head.positions[:, 1])
+    for value in (300, -200):
+        want = value * head.fapu.ENS0 / 1024
+        q1 = brows.positions(rig.pose(fap_vector({fap: value})).positions.astype(float))
+        rise = (q1 - q0)[near, 1].mean()
+        print(f"{name} FAP {fap} = {value}: brow hairs rise {rise:.5f}, FAP x ENS {want:.5f}")
+        assert abs(rise - want) <= 0.05 * abs(want)
+
+
 def test_lashes_stay_on_the_lid_margin_through_a_blink(head):
     rig = generic_rig()
     lashes = load_proxy("eyelashes01")
@@ -101,19 +123,24 @@ def test_lashes_stay_on_the_lid_margin_through_a_blink(head):
 
 @pytest.mark.parametrize("name", HAIR)
 def test_hair_never_goes_inside_the_scalp(head, heads, name):
-    """No hair vertex is under the skin of the generic head (a signed distance from the
-    outer skin, the side its normal points to); on a personalised head and a pose,
-    none deeper than 0.1 % of the head's height (short02 dips 0.09 % by the temples
-    of test identity 4: the lift is made on the generic head only, for now)."""
-    hair = load_proxy(name)
+    """No hair vertex is under the skin (a signed distance from the outer skin, the side
+    its normal points to) of the generic head or of a personalised one (the proxy is
+    fitted to it: ``Look.proxies(head)``), and none deeper than 0.1 % of the head's
+    height in a pose (the skin under the fringe moves with the brows)."""
     t = head.part_triangles("skin")
     t = t[np.all(head.material[t] == MATERIALS["skin"], axis=1)]
     H = np.ptp(head.positions[:, 1])
+    fitted = Look(hair=name).proxies(heads["model"])[0]
+    assert fitted.name == name
+    unfitted = load_proxy(name)
     for what, pos in heads.items():
+        if what == "model":
+            continue
+        hair = unfitted if what == "generic" else fitted
         pos = np.asarray(pos, float)
         q = hair.positions(pos)
         cp, d, ct = closest_surface_points(q, pos, t)
         nrm = np.cross(pos[t[ct, 1]] - pos[t[ct, 0]], pos[t[ct, 2]] - pos[t[ct, 0]])
         signed = np.sign(np.einsum("ij,ij->i", q - cp, nrm)) * d
         print(f"{name} on the {what} head: deepest {100 * signed.min() / H:.3f} % H")
-        assert signed.min() >= (0.0 if what == "generic" else -0.001 * H)
+        assert signed.min() >= (-0.001 * H if what == "posed" else 0.0)

@@ -5,16 +5,18 @@ from mpeg4face.decoder.face.proxies import BARE, Look
 
 
 @pytest.fixture(scope="module")
-def renderer():
+def renderers():
     from mpeg4face.render.offscreen import OffscreenRenderer
 
-    hair = OffscreenRenderer((256, 256), look=Look(hair="short02"))
-    return hair, OffscreenRenderer((256, 256), look=BARE, ctx=hair.ctx)
+    bald = OffscreenRenderer((256, 256), look=BARE)
+    return {samples: (OffscreenRenderer((256, 256), samples=samples, look=Look(hair="short02"), ctx=bald.ctx), bald)
+            for samples in (4, 0)}
 
 
+@pytest.mark.parametrize("samples", [4, 0])          # alpha to coverage; two passes
 @pytest.mark.parametrize("view", ["front", "three-quarter", "left"])
-def test_hair_covers_the_scalp_without_holes(renderer, head, view):
-    hair, bald = renderer
+def test_hair_covers_the_scalp_without_holes(renderers, head, view, samples):
+    hair, bald = renderers[samples]
     cam = bald.camera(view)
     a = hair.render(camera=cam, positions=head.positions).astype(float)
     b = bald.render(camera=cam, positions=head.positions).astype(float)

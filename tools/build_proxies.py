@@ -33,7 +33,7 @@ sys.path.insert(0, ROOT)
 
 from decoder.face.head import MATERIALS, load_generic_head
 from decoder.face.mesh import closest_surface_points
-from decoder.face.proxies import triangle_frames
+from decoder.face.proxies import NEAR_SKIN, lift_out_of_skin, triangle_frames
 
 ASSETS = os.path.join(ROOT, "assets", "makehuman")
 OUT_DIR = os.path.join(ROOT, "decoder", "face", "data", "proxies")
@@ -95,24 +95,63 @@ def read_proxy_obj(path: str):
     return np.array(v), np.array(vt), np.array(faces)
 
 
-#: hair stays this far (model units, 1 mm) outside the outer skin of the generic head
-SCALP_GAP = 0.01
+def _outer_skin(head) -> np.ndarray:
+    t = head.part_triangles("skin")
+    return t[np.all(head.material[t] == MATERIALS["skin"], axis=1)]
 
 
 def _out_of_the_skin(head, rest: np.ndarray) -> np.ndarray:
     """Hair vertices that MakeHuman lets dip under the skin (at the temples, by the
-    ears) moved out along the skin's normal to :data:`SCALP_GAP` above it."""
+    ears) moved out along the skin's normal to ``SCALP_GAP`` above it."""
+    return lift_out_of_skin(rest, head.positions, _outer_skin(head))[0]
+
+
+def _near_the_skin(head, rest: np.ndarray) -> np.ndarray:
     g = np.asarray(head.positions, float)
+    _, d, _ = closest_surface_points(rest, g, _outer_skin(head))
+    return d < NEAR_SKIN
+
+
+#: eyebrow feature points per side: inner corner, top, outer corner (x > 0: the face's left)
+BROW_POINTS = {1: ("4.1", "4.3", "4.5"), -1: ("4.2", "4.4", "4.6")}
+
+
+def _brows_on_their_points(head, rest: np.ndarray) -> np.ndarray:
+    """MakeHuman's brow cards sit lower than the generic head's eyebrow feature points
+    (the top of the brow, 4.3/4.4, is 4 mm above the card; the lid crease, 3.13/3.14,
+    under it).  Each brow is stretched along x so that its ends meet the corner points
+    (4.1/4.5, 4.2/4.6) and lifted, by an amount interpolated along x, so that its
+    inner end's middle, its top and its outer end's middle pass through the three
+    points; then laid back on the skin at its own height above it."""
+    g = np.asarray(head.positions, float)
+    fp = head.feature_point_positions()
     t = head.part_triangles("skin")
     t = t[np.all(head.material[t] == MATERIALS["skin"], axis=1)]
     cp, _, ct = closest_surface_points(rest, g, t)
     nrm = np.cross(g[t[ct, 1]] - g[t[ct, 0]], g[t[ct, 2]] - g[t[ct, 0]])
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-    signed = np.einsum("ij,ij->i", rest - cp, nrm)
-    low = signed < SCALP_GAP
+    height = np.einsum("ij,ij->i", rest - cp, nrm)
     out = rest.copy()
-    out[low] = cp[low] + SCALP_GAP * nrm[low]
-    return out
+    for sign, (inner, top, outer) in BROW_POINTS.items():
+        side = np.flatnonzero(np.sign(rest[:, 0]) == sign)
+        ax = np.abs(rest[side, 0])
+        a0, a1 = ax.min(), ax.max()
+        end = 0.1 * (a1 - a0)
+        f_in, f_top, f_out = (np.abs(fp[k][0]) for k in (inner, top, outer))
+        # stretch along x: the ends onto the corner points
+        new_ax = f_in + (ax - a0) * (f_out - f_in) / (a1 - a0)
+        near_top = np.abs(new_ax - f_top) < end
+        lift = np.array([fp[inner][1] - rest[side[ax < a0 + end], 1].mean(),
+                         fp[top][1] - rest[side[near_top], 1].max(),
+                         fp[outer][1] - rest[side[ax > a1 - end], 1].mean()])
+        dy = np.interp(new_ax, [f_in, f_top, f_out], lift)
+        out[side, 0] = sign * new_ax
+        out[side, 1] = rest[side, 1] + dy
+    # back onto the skin, at the height each vertex had above it
+    cp, _, ct = closest_surface_points(out, g, t)
+    nrm = np.cross(g[t[ct, 1]] - g[t[ct, 0]], g[t[ct, 2]] - g[t[ct, 0]])
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    return cp + height[:, None] * nrm
 
 
 def _read_base(path: str) -> np.ndarray:
@@ -145,6 +184,9 @@ def build_one(name: str, head, base: np.ndarray, b2s: dict[int, int]) -> dict:
     loose = ~in_head | (area < 1e-10)
     if np.any(~in_head):
         rest[~in_head] = np.einsum("pk,pkc->pc", weights[~in_head], base[refs[~in_head]]) + offsets[~in_head] * axis_scale
+    if kind == "eyebrows":
+        rest = _brows_on_their_points(head, rest)
+        loose[:] = True
     if np.any(loose):
         t = head.part_triangles("skin")
         t = t[np.all(head.material[t] == MATERIALS["skin"], axis=1)]
@@ -179,6 +221,7 @@ def build_one(name: str, head, base: np.ndarray, b2s: dict[int, int]) -> dict:
         "corner": pairs[:, 0].astype(np.int32), "uv": uv[pairs[:, 1]].astype(np.float32),
         "triangles": inverse.reshape(-1, 3).astype(np.int32),
         "rebound": loose,
+        "near_skin": _near_the_skin(head, rest) if kind == "hair" else np.zeros(len(rest), bool),
     }
 
 

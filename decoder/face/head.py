@@ -123,6 +123,8 @@ class HeadTexture:
     source: str = ""               # where the texture came from (image path)
     notes: tuple[str, ...] = ()    # what the fit decided (which eye gave the iris colour, ...)
     chart: np.ndarray | None = None   # (M,) uint8 atlas region of each render vertex (texture_fit.CHARTS)
+    hair_color: np.ndarray | None = None    # (3,) linear RGB of the hair in the photo, when it shows
+    brow_color: np.ndarray | None = None    # (3,) linear RGB of the eyebrows in the photo
 
 
 @dataclass(eq=False)
@@ -148,6 +150,7 @@ class HeadModel:
     feature_points: FeaturePointSet
     units: str = UNITS
     texture: HeadTexture | None = None     # set for heads textured from a photo or a textured scan
+    look: object = None                    # proxies.Look the FDP chose (hair, brows, lashes), or None
     _cache: dict = field(default_factory=dict, repr=False)
 
     @property

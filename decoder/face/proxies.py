@@ -10,6 +10,7 @@ evaluation per frame.  The bindings are built once from the CC0 MakeHuman assets
 """
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
@@ -45,6 +46,7 @@ class Proxy:
     corner: np.ndarray
     uv: np.ndarray
     triangles: np.ndarray
+    near_skin: np.ndarray | None = None     # (P,) bool: hair within NEAR_SKIN of the generic skin
 
     @property
     def n_vertices(self) -> int:
@@ -58,11 +60,17 @@ class Proxy:
 
     def positions(self, head_positions: np.ndarray) -> np.ndarray:
         """``(P, 3)`` proxy vertices on a head pose ``head_positions`` (N, 3), model units."""
+        return self.pose(head_positions)[0]
+
+    def pose(self, head_positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(positions (P, 3), frames (P, 3, 3))``: the proxy vertices on a head pose, and
+        the frame of each one's base triangle (rows: edge, in-plane normal, normal), which
+        carries any direction attached to the vertex (a strand's tangent) along."""
         p = np.asarray(head_positions, float)
         tri = p[self.refs]                                                 # (P, 3, 3)
         base = np.einsum("pk,pkc->pc", self.weights, tri)
         frames = triangle_frames(tri)
-        return base + self.scale(p) * np.einsum("pi,pic->pc", self.offsets, frames)
+        return base + self.scale(p) * np.einsum("pi,pic->pc", self.offsets, frames), frames
 
     def corner_operator(self):
         """Sparse (D, T): sums a per-triangle quantity over the triangles around each
@@ -78,6 +86,31 @@ class Proxy:
         return self.positions(head_positions)[self.corner]
 
 
+class ProxySet:
+    """Several proxies posed together (one vectorised evaluation per frame for all):
+    ``pose`` returns the drawn vertices of every proxy, stacked in order, and their base
+    triangles' frames; ``ranges[k]`` is proxy ``k``'s slice of them."""
+
+    def __init__(self, proxies: list[Proxy]):
+        self.proxies = list(proxies)
+        self.refs = np.concatenate([p.refs[p.corner] for p in proxies])
+        self.weights = np.concatenate([p.weights[p.corner] for p in proxies])
+        self.offsets = np.concatenate([p.offsets[p.corner] for p in proxies])
+        sizes = [len(p.corner) for p in proxies]
+        starts = np.r_[0, np.cumsum(sizes)]
+        self.ranges = [slice(int(a), int(b)) for a, b in itertools.pairwise(starts)]
+        self._which = np.repeat(np.arange(len(proxies)), sizes)
+
+    def pose(self, head_positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(positions (D, 3), frames (D, 3, 3))`` of all drawn vertices, model units."""
+        p = np.asarray(head_positions, float)
+        tri = p[self.refs]
+        base = np.einsum("pk,pkc->pc", self.weights, tri)
+        frames = triangle_frames(tri)
+        scale = np.array([q.scale(p) for q in self.proxies])[self._which]
+        return base + scale[:, None] * np.einsum("pi,pic->pc", self.offsets, frames), frames
+
+
 def triangle_frames(tri: np.ndarray) -> np.ndarray:
     """(P, 3, 3): for triangles ``tri`` (P, 3, 3), rows unit edge a->b, the in-plane unit
     normal to it, the unit normal."""
@@ -86,6 +119,55 @@ def triangle_frames(tri: np.ndarray) -> np.ndarray:
     e1 = e1 / np.maximum(np.linalg.norm(e1, axis=1, keepdims=True), 1e-30)
     n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
     return np.stack([e1, np.cross(n, e1), n], axis=1)
+
+
+#: hair stays this far (model units, 1 mm) outside the outer skin
+SCALP_GAP = 0.01
+#: hair vertices this close to the generic skin (5 mm) are checked against each new head
+NEAR_SKIN = 0.05
+
+
+def lift_out_of_skin(points: np.ndarray, positions: np.ndarray, triangles: np.ndarray,
+                     gap: float = SCALP_GAP) -> tuple[np.ndarray, np.ndarray]:
+    """``points`` (P, 3) that are less than ``gap`` above the surface (``positions``,
+    ``triangles``: the outer skin) moved out along its normal to ``gap`` above it:
+    ``(new points, moved mask)``."""
+    from .mesh import closest_surface_points
+
+    pts = np.asarray(points, float)
+    if len(pts) == 0:
+        return pts.copy(), np.zeros(0, bool)
+    g = np.asarray(positions, float)
+    cp, _, ct = closest_surface_points(pts, g, triangles)
+    t = triangles[ct]
+    nrm = np.cross(g[t[:, 1]] - g[t[:, 0]], g[t[:, 2]] - g[t[:, 0]])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
+    low = np.einsum("ij,ij->i", pts - cp, nrm) < gap
+    out = pts.copy()
+    out[low] = cp[low] + gap * nrm[low]
+    return out, low
+
+
+def fit_to_head(proxy: Proxy, positions: np.ndarray, outer_triangles: np.ndarray) -> Proxy:
+    """``proxy`` refitted to a personalised head (rest ``positions``; ``outer_triangles``
+    its outer skin): hair the new shape has swallowed is lifted back out of the skin, by
+    changing those vertices' stored offsets (so every pose keeps the lift)."""
+    from dataclasses import replace
+
+    if proxy.kind != "hair" or proxy.near_skin is None or not proxy.near_skin.any():
+        return proxy
+    idx = np.flatnonzero(proxy.near_skin)
+    pos, frames = proxy.pose(positions)
+    new, moved = lift_out_of_skin(pos[idx], positions, outer_triangles)
+    if not moved.any():
+        return proxy
+    p = np.asarray(positions, float)
+    i = idx[moved]
+    base = np.einsum("pk,pkc->pc", proxy.weights[i], p[proxy.refs[i]])
+    offsets = np.array(proxy.offsets, float)
+    offsets[i] = np.einsum("pij,pj->pi", frames[i], new[moved] - base) / proxy.scale(p)
+    offsets.setflags(write=False)
+    return replace(proxy, offsets=offsets)
 
 
 def proxy_names() -> tuple[str, ...]:
@@ -104,7 +186,8 @@ def load_proxy(name: str) -> Proxy:
         v.setflags(write=False)
     return Proxy(str(arrays["name"]), str(arrays["kind"]), arrays["refs"].astype(np.int64), arrays["weights"],
                  arrays["offsets"], arrays["scale_pairs"].astype(np.int64), arrays["scale_lengths"],
-                 arrays["corner"].astype(np.int64), arrays["uv"], arrays["triangles"].astype(np.int64))
+                 arrays["corner"].astype(np.int64), arrays["uv"], arrays["triangles"].astype(np.int64),
+                 arrays.get("near_skin"))
 
 
 #: default colours, linear RGB: dark brown hair and brows, near-black lashes
@@ -115,24 +198,98 @@ EYELASH_COLOR = (0.012, 0.009, 0.008)
 @dataclass(frozen=True)
 class Look:
     """What a head wears: a hair cut (one of :data:`HAIR`, or None for none), eyebrows
-    and eyelashes (None: the painted brows only, no lashes), and colours (linear RGB)."""
+    and eyelashes (None: the painted brows only, no lashes), and colours (linear RGB;
+    None: the photo's, when the head is textured from one that shows them, else
+    :data:`HAIR_COLOR`, the brows a little darker than the hair)."""
 
     hair: str | None = DEFAULT_HAIR
     eyebrows: str | None = DEFAULT_EYEBROWS
     eyelashes: str | None = EYELASHES[0]
-    hair_color: tuple[float, float, float] = HAIR_COLOR
-    eyebrow_color: tuple[float, float, float] | None = None     # None: the hair's, a little darker
+    hair_color: tuple[float, float, float] | None = None
+    eyebrow_color: tuple[float, float, float] | None = None
 
-    def proxies(self) -> list[Proxy]:
-        return [load_proxy(n) for n in (self.hair, self.eyebrows, self.eyelashes) if n is not None]
+    def proxies(self, head=None) -> list[Proxy]:
+        """The proxies, fitted to ``head`` (a HeadModel, personalised or not) when given."""
+        out = [load_proxy(n) for n in (self.hair, self.eyebrows, self.eyelashes) if n is not None]
+        if head is not None:
+            from .head import MATERIALS
 
-    def color_of(self, proxy: Proxy) -> tuple[float, float, float]:
+            t = head.part_triangles("skin")
+            t = t[np.all(head.material[t] == MATERIALS["skin"], axis=1)]
+            out = [fit_to_head(p, head.positions, t) for p in out]
+        return out
+
+    def color_of(self, proxy: Proxy, texture=None) -> tuple[float, float, float]:
+        """Linear RGB of ``proxy``; ``texture``: the head's HeadTexture (photo colours)."""
+        photo_hair = getattr(texture, "hair_color", None)
+        photo_brows = getattr(texture, "brow_color", None)
+        hair = self.hair_color or (tuple(float(c) for c in photo_hair) if photo_hair is not None else HAIR_COLOR)
         if proxy.kind == "hair":
-            return self.hair_color
+            return hair
         if proxy.kind == "eyebrows":
-            return self.eyebrow_color or tuple(0.8 * c for c in self.hair_color)
+            if self.eyebrow_color:
+                return self.eyebrow_color
+            if photo_brows is not None and self.hair_color is None:
+                return tuple(float(c) for c in photo_brows)
+            return tuple(0.8 * c for c in hair)
         return EYELASH_COLOR
 
 
 #: a bald head (the look of the project before proxies)
 BARE = Look(hair=None, eyebrows=None, eyelashes=None)
+
+
+def srgb_hex_to_linear(text: str, where: str = "colour") -> tuple[float, float, float]:
+    """``"#rrggbb"`` (sRGB) as linear RGB; ValueError naming ``where`` otherwise."""
+    t = str(text).strip()
+    if len(t) != 7 or t[0] != "#" or any(c not in "0123456789abcdefABCDEF" for c in t[1:]):
+        raise ValueError(f"{where} must be an sRGB colour #rrggbb, not {t[:20]!r}")
+    c = np.array([int(t[k:k + 2], 16) / 255.0 for k in (1, 3, 5)])
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    return tuple(float(x) for x in lin)
+
+
+#: the look's keys in an FDP's JSON ("look": {...}) and on the command line
+LOOK_KEYS = ("hair", "hair_color", "eyebrows", "eyelashes")
+
+
+def look_from_spec(spec: dict | None, base: Look | None = None) -> Look:
+    """A :class:`Look` from a spec ``{"hair": "short04" | "none", "hair_color": "#3a2718",
+    "eyebrows": ..., "eyelashes": ...}`` (any subset; missing keys keep ``base``'s, by
+    default :class:`Look`'s defaults).  ValueError names the bad key."""
+    from dataclasses import replace
+
+    look = base or Look()
+    if not spec:
+        return look
+    if not isinstance(spec, dict):
+        raise ValueError('"look" must be an object {"hair": ..., "hair_color": "#rrggbb", ...}')  # noqa: TRY004
+    unknown = [k for k in spec if k not in LOOK_KEYS]
+    if unknown:
+        raise ValueError(f'"look" has no key {str(unknown[0])[:40]!r} (keys: {", ".join(LOOK_KEYS)})')
+    changes = {}
+    for key, names in (("hair", HAIR), ("eyebrows", EYEBROWS), ("eyelashes", EYELASHES)):
+        if key in spec:
+            v = spec[key]
+            if v is None or v == "none":
+                changes[key] = None
+            elif isinstance(v, str) and v in names:
+                changes[key] = v
+            else:
+                raise ValueError(f'"{key}" must be one of {", ".join(names)} or "none", not {str(v)[:40]!r}')
+    if "hair_color" in spec:
+        changes["hair_color"] = srgb_hex_to_linear(spec["hair_color"], '"hair_color"')
+    return replace(look, **changes)
+
+
+def look_to_spec(look: Look) -> dict:
+    """The JSON form of ``look`` (what :func:`look_from_spec` reads; colours as sRGB hex)."""
+    def hexa(c):
+        c = np.clip(np.asarray(c, float), 0.0, 1.0)
+        s = np.where(c <= 0.0031308, c * 12.92, 1.055 * c ** (1 / 2.4) - 0.055)
+        return "#" + "".join(f"{round(255 * float(v)):02x}" for v in s)
+
+    spec = {"hair": look.hair or "none", "eyebrows": look.eyebrows or "none", "eyelashes": look.eyelashes or "none"}
+    if look.hair_color is not None:
+        spec["hair_color"] = hexa(look.hair_color)
+    return spec

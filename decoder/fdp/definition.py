@@ -78,6 +78,7 @@ class FaceDefinition:
     calibration_texture: np.ndarray | None = None   # (H, W, 3) uint8 pixels of its texture, once read
     face_tables: tuple = ()                  # fat.AnimationTable s: a substitute model's Face Animation Tables
     tables_text: str | None = None           # the faceDefTables field as scene text
+    look: object = None                      # face.proxies.Look: hair, brows, lashes (JSON "look"), or None
     scene_defs: dict = field(default_factory=dict)  # DEF name -> vrml.Node of faceSceneGraph
     scene_images: dict = field(default_factory=dict)  # ImageTexture url -> (H, W, 3) uint8 pixels, once read
     fit: object = None                       # fat.InterpolationTable: the Face Interpolation Table
@@ -397,6 +398,13 @@ def _parse_json(text: str, source: str) -> FaceDefinition:
         fdp.tables_json = doc["face_def_tables"]
     if doc.get("fit") is not None:
         fdp.fit = fat.fit_from_json(doc["fit"], source)
+    if doc.get("look") is not None:
+        from ..face.proxies import look_from_spec
+
+        try:
+            fdp.look = look_from_spec(doc["look"])
+        except ValueError as exc:
+            raise InputError(str(exc), source) from None
     return fdp
 
 

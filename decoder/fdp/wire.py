@@ -15,7 +15,8 @@ Layout (``docs/protocol.md``)::
     kind 6  the substitute model's ImageTextures: count u16, then for each
             url length u16 | url UTF-8 | PNG length u32 | PNG: decode_image
 
-A Face Interpolation Table of an FDP sent as JSON travels in it as ``"fit"``.  Every
+A Face Interpolation Table of an FDP sent as JSON travels in it as ``"fit"``, the look
+(hair, brows, lashes) as ``"look"``.  Every
 declared length and count is checked against :mod:`..limits` before anything is
 allocated; the blob inflates to at most :data:`~..limits.MAX_FDP_WIRE_BYTES`.
 """
@@ -71,6 +72,10 @@ def pack_fdp(fdp: FaceDefinition) -> bytes:
     doc: dict = {"feature_points": {k: [float(c) for c in fdp.points[k]] for k in fdp.labels()}}
     if fdp.fit is not None:
         doc["fit"] = fat.fit_to_json(fdp.fit)
+    if fdp.look is not None:
+        from ..face.proxies import look_to_spec
+
+        doc["look"] = look_to_spec(fdp.look)
     if fdp.texture_coords:
         doc["texture"] = {"coords": {k: [float(c) for c in v] for k, v in fdp.texture_coords.items()},
                           "orthographic": bool(fdp.use_ortho_texture)}

@@ -169,6 +169,7 @@ def personalise(head: HeadModel, fdp: FaceDefinition, weights: DffdWeights | Non
     elif fdp.texture_coords:
         new_head.texture = _texture(new_head, fdp)
         notes += list(new_head.texture.notes)
+    new_head.look = fdp.look                # the FDP's hair, brows and lashes travel with the head
     t5 = time.perf_counter()
     return Personalisation(new_head, sim, targets, [labels_all[i] for i in missing],
                            {"interpolation": t1 - t0, "weights": t2 - t1, "deformation": t3 - t2,

@@ -356,6 +356,12 @@ def fit_texture(head: HeadModel, tex_coords: dict, image: np.ndarray, ortho: boo
     photo_seam = np.c_[(tex_seam[:, 0] * iw - x_lo) * scale, ((1 - tex_seam[:, 1]) * ih - y_lo) * scale]
     corner_px = np.where(seam[..., None], photo_seam[tri], photo[tri])
     out = assemble_texture(head, canvas, corner_px, chart, est, skin, source, notes)
+    # hair and brow colours for the hair and brow meshes
+    from .hair_colour import estimate_hair_colours
+
+    hc = estimate_hair_colours(image, tex_coords)
+    out.hair_color, out.brow_color = hc.hair, hc.brows
+    out.notes = out.notes + hc.notes
     out.notes = out.notes + (f"texture fitted in {1e3 * (time.perf_counter() - t0):.0f} ms; "
                              f"atlas {out.atlas.shape[1]}x{out.atlas.shape[0]}",)
     return out

@@ -32,6 +32,35 @@ def add_fdp(p: argparse.ArgumentParser) -> None:
                    "interpolated cylindrically, then the DFFD alone; docs/personalisation.md)")
 
 
+def add_look(p: argparse.ArgumentParser) -> None:
+    from ..decoder.face.proxies import DEFAULT_HAIR, HAIR
+
+    p.add_argument("--hair", metavar="NAME", choices=(*HAIR, "none"),
+                   help=f"hair cut: {', '.join(HAIR)} or none (default {DEFAULT_HAIR}, or the FDP's \"look\")")
+    p.add_argument("--hair-color", metavar="#RRGGBB", help="hair colour, sRGB (default a dark brown, or the FDP's); "
+                   "the brows take it a little darker")
+    p.add_argument("--bald", action="store_true", help="no hair, eyebrow or eyelash meshes (the painted brows only)")
+
+
+def look_for(args):
+    """The look (hair, brows, lashes) this command draws: the FDP's (JSON "look"),
+    overridden by ``--hair``, ``--hair-color``, ``--bald``."""
+    from ..decoder.errors import InputError
+    from ..decoder.face.proxies import BARE, look_from_spec
+
+    if getattr(args, "bald", False):
+        return BARE
+    spec = {}
+    if getattr(args, "hair", None):
+        spec["hair"] = args.hair
+    if getattr(args, "hair_color", None):
+        spec["hair_color"] = args.hair_color
+    try:
+        return look_from_spec(spec, getattr(args, "fdp_look", None))      # the FDP's look, else the default
+    except ValueError as exc:
+        raise InputError(str(exc), "--hair-color") from None
+
+
 def head_and_rig(args, need_rig: bool = True):
     """The head for this command: the generic one, or personalised by ``--fdp``; and its
     FAP rig when ``need_rig``."""
@@ -45,6 +74,7 @@ def head_and_rig(args, need_rig: bool = True):
     from ..decoder.personalise.pipeline import personalise
 
     fdp = read_fdp(args.fdp)
+    args.fdp_look = fdp.look
     for w in fdp.warnings:
         tell(f"mpeg4face: warning: {args.fdp}: {w}")
     if fdp.fit is not None:

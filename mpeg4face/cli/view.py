@@ -12,6 +12,7 @@ from .common import (
     EXIT_OK,
     VIEW_NAMES,
     add_fdp,
+    add_look,
     add_size,
     add_stream_options,
     check_frame,
@@ -20,6 +21,7 @@ from .common import (
     frame_values,
     head_and_rig,
     load_fap,
+    look_for,
     stream_values,
     tell,
 )
@@ -37,6 +39,7 @@ def add_commands(sub) -> None:
                    "(mpeg4face encode); --fap also recognises one by its start code")
     add_stream_options(p)
     add_fdp(p)
+    add_look(p)
     p.add_argument("--frame", type=int, default=0, metavar="N",
                    help="frame of the FAP stream to render (0 = the first frame of the file; default 0)")
     p.add_argument("--all-frames", action="store_true", help="render every frame of --fap into --out-dir")
@@ -63,6 +66,7 @@ def add_commands(sub) -> None:
                    "(mpeg4face encode); --fap also recognises one by its start code")
     add_stream_options(p, idle=True)
     add_fdp(p)
+    add_look(p)
     p.add_argument("--audio", metavar="A.wav", help="WAV to play in sync (the FAP clock follows it)")
     p.add_argument("--loop", action="store_true", help="start again at the end")
     p.add_argument("--speed", type=float, default=1.0, metavar="X", help="playback speed (0.25..4; default 1)")
@@ -165,7 +169,7 @@ def cmd_render(args) -> int:
             values = frame_values(seq, args.frame, args.fap, args, rig)[None]
     else:
         head, _ = head_and_rig(args, need_rig=False)
-    renderer = OffscreenRenderer(size, samples=args.samples, head=head)
+    renderer = OffscreenRenderer(size, samples=args.samples, head=head, look=look_for(args))
     camera = renderer.camera(args.view)
     if rig is None:
         save_png(args.out, renderer.render(camera=camera))
@@ -233,7 +237,7 @@ def _render_video(args, size) -> int:
     if n > MAX_STREAM_FRAMES:
         raise InputError(f"the stream spans {n:,} frames ({n / seq.fps / 3600:.1f} hours); a video is at most "
                          f"{MAX_STREAM_FRAMES:,} frames", args.fap)
-    renderer = OffscreenRenderer(size, samples=args.samples, head=head)
+    renderer = OffscreenRenderer(size, samples=args.samples, head=head, look=look_for(args))
     camera = renderer.camera(args.view)
     started = time.perf_counter()
     with VideoWriter(args.video, size, seq.fps, audio=args.audio) as video:
@@ -280,7 +284,7 @@ def cmd_play(args) -> int:
     from ..render.window import PlayerWindow
 
     window = PlayerWindow(head, size, samples=args.samples, view=args.view,
-                          title=f"mpeg4face - {args.fap}")
+                          title=f"mpeg4face - {args.fap}", look=look_for(args))
     window.hud_visible = not args.no_overlay
     try:
         window.run(Playback.for_sequence(seq, clock, loop=args.loop),
@@ -423,7 +427,7 @@ def model_summary(head=None) -> dict:
     fapu = head.fapu
     return {
         "vertices": int(head.n_vertices),
-        "triangles": int(len(head.triangles)),
+        "triangles": len(head.triangles),
         "parts": {p: int(head.part_ranges[p][1] - head.part_ranges[p][0]) for p in PART_NAMES},
         "feature_points": {k: [round(float(c), 6) for c in v] for k, v in head.feature_point_positions().items()},
         "fapu0": {k: round(v, 6) for k, v in fapu.reference().items()},
