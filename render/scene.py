@@ -18,6 +18,7 @@ from ..decoder.face.proxies import Look
 from .camera import Camera, gl_bytes
 from .context import check_gl_error
 from .proxies import ProxyLayer
+from .refine import Refinement, skull_triangles
 from .shaders import load_program
 
 BACKGROUND_TOP = (0.36, 0.38, 0.42)       # sRGB
@@ -37,7 +38,7 @@ class HeadScene:
     sharing one vertex layout, one dynamic buffer (positions + normals) and one static
     buffer (albedo, occlusion, material, eye direction, lip weight)."""
 
-    def __init__(self, ctx: moderngl.Context, head: HeadModel, look: Look | None = None):
+    def __init__(self, ctx: moderngl.Context, head: HeadModel, look: Look | None = None, smooth_skull: bool = True):
         self.ctx = ctx
         self.head = head
         # hair, eyebrows and eyelashes (``look``; None or a bare look: none)
@@ -63,12 +64,23 @@ class HeadScene:
         static[:, 5:9] = head.eye_dir[src]
         static[:, 9] = head.lip[src]
         static[:, 10:12] = tex.uv if tex else 0.0
-        self._static = ctx.buffer(static.tobytes())
-        self._dynamic_data = np.empty((n, 6), dtype="f4")
-        self._dynamic = ctx.buffer(reserve=self._dynamic_data.nbytes, dynamic=True)
         tri = np.asarray(head.triangles, dtype="i4")
         tri_material = head.material[tri[:, 0]]
         draw_tri = np.asarray(tex.triangles, dtype="i4") if tex else tri
+        # the coarse skull is refined at draw time (render.refine): smooth outline
+        self._n_base = n
+        self.refinement = None
+        skull = self._skull(head) if smooth_skull else np.zeros(0, np.int64)
+        if len(skull):
+            keys = self._gather if tex else np.arange(n)
+            self.refinement = Refinement(draw_tri[skull], keys, n, tri)
+            extra = self.refinement.average(static.astype(np.float64)).astype("f4")
+            extra[:, 4] = MATERIALS["skin"]
+            static = np.concatenate([static, extra])
+            n = len(static)
+        self._static = ctx.buffer(static.tobytes())
+        self._dynamic_data = np.empty((n, 6), dtype="f4")
+        self._dynamic = ctx.buffer(reserve=self._dynamic_data.nbytes, dynamic=True)
         inside_mouth = np.isin(tri_material, MOUTH_SOLID_MATERIALS)
         groups = {
             "skin": ~inside_mouth & ~np.isin(tri_material, (MATERIALS["eye"], MATERIALS["cornea"])),
@@ -76,6 +88,8 @@ class HeadScene:
             "eye": tri_material == MATERIALS["eye"],
             "cornea": tri_material == MATERIALS["cornea"],
         }
+        if self.refinement is not None:
+            groups["skin"][skull] = False
         programs = {"skin": "skin", "mouth": "skin", "eye": "eye", "cornea": "cornea"}
         layout = [(self._dynamic, "3f 3f", "in_position", "in_normal"),
                   (self._static, "3f 1f 1f 4f 1f 2f", "in_albedo", "in_ao", "in_material", "in_eye", "in_lip",
@@ -85,7 +99,10 @@ class HeadScene:
         for name, mask in groups.items():
             if not mask.any():                   # a face without this part (a substitute model)
                 continue
-            self._ibos[name] = ctx.buffer(np.ascontiguousarray(draw_tri[mask]).tobytes())
+            group_tri = draw_tri[mask]
+            if name == "skin" and self.refinement is not None:
+                group_tri = np.concatenate([group_tri, self.refinement.new_triangles])
+            self._ibos[name] = ctx.buffer(np.ascontiguousarray(group_tri, dtype="i4").tobytes())
             self._vaos[name] = ctx.vertex_array(self.programs[programs[name]], layout, index_buffer=self._ibos[name],
                                                 index_element_size=4, skip_errors=True)
         self._vao_background = ctx.vertex_array(self.background, [])
@@ -103,18 +120,33 @@ class HeadScene:
         self.set_positions(head.positions)
         check_gl_error(ctx, "creating the head scene")
 
+    @staticmethod
+    def _skull(head: HeadModel) -> np.ndarray:
+        """The head triangles refined at draw time (none for a head without the generic
+        head's feature points, such as a substitute model)."""
+        try:
+            fp = head.feature_point_positions()
+            ear, front, hairline = fp["10.1"][1], fp["10.9"][2] + 0.15, fp["11.1"][1]
+        except (KeyError, ValueError, IndexError):
+            return np.zeros(0, np.int64)
+        return skull_triangles(head.positions, head.triangles, head.material, MATERIALS["skin"], ear - 0.05, front,
+                               hairline)
+
     def set_positions(self, positions: np.ndarray) -> None:
         """Upload a new pose: ``(N, 3)`` vertex positions in model units."""
         positions = np.asarray(positions)
         if positions.shape != (self.head.n_vertices, 3):
             raise ValueError(f"positions must be ({self.head.n_vertices}, 3), got {positions.shape}")
         d = self._dynamic_data
+        nb = self._n_base
         if self._gather is None:
-            d[:, 0:3] = positions
-            d[:, 3:6] = self.head.normals(d[:, 0:3])
+            d[:nb, 0:3] = positions
+            d[:nb, 3:6] = self.head.normals(d[:nb, 0:3])
         else:
-            d[:, 0:3] = positions[self._gather]
-            d[:, 3:6] = self.head.normals(positions)[self._gather]
+            d[:nb, 0:3] = positions[self._gather]
+            d[:nb, 3:6] = self.head.normals(positions)[self._gather]
+        if self.refinement is not None:
+            d[nb:, 0:3], d[nb:, 3:6] = self.refinement.apply(d[:nb, 0:3], d[:nb, 3:6])
         self._dynamic.write(d)
         self.positions = positions
         if self.proxy_layer is not None:
