@@ -39,3 +39,36 @@ def test_hair_covers_the_scalp_without_holes(renderers, head, view, samples):
     assert through[scalp].sum() == 0
     assert lum[scalp].mean() < 0.6 * b.mean(axis=2)[scalp].mean()
     assert np.percentile(lum[scalp], 95) < 0.9 * np.median(b.mean(axis=2)[scalp])
+
+
+HAIR_FRAMES = [("hair_neutral_three-quarter_256.png", None, 0, "three-quarter"),
+               ("hair_head_turn_f12_256.png", "head_turn", 12, "front"),
+               ("hair_blink_f17_256.png", "blink", 17, "front")]
+
+
+@pytest.mark.parametrize("name, sample, frame, view", HAIR_FRAMES)
+def test_hair_frames_match_their_references(renderers, name, sample, frame, view):
+    """The default look, neutral, in a head turn and in a blink, against reference
+    renders (tools/update_test_references.py), with tolerances."""
+    import os
+    import sys
+
+    from conftest import load_png
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    sys.path.insert(0, os.path.join(root, "tools"))
+    from update_test_references import hair_renderer, render_fap_frame
+
+    bald = renderers[4][1]
+    r = hair_renderer(ctx=bald.ctx)
+    try:
+        img = render_fap_frame(r, sample, frame, view) if sample else r.render(view=view)
+        plain = render_fap_frame(bald, sample, frame, view) if sample else bald.render(view=view)
+    finally:
+        r.release()
+    ref = load_png(os.path.join(root, "tests", "data", name))
+    d = np.abs(img.astype(int) - ref.astype(int))
+    print(f"{name}: mean difference {d.mean():.2f}, 99th percentile {np.percentile(d, 99):.0f}")
+    assert d.mean() < 2.0 and np.percentile(d, 99) < 40
+    # and the hair shows: much of the image differs from the bald head's
+    assert (np.abs(img.astype(int) - plain.astype(int)).max(axis=2) > 40).mean() > 0.05

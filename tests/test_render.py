@@ -88,7 +88,7 @@ def test_normals_are_recomputed_from_the_current_pose(renderer, head):
     sc = renderer.scene
     sc.set_positions(turned)
     data = sc._dynamic_data.copy()
-    data[:, 3:6] = head.normals(head.positions)
+    data[:head.n_vertices, 3:6] = head.normals(head.positions)          # (the refined skull keeps its own)
     sc._dynamic.write(data)
     stale = renderer.render(camera=cam_front)
     assert _diff(stale, b).mean() > 3.0

@@ -26,6 +26,11 @@ FAP_REFERENCES = {"fap_smile_f40_256.png": ("smile", 40, "front"),
 TEXTURED_REFERENCES = {"textured_astronaut_front_256.png": ("astronaut.json", "front"),
                        "textured_astronaut_three-quarter_256.png": ("astronaut.wrl", "three-quarter")}
 
+#: the default look (hair, brows, lashes): reference name -> (sample or None, frame, view)
+HAIR_REFERENCES = {"hair_neutral_three-quarter_256.png": (None, 0, "three-quarter"),
+                   "hair_head_turn_f12_256.png": ("head_turn", 12, "front"),
+                   "hair_blink_f17_256.png": ("blink", 17, "front")}
+
 #: the viseme/expression contact sheet of the generic head
 GALLERY_REFERENCE, GALLERY_TILE = "gallery_generic_96.png", 96
 
@@ -41,6 +46,12 @@ def main():
         save_png(path, render_fap_frame(r, sample, frame, view))
         print("wrote", path)
     r.release()
+    r = hair_renderer()
+    for name, (sample, frame, view) in HAIR_REFERENCES.items():
+        path = os.path.join(ROOT, "tests", "data", name)
+        save_png(path, render_fap_frame(r, sample, frame, view) if sample else r.render(view=view))
+        print("wrote", path)
+    r.release()
     for name, (sample, view) in TEXTURED_REFERENCES.items():
         path = os.path.join(ROOT, "tests", "data", name)
         save_png(path, render_textured(sample, view))
@@ -50,6 +61,13 @@ def main():
     path = os.path.join(ROOT, "tests", "data", GALLERY_REFERENCE)
     save_png(path, render_gallery(generic_rig(), tile=GALLERY_TILE))
     print("wrote", path)
+
+
+def hair_renderer(size=(256, 256), ctx=None):
+    """The generic head wearing the default look (shared with the tests)."""
+    from mpeg4face.decoder.face.proxies import Look
+
+    return OffscreenRenderer(size, samples=4, look=Look(), ctx=ctx)
 
 
 def render_fap_frame(renderer, sample, frame, view):

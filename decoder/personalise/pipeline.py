@@ -156,6 +156,10 @@ def personalise(head: HeadModel, fdp: FaceDefinition, weights: DffdWeights | Non
         notes.append(f"calibration mesh: {int(calibration.fit.placed.sum())} vertices placed on it, "
                      f"{int(calibration.fit.resolved.sum())} of them by the fold fallback, "
                      f"{int(calibration.fit.filled.sum())} interpolated")
+    # the neck ends in a planar, smooth cut whatever the points or the scan did to it
+    from .neck import clean_neck_cut
+
+    new_head = replace(new_head, positions=read_only(clean_neck_cut(head, new_head.positions)), _cache={})
     t4 = time.perf_counter()
     if calibration is not None and calibration.surface.textured:
         from .calibration import transfer_texture
