@@ -93,7 +93,7 @@ def test_the_cut_looks_smooth_in_profile(heads):
     scan's ragged border shows as a saw-tooth."""
     bend = {}
     for seed, kind in [(3, "scan"), (6, "scan"), (3, "face scan"), (3, "raw"), (6, "raw")]:
-        cols, ys = _rim_height_profile(heads[seed, kind], "left")
+        _, ys = _rim_height_profile(heads[seed, kind], "left")
         y4 = ys[::4]
         bend[seed, kind] = np.abs(y4[2:] - 2 * y4[1:-1] + y4[:-2]).max()
         print(f"{kind} {seed}: the cut's edge bends by up to {bend[seed, kind]:.2f} px per step")
