@@ -66,3 +66,24 @@ def render_gallery(rig: FaceRig, tile: int = 192, samples: int = 4, ctx=None) ->
     finally:
         renderer.release()
     return np.asarray(sheet)
+
+
+def render_identity_sheet(items: list, tile: int = 256, samples: int = 4, ctx=None) -> np.ndarray:
+    """One sheet of heads: a row per ``(label, head, look)`` (a HeadModel and a
+    ``decoder.face.proxies.Look``), the head from the front and at three-quarter, each
+    wearing its look; ``(H, W, 3)`` uint8."""
+    cell_h = tile + LABEL_HEIGHT
+    sheet = Image.new("RGB", (2 * tile, len(items) * cell_h), (24, 26, 30))
+    draw = ImageDraw.Draw(sheet)
+    font = ImageFont.load_default(size=max(11, tile // 18))
+    for row, (label, head, look) in enumerate(items):
+        renderer = OffscreenRenderer((tile, tile), samples=samples, head=head, ctx=ctx, look=look)
+        try:
+            for col, view in enumerate(("front", "three-quarter")):
+                img = renderer.render(view=view)
+                sheet.paste(Image.fromarray(img), (col * tile, row * cell_h + LABEL_HEIGHT))
+        finally:
+            ctx = ctx or renderer.ctx
+            renderer.release()
+        draw.text((6, row * cell_h + 3), label, fill=(220, 222, 226), font=font)
+    return np.asarray(sheet)

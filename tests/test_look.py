@@ -110,3 +110,27 @@ def test_a_room_shows_each_participant_with_their_hair(tmp_path, identities, hea
     print(crowns)
     assert crowns["default"] < 0.6 * crowns["bald"]              # dark hair over a skin-coloured crown
     assert crowns["blond"] > 1.4 * crowns["default"]
+
+
+def test_the_identity_gallery(tmp_path):
+    """gallery --identities: a row per head (the generic one first), front and
+    three-quarter, each wearing hair."""
+    import os
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = tmp_path / "ids.png"
+    r = run_cli("gallery", "--identities", os.path.join(root, "samples", "astronaut.json"),
+                os.path.join(root, "samples", "person.wrl"), "--out", str(out), "--tile", "96")
+    assert r.returncode == 0, r.stderr
+    img = load_png(out)
+    rows = 3
+    assert img.shape[1] == 2 * 96 and img.shape[0] == rows * (96 + 22)
+    for row in range(rows):
+        tile = img[row * 118 + 22:(row + 1) * 118, :96].astype(float)
+        crown = tile[8:22, 38:58]
+        face = tile[45:59, 38:58]
+        assert np.abs(crown - face).max(axis=2).mean() > 25, row        # hair, not forehead skin, on top
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"feature_points": {}, "look": {"hair": "mohawk"}}')
+    r = run_cli("gallery", "--identities", str(bad), "--out", str(tmp_path / "x.png"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr and not (tmp_path / "x.png").exists()

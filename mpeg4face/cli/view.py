@@ -121,6 +121,10 @@ def add_commands(sub) -> None:
     p.add_argument("--out", required=True, metavar="SHEET.png", help="output PNG")
     add_fdp(p)
     p.add_argument("--tile", type=int, default=192, metavar="PX", help="tile size in pixels (default 192)")
+    p.add_argument("--identities", nargs="*", metavar="FDP", default=None,
+                   help="instead: one sheet of heads, front and three-quarter, each with a hair choice (the FDP's "
+                   "look, else the cuts in turn): the generic head and the FDPs given (default: the bundled "
+                   "samples/*.json and *.wrl)")
     p.set_defaults(func=cmd_gallery)
 
 
@@ -473,6 +477,50 @@ def cmd_gallery(args) -> int:
     from ..decoder.atomic import check_writable
 
     check_writable(args.out)
+    if args.identities is not None:
+        save_png(args.out, _identity_sheet(args))
+        return EXIT_OK
     _, rig = head_and_rig(args)
     save_png(args.out, render_gallery(rig, tile=args.tile))
     return EXIT_OK
+
+
+#: looks given in turn to the identities whose FDP chooses none
+SHEET_LOOKS = ({"hair": "short02"}, {"hair": "short04", "hair_color": "#5a3b22"},
+               {"hair": "short02", "hair_color": "#2a1d14"}, {"hair": "short04", "hair_color": "#8a6a48"})
+
+
+def _identity_sheet(args):
+    import glob
+    import os
+
+    from ..decoder.errors import InputError
+    from ..decoder.face.head import load_generic_head
+    from ..decoder.face.proxies import look_from_spec
+    from ..decoder.fdp.definition import read_fdp
+    from ..decoder.personalise.pipeline import personalise
+    from ..render.gallery import render_identity_sheet
+
+    paths = list(args.identities)
+    if not paths:
+        here = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "samples")
+        paths = sorted(glob.glob(os.path.join(here, "*.json")) + glob.glob(os.path.join(here, "*.wrl")))
+        if not paths:
+            raise InputError("no bundled samples here: name the FDPs (gallery --identities A.json B.wrl ...)",
+                             "--identities")
+    generic = load_generic_head()
+    items = [("generic head", generic, look_from_spec(SHEET_LOOKS[0]))]
+    for k, path in enumerate(paths, start=1):
+        fdp = read_fdp(path)
+        if fdp.is_substitute:
+            from ..decoder.personalise.substitute import substitute_model
+
+            head = substitute_model(fdp, generic)[0]
+        else:
+            head = personalise(generic, fdp, prior=getattr(args, "prior", True)).head
+        spec = dict(SHEET_LOOKS[k % len(SHEET_LOOKS)])
+        if head.texture is not None and getattr(head.texture, "hair_color", None) is not None:
+            spec.pop("hair_color", None)                 # a photo's own hair colour
+        look = fdp.look or look_from_spec(spec)
+        items.append((f"{os.path.basename(path)}: {look.hair or 'no hair'}", head, look))
+    return render_identity_sheet(items, tile=args.tile)
