@@ -65,8 +65,8 @@ class ProxyLayer:
 
     def draw(self, view: np.ndarray, proj: bytes) -> None:
         """Draw into the bound framebuffer, after the head's opaque parts; ``view``: the
-        camera's 4x4 view matrix.  Multisampled: one pass, alpha to coverage, the cards
-        sorted front to back so that hidden layers fail the depth test before shading.
+        camera's 4x4 view matrix.  Multisampled: one pass, alpha to coverage (order
+        independent).
         Single-sampled: an opaque pass (alpha >= 0.5, depth written, front to back), then
         the fringe blended back to front without writing depth."""
         from .camera import gl_bytes
@@ -92,11 +92,15 @@ class ProxyLayer:
                                   moderngl.ONE_MINUS_SRC_ALPHA)
                 ctx.fbo.depth_mask = False
             for p, rng, _, _, ibo, vao in self._items:
-                rel = self._data[rng, 0:3] - eye.astype("f4")
-                vd = np.einsum("ij,ij->i", rel, rel)
-                depth = vd[p.triangles].sum(axis=1)
-                order = np.argsort(depth if pass_ != 1 else -depth)
-                ibo.write(np.ascontiguousarray(p.triangles[order], "i4"))
+                if pass_ != 2:
+                    # the two-pass path sorts: front to back for the opaque pass, back to
+                    # front for the blended fringe (alpha to coverage needs no order, and
+                    # software GL gains nothing from sorting it)
+                    rel = self._data[rng, 0:3] - eye.astype("f4")
+                    vd = np.einsum("ij,ij->i", rel, rel)
+                    depth = vd[p.triangles].sum(axis=1)
+                    order = np.argsort(depth if pass_ == 0 else -depth)
+                    ibo.write(np.ascontiguousarray(p.triangles[order], "i4"))
                 prog["u_color"].value = tuple(float(c) for c in self.look.color_of(p, self.texture))
                 prog["u_strands"].value = STRANDS[p.kind]
                 prog["u_shine"].value = SHINE[p.kind]

@@ -6,6 +6,7 @@ import os
 import time
 
 import numpy as np
+from mpeg4face.decoder.face.proxies import Look
 import pytest
 from callkit import Listener, Sender, fdp_blob, reconstruction, speech, until
 from mpeg4face.decoder import limits
@@ -97,7 +98,7 @@ def test_frames_render_like_a_direct_render_of_the_same_frame(ctx):
     faces.draw(V, (0, 0, 256, 256), framebuffer=rt.multisampled)
     ctx.copy_framebuffer(rt.resolved, rt.multisampled)
     a = rt.read().astype(int)
-    direct = OffscreenRenderer((256, 256), 4, head=head, ctx=ctx)
+    direct = OffscreenRenderer((256, 256), 4, head=head, ctx=ctx, look=Look())      # the room's default look
     pose = rig.pose(values)
     b = direct.render(pose.positions, eyes=EyeState(*pose.pupil_scale)).astype(int)
     assert np.abs(a - b).mean() < 0.5 and np.percentile(np.abs(a - b), 99.5) < 40
