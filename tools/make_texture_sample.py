@@ -59,9 +59,11 @@ TEXTURE_ONLY = ("11.1", "11.2", "11.3")
 CLOSE = (("2.2", "2.3"), ("2.6", "2.8"), ("2.7", "2.9"))
 
 
-def feature_points_3d(generic: dict) -> dict:
-    labels = list(PIXELS)
-    q = np.array([(x, -y) for x, y in PIXELS.values()])          # image y down -> up
+def feature_points_3d(generic: dict, pixels: dict | None = None, texture_only=TEXTURE_ONLY, close=CLOSE) -> dict:
+    """3-D points from photo ``pixels`` (label -> (x, y), y down; default :data:`PIXELS`)."""
+    pixels = PIXELS if pixels is None else pixels
+    labels = list(pixels)
+    q = np.array([(x, -y) for x, y in pixels.values()])          # image y down -> up
     g = np.array([generic[k][:2] for k in labels])
     # 2-D similarity g -> q (least squares)
     mg, mq = g.mean(0), q.mean(0)
@@ -71,9 +73,9 @@ def feature_points_3d(generic: dict) -> dict:
     s = S.sum() / (a ** 2).sum()
     out = {}
     for k, (x, y) in zip(labels, q):
-        if k not in TEXTURE_ONLY:
+        if k not in texture_only:
             out[k] = [float(x), float(y), float(s * generic[k][2])]
-    for up, lo in CLOSE:
+    for up, lo in close:
         mid = (out[up][1] + out[lo][1]) / 2
         out[up][1] = out[lo][1] = mid
         out[lo][2] = out[up][2]

@@ -341,13 +341,37 @@ def fit_texture(head: HeadModel, tex_coords: dict, image: np.ndarray, ortho: boo
         gy, gx = np.meshgrid(ys - 0.5, xs - 0.5, indexing="ij")
         sub_img = np.stack([map_coordinates(image[..., c].astype(np.float64) / 255.0, [gy, gx], order=1, mode="nearest")
                             for c in range(3)], -1)
-    canvas = canvas * (1 - mask[..., None]) + sub_img * mask[..., None]
-    # around the photo, the fill takes on the colours at its edge (a wide blur of the
-    # composite), so the photo ends without a visible border
+    # beyond the hull, the photo is used wherever it shows skin joined to the face
+    from .skin_extent import skin_extension
+
+    in_photo = iny[:, None] & inx[None, :]
+    inside = (sd < -feather) & in_photo
+    allowed = np.ones_like(in_photo)
+    gx, gy = np.meshgrid(xs, ys)
+    for line, keep_below in ((("11.2", "11.1", "11.3"), True), (("2.14", "2.1", "2.13"), False)):
+        pts = [tex_px[k] for k in line if k in tex_px]
+        if len(pts) >= 2 or (len(pts) == 1 and line[1] in tex_px):
+            pts = np.array(sorted(pts, key=lambda p: p[0]))
+            yline = np.interp(gx, pts[:, 0], pts[:, 1])                # image y grows downwards
+            allowed &= (gy >= yline) if keep_below else (gy <= yline)
+    extra, skinlike = skin_extension(sub_img, inside, sd, in_photo, float(np.ptp(hull_px, axis=0).max()),
+                                        feather, allowed)
+    mask = np.maximum(mask, extra)
+    # around the photo, the fill continues the trusted photo's own skin colours outwards
+    # (a normalised convolution: the skin-like trusted pixels, blurred, over their blurred
+    # weight), so the photo ends without a visible border and the fill matches it locally;
+    # far off it fades to the skin's median colour
     from scipy.ndimage import gaussian_filter
     sigma = max(1.0, BLEND_SIGMA * feather / FEATHER * scale)
-    soft = np.stack([gaussian_filter(canvas[..., c], sigma, mode="nearest") for c in range(3)], -1)
-    canvas = canvas * mask[..., None] + soft * (1 - mask[..., None])
+    wide = 3.0 * sigma
+    weight = mask * skinlike
+    trusted = sub_img * weight[..., None]
+    den = gaussian_filter(weight, wide, mode="nearest")
+    num = np.stack([gaussian_filter(trusted[..., c], wide, mode="nearest") for c in range(3)], -1)
+    reach_w = np.clip(den / 0.2, 0.0, 1.0)[..., None]
+    local = num / np.maximum(den, 1e-6)[..., None]
+    fill = canvas * (1 - reach_w) + local * reach_w
+    canvas = sub_img * mask[..., None] + fill * (1 - mask[..., None])
 
     # iris colour and the eye picture
     notes = []

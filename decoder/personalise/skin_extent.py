@@ -1,0 +1,89 @@
+"""Using the photo beyond the feature points' hull wherever it shows skin.
+
+The texture fit trusts the photo inside the hull of the feature points' texture
+coordinates.  With few points (a pupil-to-chin set, no hairline, no ears) that hull ends
+at the brows and the cheeks, and the forehead, temples and the cheeks towards the ears
+took a flat fill colour: a mask on a mannequin.  The photo shows more skin than that, and
+the expanded triangulation already maps every vertex into it, so:
+
+1. **A skin model** from the photo inside the hull: the median CIELAB chroma (a*, b*)
+   and lightness, with a robust spread (1.48 x the median absolute deviation).
+2. **Skin pixels** around the hull, out to :data:`REACH` of the hull's size: chroma
+   within :data:`CHROMA_SIGMAS` robust spreads and lightness within
+   :data:`LIGHTNESS_SIGMAS` of the model, inside the photo.  Hair, headwear, background
+   and dark glasses frames fail one of the two.
+   Above the hairline when the FDP gives it (11.1-11.3: hair there, however skin-like
+   blond hair looks) and under the jaw line (2.14, 2.1, 2.13: collars, shadow) nothing
+   is taken.
+3. **Only skin joined to the face**: small specks are opened away and only the skin
+   regions that touch the hull's inside are kept, so a skin-coloured wall far off is
+   not pasted on the skull.
+4. **A soft edge**: the kept region fades out over the last third of the reach and is
+   blurred by a third of the hull's feather, and it only ever adds trust to the hull's
+   own mask.
+
+Where the photo is not trusted, the texture fit's fill continues the trusted photo's
+colours outwards (a normalised convolution), fading to the skin's median colour far away.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .colour import srgb_to_linear
+
+__all__ = ["REACH", "lab", "skin_extension"]
+
+#: how far beyond the hull skin may be taken, as a fraction of the hull's size
+REACH = 0.6
+CHROMA_SIGMAS = 2.5
+LIGHTNESS_SIGMAS = 2.5
+
+
+def lab(srgb: np.ndarray) -> np.ndarray:
+    """sRGB in [0, 1] (..., 3) -> CIELAB (D65)."""
+    lin = srgb_to_linear(srgb)
+    M = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]])
+    xyz = lin @ M.T / np.array([0.95047, 1.0, 1.08883])
+    f = np.where(xyz > (6 / 29) ** 3, np.cbrt(np.maximum(xyz, 0)), xyz / (3 * (6 / 29) ** 2) + 4 / 29)
+    return np.stack([116 * f[..., 1] - 16, 500 * (f[..., 0] - f[..., 1]), 200 * (f[..., 1] - f[..., 2])], -1)
+
+
+def skin_extension(img: np.ndarray, inside: np.ndarray, outside_px: np.ndarray, in_photo: np.ndarray,
+                   size: float, feather: float, allowed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(trust (H, W) in [0, 1], skin-like (H, W) bool)`` on a canvas grid: how far the
+    photo may be trusted beyond the hull, and which pixels look like the face's skin.
+
+    ``img``: (H, W, 3) sRGB in [0, 1], the photo on the canvas grid; ``inside``: (H, W)
+    bool, the hull's inside (where the skin model is learnt); ``outside_px``: (H, W)
+    signed distance to the hull in photo pixels (> 0 outside); ``in_photo``: (H, W)
+    bool; ``size``, ``feather``: the hull's size and feather, photo pixels; ``allowed``:
+    (H, W) bool, where skin may be taken at all (not above a given hairline, not under
+    the jaw)."""
+    from scipy.ndimage import binary_opening, gaussian_filter, label
+
+    h, w = inside.shape
+    L = lab(img)
+    sample = L[inside & in_photo]
+    if len(sample) < 50:
+        return np.zeros((h, w)), np.zeros((h, w), bool)
+    if len(sample) > 20000:
+        sample = sample[np.random.default_rng(0).choice(len(sample), 20000, replace=False)]
+    med = np.median(sample, axis=0)
+    spread = 1.48 * np.median(np.abs(sample - med), axis=0) + np.array([1.0, 0.5, 0.5])
+    chroma = np.sqrt(((L[..., 1] - med[1]) / spread[1]) ** 2 + ((L[..., 2] - med[2]) / spread[2]) ** 2)
+    light = np.abs(L[..., 0] - med[0]) / spread[0]
+    reach = REACH * size
+    skin = (chroma < CHROMA_SIGMAS) & (light < LIGHTNESS_SIGMAS) & in_photo & (outside_px < reach)
+    if allowed is not None:
+        skin &= allowed
+    skin = binary_opening(skin, iterations=2)
+    labels, n = label(skin | (inside & in_photo))
+    if n == 0:
+        return np.zeros((h, w)), np.zeros((h, w), bool)
+    touching = np.unique(labels[inside & in_photo])
+    keep = np.isin(labels, touching[touching > 0]) & skin
+    fade = np.clip((reach - outside_px) / (reach / 3.0), 0.0, 1.0)
+    trust = gaussian_filter(keep.astype(float), max(1.0, feather / 3.0)) * fade
+    trust = np.where(outside_px > 0, trust, 0.0)             # inside the hull the hull's own mask rules
+    skinlike = (chroma < CHROMA_SIGMAS) & (light < LIGHTNESS_SIGMAS) & in_photo
+    return np.clip(trust, 0.0, 1.0), skinlike
