@@ -35,7 +35,6 @@ def main() -> int:
     sys.path.insert(0, ROOT)
     sys.path.insert(0, os.path.join(ROOT, "tools"))
     from make_texture_sample import feature_points_3d
-
     from mpeg4face.decoder.face.head import load_generic_head
 
     generic = load_generic_head().feature_point_positions()
