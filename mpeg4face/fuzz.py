@@ -140,7 +140,9 @@ def _corpus(parser: str) -> list[bytes]:
         doc = json.loads(format_fdp_json(fdp))
         doc["texture"] = {"image": "face.png", "coords": {"2.1": [0.5, 0.5], "9.3": [0.4, 0.6]}, "orthographic": False}
         doc["calibration_mesh"] = "scan.obj"
-        out = [format_fdp_json(fdp).encode(), json.dumps(doc).encode()]
+        looked = json.loads(format_fdp_json(fdp))
+        looked["look"] = {"hair": "short04", "hair_color": "#a05a2c", "eyebrows": "eyebrow006", "eyelashes": "none"}
+        out = [format_fdp_json(fdp).encode(), json.dumps(doc).encode(), json.dumps(looked).encode()]
     elif parser == "fdp-files":
         doc = json.loads(format_fdp_json(fdp))
         doc["texture"] = {"image": "face.png", "coords": {labels[0]: [0.5, 0.5], labels[1]: [0.4, 0.6],
@@ -189,7 +191,10 @@ def _net_corpus(parser: str) -> list[bytes]:
     if parser == "fdp-wire":
         mesh = struct.pack(">IIB", 4, 2, 0) + np.array([0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1], ">f8").tobytes() \
             + np.array([0, 1, 2, 0, 2, 3], ">u4").tobytes()
-        return [raw, raw + struct.pack(">BI", 3, len(mesh)) + mesh, _substitute_blob(points)]
+        looked = json.dumps({"feature_points": {"2.1": [0, -1, 0], "3.5": [0.3, 0.5, 0], "3.6": [-0.3, 0.5, 0]},
+                             "look": {"hair": "short02", "hair_color": "#3a2718"}}).encode()
+        return [raw, raw + struct.pack(">BI", 3, len(mesh)) + mesh, _substitute_blob(points),
+                struct.pack(">BI", 1, len(looked)) + looked]
     if parser == "net-client":
         return [proto.hello("t", True, True, "k"), proto.header(meta, zlib.compress(raw)),
                 *(proto.au(u.frame, u.payload, u.random_access) for u in units[:12]), proto.keepalive(3),
@@ -259,7 +264,8 @@ _TOKENS = {
             b"coordIndex [", b"-1", b"Transform {", b"children [", b"Group {", b"Shape {", b"geometry",
             b"faceDefTables [", b"FaceDefTables {", b"fapID 2", b"highLevelSelect 99", b"FaceDefMesh {",
             b"faceSceneGraphNode USE QM", b"intervalBorders [ 0 1e9 ]", b"displacements [", b"FaceDefTransform {",
-            b"fieldId 2", b"rotationDef 0 0 0 1e30", b"FIT {", b"Graph [ 0 0 ]", b"numeratorExp [ 15 15", b"-1 -1"],
+            b"fieldId 2", b"rotationDef 0 0 0 1e30", b"FIT {", b"Graph [ 0 0 ]", b"numeratorExp [ 15 15", b"-1 -1",
+            b"\"look\"", b"\"hair\"", b"\"hair_color\"", b"\"short02\"", b"\"none\"", b"\"#a05a2c\"", b"\"#zz\""],
     "net": [bytes([k]) for k in (1, 2, 4, 5, 0x11, 0x12, 0x13, 0x14, 0x15, 0x20, 0x21, 0x30, 0x31)]
            + [b"\x00\x00\x00\x05", b"\xff\xff\xff\xff", b"\x00\x00\x10\x00", b'{"version": 1}', b'"fps": 1e999',
               b'"name": "../x"', b"\x80\x7f", b"\x00" * 23],
