@@ -683,6 +683,13 @@ def run_benchmarks(size=(512, 512), repeat: int = 5, frames: int = 120,
     proxies = [load_proxy(n) for n in ("short02", "eyebrow001", "eyelashes01")]
     med, s = _median_time(lambda: [p.positions(poses[k % len(poses)]) for k in range(8) for p in proxies], repeat)
     rows.append(_row("proxies posed per frame (hair, brows, lashes; numpy)", med / 8 * 1e3, "ms", "", s))
+    from dataclasses import replace as _replace_head
+
+    bigger = _replace_head(head, positions=head.positions * np.array([1.04, 0.98, 1.03]), _cache={})
+    Look().proxies(bigger)                                   # the proxies read once
+    med, s = _median_time(lambda: Look().proxies(_replace_head(bigger, _cache={})), repeat)
+    rows.append(_row("proxy fitting at personalisation (hair lifted out of a new head's scalp)", med * 1e3, "ms",
+                     "<= 20 ms", s))
     rng = np.random.default_rng(1)
     rough = [p + rng.normal(0.0, 0.002, p.shape) for p in poses]
     rates = steady(rough)
