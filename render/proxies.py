@@ -18,6 +18,7 @@ WIDTH = {"hair": (0.55, 0.95), "eyebrows": (0.25, 0.55), "eyelashes": (0.3, 0.6)
 OPACITY = {"hair": 1.0, "eyebrows": 0.8, "eyelashes": 0.8}
 ALPHA_CUT = 0.5
 GL_SAMPLE_ALPHA_TO_COVERAGE = 0x809E
+GL_SAMPLE_ALPHA_TO_ONE = 0x809F
 #: hair cards face outwards: their backs are culled (half the layers software GL must
 #: rasterise; brows and lashes are thin and stay two-sided)
 CULL = {"hair": "back"}
@@ -85,6 +86,7 @@ class ProxyLayer:
             prog["u_pass"].value = pass_
             if pass_ == 2:
                 ctx.enable_direct(GL_SAMPLE_ALPHA_TO_COVERAGE)
+                ctx.enable_direct(GL_SAMPLE_ALPHA_TO_ONE)
             if pass_ == 1:
                 ctx.enable(moderngl.BLEND)
                 # premultiplied result: colour over, coverage accumulated in alpha
@@ -114,6 +116,7 @@ class ProxyLayer:
                 ctx.disable(moderngl.CULL_FACE)
             if pass_ == 2:
                 ctx.disable_direct(GL_SAMPLE_ALPHA_TO_COVERAGE)
+                ctx.disable_direct(GL_SAMPLE_ALPHA_TO_ONE)
         ctx.fbo.depth_mask = True
         ctx.disable(moderngl.BLEND)
         ctx.cull_face = 'back'

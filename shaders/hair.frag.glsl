@@ -16,7 +16,13 @@ in vec3 v_spec;
 in vec2 v_uv;
 out vec4 f_color;
 
-float hash(float x) { return fract(sin(x * 127.1) * 43758.5453); }
+// a sine-free hash (cheap on software GL)
+float hash(float p) {
+    p = fract(p * 0.1031);
+    p *= p + 33.33;
+    p *= p + p;
+    return fract(p);
+}
 
 void main() {
     float s = v_uv.x * u_strands;
@@ -32,6 +38,8 @@ void main() {
     float alpha = mix(u_min_alpha, 1.0, a) * (0.85 + 0.15 * hash(id + 17.0)) * u_opacity;
     if (u_pass != 2 && (alpha < 0.03 || (u_pass == 0 ? alpha < u_alpha_cut : alpha >= u_alpha_cut))) discard;
     vec3 base = u_color * mix(0.7, 1.25, hash(id + 3.0)) * mix(0.55, 1.0, a);
+    // opaque pass: alpha 1; blended fringe: straight alpha (blended as premultiplied by the
+    // blend function); alpha to coverage: the alpha sets the samples covered, and
+    // GL_SAMPLE_ALPHA_TO_ONE makes each covered sample opaque
     f_color = vec4(to_srgb(base * v_diffuse + v_spec * a), u_pass == 0 ? 1.0 : alpha);
-    if (u_pass == 2) f_color = vec4(f_color.rgb * alpha, alpha);   // premultiplied; coverage from alpha
 }

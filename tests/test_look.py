@@ -83,16 +83,15 @@ def test_the_look_travels_with_the_fdp_over_the_wire(tmp_path, identities, head)
     assert personalise(head, back).head.look == back.look
 
 
-def test_a_room_shows_each_participant_with_their_hair(tmp_path, identities, head):
+def test_a_room_shows_each_participant_with_their_hair(tmp_path, identities, head, gl_context):
     """The embedding renderer (the room window's) draws a participant's head with the
     look its FDP chose, the default look without one, and no hair when it says none."""
     from types import SimpleNamespace
 
     from mpeg4face.decoder.personalise.pipeline import personalise
-    from mpeg4face.render.context import create_headless_context
     from mpeg4face.render.embed import ParticipantRenderer
 
-    ctx = create_headless_context()
+    ctx = gl_context
     fbo = ctx.simple_framebuffer((128, 128))
     faces = ParticipantRenderer(ctx)
     crowns = {}
@@ -107,6 +106,7 @@ def test_a_room_shows_each_participant_with_their_hair(tmp_path, identities, hea
         faces.draw(view, (0, 0, 128, 128), framebuffer=fbo)
         img = np.frombuffer(fbo.read(components=3), np.uint8).reshape(128, 128, 3)[::-1].astype(float)
         crowns[name] = img[12:24, 54:74].mean()
+    faces.release()
     print(crowns)
     assert crowns["default"] < 0.6 * crowns["bald"]              # dark hair over a skin-coloured crown
     assert crowns["blond"] > 1.4 * crowns["default"]

@@ -56,13 +56,13 @@ def test_the_cut_is_planar_and_horizontal(head, heads, seed, kind):
     assert np.abs(cut[:len(loop)] - cut[len(loop):2 * len(loop)]).max() <= 1e-9     # the cap closes the rim
 
 
-def _rim_height_profile(h, view):
+def _rim_height_profile(h, view, ctx):
     """The rim's screen height along the neck in a profile render: the lowest head pixel
     of each column (sub-pixel, from the coverage), over the neck's middle 80 %."""
     from mpeg4face.decoder.face.proxies import BARE
     from mpeg4face.render.offscreen import OffscreenRenderer
 
-    r = OffscreenRenderer((512, 512), head=h, look=BARE)
+    r = OffscreenRenderer((512, 512), head=h, look=BARE, ctx=ctx)
     cam = r.camera(view)
     img = r.render(camera=cam, positions=h.positions).astype(float)
     bg = r.render(camera=cam, positions=h.positions + 1000.0).astype(float)
@@ -87,13 +87,13 @@ def _rim_height_profile(h, view):
 MAX_BEND = 1.0
 
 
-def test_the_cut_looks_smooth_in_profile(heads):
+def test_the_cut_looks_smooth_in_profile(heads, gl_context):
     """In profile the planar cut is a smooth curve (the lower half of the ellipse the
     horizontal rim makes from a camera a little above it); without the clean-up the
     scan's ragged border shows as a saw-tooth."""
     bend = {}
     for seed, kind in [(3, "scan"), (6, "scan"), (3, "face scan"), (3, "raw"), (6, "raw")]:
-        _, ys = _rim_height_profile(heads[seed, kind], "left")
+        _, ys = _rim_height_profile(heads[seed, kind], "left", gl_context)
         y4 = ys[::4]
         bend[seed, kind] = np.abs(y4[2:] - 2 * y4[1:-1] + y4[:-2]).max()
         print(f"{kind} {seed}: the cut's edge bends by up to {bend[seed, kind]:.2f} px per step")

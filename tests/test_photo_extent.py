@@ -80,7 +80,7 @@ def test_the_photo_is_used_beyond_the_points(heads):
     assert de["hull only", "forehead"] > de["extended", "forehead"] + 5    # the forehead above the brows gained
 
 
-def test_no_step_where_the_photo_ends(heads):
+def test_no_step_where_the_photo_ends(heads, gl_context):
     """Along lines crossing the photo's border on the forehead and the temples of the
     front render, no jump between neighbouring pixels exceeds the photo's own local
     contrast (the 99th percentile of neighbouring differences on its face)."""
@@ -96,7 +96,7 @@ def test_no_step_where_the_photo_ends(heads):
     y0, y1 = int(px["3.5"][1]), int(px["8.1"][1])
     face = img[y0:y1, x0:x1]
     contrast = np.percentile(np.abs(np.diff(face, axis=0)).max(axis=2), 99)
-    r = OffscreenRenderer((512, 512), head=head, look=BARE)
+    r = OffscreenRenderer((512, 512), head=head, look=BARE, ctx=gl_context)
     cam = r.camera("front")
     shot = r.render(camera=cam).astype(float)
     r.release()

@@ -5,10 +5,10 @@ from mpeg4face.decoder.face.proxies import BARE, Look
 
 
 @pytest.fixture(scope="module")
-def renderers():
+def renderers(gl_context):
     from mpeg4face.render.offscreen import OffscreenRenderer
 
-    bald = OffscreenRenderer((256, 256), look=BARE)
+    bald = OffscreenRenderer((256, 256), look=BARE, ctx=gl_context)
     return {samples: (OffscreenRenderer((256, 256), samples=samples, look=Look(hair="short02"), ctx=bald.ctx), bald)
             for samples in (4, 0)}
 

@@ -44,11 +44,11 @@ def turning(radii, angles, centre):
 
 
 @pytest.fixture(scope="module")
-def renders(head):
+def renders(head, gl_context):
     from mpeg4face.render.offscreen import OffscreenRenderer
     from mpeg4face.render.scene import HeadScene
 
-    r = OffscreenRenderer((512, 512), look=BARE)
+    r = OffscreenRenderer((512, 512), look=BARE, ctx=gl_context)
     out = {}
     for smooth in (True, False):
         r.scene.release()
