@@ -62,6 +62,7 @@ class ProxyLayer:
         d[:, 0:3] = pos
         d[:, 3:9] = np.matmul(self._local, frames).reshape(-1, 6)
         for _, rng, dyn, _, _, _ in self._items:
+            dyn.orphan()                      # a fresh store: no wait on the last frame still drawing
             dyn.write(d[rng])
 
     def draw(self, view: np.ndarray, proj: bytes) -> None:
