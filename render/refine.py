@@ -10,7 +10,11 @@ and places every new vertex on the cubic Bézier edge that the end points' norma
     m = (p0 + p1) / 2 - ((p1 - p0) . n0 n0 + (p0 - p1) . n1 n1) / 8
 
 Original vertices keep their place (the refinement interpolates), and an edge shared with
-an unrefined triangle is split at its straight midpoint so no crack opens.  Normals of
+an unrefined triangle is split at its straight midpoint.  Facets only show in the outline
+(inside it the per-vertex shading is smooth anyway), so each frame only the refined
+triangles near the outline are drawn, over the complete coarse surface: on a convex skull
+the curved patches lie just outside the coarse triangles and win the depth test, and where
+they do not, the coarse surface under them shows; either way nothing cracks.  Normals of
 new vertices are the normalised means of their edge's.  numpy only, vectorised: a few
 thousand edges per frame.
 """
@@ -20,6 +24,10 @@ import numpy as np
 
 #: refinement levels (each splits a triangle into four)
 LEVELS = 2
+#: only the coarse triangles near the outline are drawn refined, over the coarse surface
+#: (which stays complete underneath, so nothing can crack): those with a corner whose
+#: normal is within this cosine of perpendicular to the view
+SILHOUETTE_BAND = 0.3
 
 
 class Refinement:
@@ -44,6 +52,7 @@ class Refinement:
         border_key = {e for e, c in everything.items() if c > inside.get(e, 0) or c == 1}
         border_pairs = None                      # level >= 2: draw-index pairs that are border
         key = np.concatenate([keys, np.zeros(0, np.int64)])          # per draw vertex, grows per level
+        parent = np.arange(len(tri))                 # the coarse triangle each triangle refines
         for level in range(levels):
             e_all = np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
             edges, inverse = np.unique(e_all, axis=0, return_inverse=True)
@@ -70,7 +79,10 @@ class Refinement:
             self.levels.append((edges, border))
             n += len(edges)
             tri = new
+            parent = np.tile(parent, 4)
         self.new_triangles = tri.astype(np.int32)
+        #: (len(new_triangles),) the coarse (region) triangle each new triangle lies in
+        self.parent = parent
         self.n_draw = n_draw
         self.n_new = n - n_draw
 
@@ -97,6 +109,20 @@ class Refinement:
             nn[at:at + k] = nm
             at += k
         return p[self.n_draw:], nn[self.n_draw:]
+
+    def silhouette_triangles(self, coarse: np.ndarray, positions: np.ndarray, normals: np.ndarray,
+                             eye: np.ndarray, band: float = SILHOUETTE_BAND) -> np.ndarray:
+        """Which new triangles are worth drawing from camera position ``eye`` (a mask over
+        :attr:`new_triangles`): those of the
+        coarse triangles (``coarse`` (T, 3) draw indices) that lie near the outline, where
+        some corner's normal is within ``band`` (cosine) of perpendicular to the view."""
+        p = positions[coarse]
+        n = normals[coarse]
+        v = eye[None, None, :] - p
+        v /= np.maximum(np.linalg.norm(v, axis=2, keepdims=True), 1e-12)
+        c = np.einsum("tkc,tkc->tk", n, v)
+        near = (c.min(axis=1) < band) & (c.max(axis=1) > -band)
+        return near[self.parent]
 
     def average(self, values: np.ndarray) -> np.ndarray:
         """Per-vertex attributes (n_draw, C) carried to the new vertices (edge means)."""

@@ -76,10 +76,14 @@ class HeadScene:
             self.refinement = Refinement(draw_tri[skull], keys, n, tri)
             extra = self.refinement.average(static.astype(np.float64)).astype("f4")
             extra[:, 4] = MATERIALS["skin"]
-            static = np.concatenate([static, extra])
-            n = len(static)
+            # its own compact buffers: software GL shades every vertex in an index range
+            self._skull_vertices, local = np.unique(self.refinement.new_triangles, return_inverse=True)
+            self._skull_tri = local.reshape(-1, 3).astype("i4")
+            self._skull_static = ctx.buffer(np.concatenate([static, extra])[self._skull_vertices].tobytes())
+            self._skull_data = np.empty((len(self._skull_vertices), 6), dtype="f4")
+            self._skull_dynamic = ctx.buffer(reserve=self._skull_data.nbytes, dynamic=True)
         self._static = ctx.buffer(static.tobytes())
-        self._dynamic_data = np.empty((n, 6), dtype="f4")
+        self._dynamic_data = np.empty((n, 6), dtype="f4")        # the draw vertices (the refined skull has its own)
         self._dynamic = ctx.buffer(reserve=self._dynamic_data.nbytes, dynamic=True)
         inside_mouth = np.isin(tri_material, MOUTH_SOLID_MATERIALS)
         groups = {
@@ -88,8 +92,6 @@ class HeadScene:
             "eye": tri_material == MATERIALS["eye"],
             "cornea": tri_material == MATERIALS["cornea"],
         }
-        if self.refinement is not None:
-            groups["skin"][skull] = False
         programs = {"skin": "skin", "mouth": "skin", "eye": "eye", "cornea": "cornea"}
         layout = [(self._dynamic, "3f 3f", "in_position", "in_normal"),
                   (self._static, "3f 1f 1f 4f 1f 2f", "in_albedo", "in_ao", "in_material", "in_eye", "in_lip",
@@ -99,13 +101,21 @@ class HeadScene:
         for name, mask in groups.items():
             if not mask.any():                   # a face without this part (a substitute model)
                 continue
-            group_tri = draw_tri[mask]
-            if name == "skin" and self.refinement is not None:
-                group_tri = np.concatenate([group_tri, self.refinement.new_triangles])
-            self._ibos[name] = ctx.buffer(np.ascontiguousarray(group_tri, dtype="i4").tobytes())
+            self._ibos[name] = ctx.buffer(np.ascontiguousarray(draw_tri[mask], dtype="i4").tobytes())
             self._vaos[name] = ctx.vertex_array(self.programs[programs[name]], layout, index_buffer=self._ibos[name],
                                                 index_element_size=4, skip_errors=True)
         self._vao_background = ctx.vertex_array(self.background, [])
+        # the refined skull near the outline: an index buffer rewritten per frame
+        self._skull_coarse = None
+        if self.refinement is not None:
+            self._skull_coarse = draw_tri[skull].astype(np.int64)
+            self._ibos["skull"] = ctx.buffer(reserve=max(4, self._skull_tri.nbytes), dynamic=True)
+            skull_layout = [(self._skull_dynamic, "3f 3f", "in_position", "in_normal"),
+                            (self._skull_static, "3f 1f 1f 4f 1f 2f", "in_albedo", "in_ao", "in_material", "in_eye",
+                             "in_lip", "in_uv")]
+            self._vaos["skull"] = ctx.vertex_array(self.programs["skin"], skull_layout,
+                                                   index_buffer=self._ibos["skull"], index_element_size=4,
+                                                   skip_errors=True)
         self.atlas = None
         if tex:
             h, w = tex.atlas.shape[:2]
@@ -145,9 +155,15 @@ class HeadScene:
         else:
             d[:nb, 0:3] = positions[self._gather]
             d[:nb, 3:6] = self.head.normals(positions)[self._gather]
-        if self.refinement is not None:
-            d[nb:, 0:3], d[nb:, 3:6] = self.refinement.apply(d[:nb, 0:3], d[:nb, 3:6])
         self._dynamic.write(d)
+        if self.refinement is not None:
+            p_new, n_new = self.refinement.apply(d[:, 0:3], d[:, 3:6])
+            sv = self._skull_vertices
+            base = sv < nb
+            self._skull_data[base] = d[sv[base]]
+            self._skull_data[~base, 0:3] = p_new[sv[~base] - nb]
+            self._skull_data[~base, 3:6] = n_new[sv[~base] - nb]
+            self._skull_dynamic.write(self._skull_data)
         self.positions = positions
         if self.proxy_layer is not None:
             self.proxy_layer.set_positions(positions)
@@ -194,6 +210,16 @@ class HeadScene:
         ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
         ctx.depth_func = "<"
         self._draw("skin")
+        if self._skull_coarse is not None:
+            d = self._dynamic_data
+            near = self.refinement.silhouette_triangles(self._skull_coarse, d[:, 0:3], d[:, 3:6],
+                                                        np.asarray(camera.position, np.float32))
+            tri = self._skull_tri[near]
+            if len(tri):
+                self._ibos["skull"].write(np.ascontiguousarray(tri, "i4"))
+                ctx.depth_func = "<="
+                self._vaos["skull"].render(moderngl.TRIANGLES, vertices=3 * len(tri))
+                ctx.depth_func = "<"
         if self.mouth_visible:
             self._draw("mouth")
         self._draw("eye")
@@ -242,3 +268,6 @@ class HeadScene:
             self.atlas.release()
         if self.proxy_layer is not None:
             self.proxy_layer.release()
+        if self.refinement is not None:
+            self._skull_static.release()
+            self._skull_dynamic.release()
