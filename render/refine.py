@@ -44,14 +44,14 @@ class Refinement:
         # border edges (in head vertices): edges of region triangles that some triangle
         # outside the region also has
         region_keys = keys[tri]
-        inside = _edge_set(region_keys)
+        inside = _edge_count(region_keys)
         everything = _edge_count(np.asarray(all_triangles_keys, np.int64))
         self.levels = []                         # per level: (edges (E, 2), border (E,)) in draw indices
         n = n_draw
         # (and the mesh's own border, the neck's rim: it stays straight, on its plane)
         border_key = {e for e, c in everything.items() if c > inside.get(e, 0) or c == 1}
         border_pairs = None                      # level >= 2: draw-index pairs that are border
-        key = np.concatenate([keys, np.zeros(0, np.int64)])          # per draw vertex, grows per level
+        key = keys.copy()                            # per draw vertex, grows per level
         parent = np.arange(len(tri))                 # the coarse triangle each triangle refines
         for level in range(levels):
             e_all = np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
@@ -134,10 +134,6 @@ class Refinement:
             v[at:at + k] = 0.5 * (v[edges[:, 0]] + v[edges[:, 1]])
             at += k
         return v[self.n_draw:]
-
-
-def _edge_set(tri_keys: np.ndarray) -> dict:
-    return _edge_count(tri_keys)
 
 
 def _edge_count(tri_keys: np.ndarray) -> dict:

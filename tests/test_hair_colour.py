@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 from mpeg4face.decoder.personalise.colour import linear_to_srgb, rgb_to_hls
-from mpeg4face.decoder.personalise.hair_colour import _lab, estimate_hair_colours
+from mpeg4face.decoder.personalise.colour import srgb_to_lab as _lab
+from mpeg4face.decoder.personalise.hair_colour import estimate_hair_colours
 
 SKIN = np.array([0.85, 0.66, 0.55])
 HAIR = np.array([0.45, 0.27, 0.12])

@@ -8,7 +8,7 @@ import pytest
 from mpeg4face.decoder.face.head import load_generic_head
 from mpeg4face.decoder.fdp.definition import read_fdp
 from mpeg4face.decoder.personalise.pipeline import personalise
-from mpeg4face.decoder.personalise.skin_extent import lab
+from mpeg4face.decoder.personalise.colour import srgb_to_lab as lab
 
 SAMPLE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "samples", "grace_hopper.json")
 

@@ -125,8 +125,7 @@ def _brows_on_their_points(head, rest: np.ndarray) -> np.ndarray:
     points; then laid back on the skin at its own height above it."""
     g = np.asarray(head.positions, float)
     fp = head.feature_point_positions()
-    t = head.part_triangles("skin")
-    t = t[np.all(head.material[t] == MATERIALS["skin"], axis=1)]
+    t = _outer_skin(head)
     cp, _, ct = closest_surface_points(rest, g, t)
     nrm = np.cross(g[t[ct, 1]] - g[t[ct, 0]], g[t[ct, 2]] - g[t[ct, 0]])
     nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
@@ -188,8 +187,7 @@ def build_one(name: str, head, base: np.ndarray, b2s: dict[int, int]) -> dict:
         rest = _brows_on_their_points(head, rest)
         loose[:] = True
     if np.any(loose):
-        t = head.part_triangles("skin")
-        t = t[np.all(head.material[t] == MATERIALS["skin"], axis=1)]
+        t = _outer_skin(head)
         if kind == "eyelashes":
             # the nearest skin of the eyelids: triangles within 3 mm of a lid contour
             lid = np.concatenate([np.asarray(head.contours[c]) for c in head.contours if "lid" in c])

@@ -315,7 +315,6 @@ def complete_with_prior(prior, rest: np.ndarray, positions: np.ndarray, covered:
     G = A.T @ A + lam * np.eye(K)
     model = rest.copy()
     w = np.zeros(K)
-    sim = fit_similarity(model[sel], positions[sel])
     for _ in range(PARTIAL_ROUNDS):
         sim = fit_similarity(model[sel], positions[sel])
         x = sim.inverse().apply(positions[sel])

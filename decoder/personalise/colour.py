@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["srgb_to_linear", "linear_to_srgb", "rgb_to_hls", "hls_to_rgb"]
+__all__ = ["srgb_to_linear", "linear_to_srgb", "rgb_to_hls", "hls_to_rgb", "srgb_to_lab"]
 
 
 def srgb_to_linear(c: np.ndarray) -> np.ndarray:
@@ -50,3 +50,12 @@ def hls_to_rgb(hls: np.ndarray) -> np.ndarray:
     out = np.stack([v(h + 1 / 3), v(h), v(h - 1 / 3)], axis=-1)
     grey = s <= 0.0
     return np.where(grey[..., None], l[..., None], out)
+
+
+def srgb_to_lab(srgb: np.ndarray) -> np.ndarray:
+    """sRGB in [0, 1] (..., 3) -> CIELAB (D65)."""
+    lin = srgb_to_linear(srgb)
+    M = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]])
+    xyz = lin @ M.T / np.array([0.95047, 1.0, 1.08883])
+    f = np.where(xyz > (6 / 29) ** 3, np.cbrt(np.maximum(xyz, 0)), xyz / (3 * (6 / 29) ** 2) + 4 / 29)
+    return np.stack([116 * f[..., 1] - 16, 500 * (f[..., 0] - f[..., 1]), 200 * (f[..., 1] - f[..., 2])], -1)

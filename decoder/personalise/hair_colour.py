@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .colour import hls_to_rgb, rgb_to_hls, srgb_to_linear
+from .colour import hls_to_rgb, rgb_to_hls, srgb_to_lab, srgb_to_linear
 
 __all__ = ["HairColours", "estimate_hair_colours"]
 
@@ -54,14 +54,6 @@ def _hls_colour(px: np.ndarray) -> np.ndarray:
     ang = 2 * np.pi * hls[:, 0]
     hue = (np.arctan2((w * np.sin(ang)).sum(), (w * np.cos(ang)).sum()) / (2 * np.pi)) % 1.0
     return np.clip(hls_to_rgb(np.array([hue, np.median(hls[:, 1]), np.median(hls[:, 2])])), 0.0, 1.0)
-
-
-def _lab(srgb: np.ndarray) -> np.ndarray:
-    lin = srgb_to_linear(srgb)
-    M = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]])
-    xyz = lin @ M.T / np.array([0.95047, 1.0, 1.08883])
-    f = np.where(xyz > (6 / 29) ** 3, np.cbrt(xyz), xyz / (3 * (6 / 29) ** 2) + 4 / 29)
-    return np.stack([116 * f[..., 1] - 16, 500 * (f[..., 0] - f[..., 1]), 200 * (f[..., 1] - f[..., 2])], -1)
 
 
 def estimate_hair_colours(image: np.ndarray, tex_coords: dict) -> HairColours:
@@ -109,7 +101,7 @@ def estimate_hair_colours(image: np.ndarray, tex_coords: dict) -> HairColours:
         if len(patch) >= 8 and len(forehead) >= 8:
             colour = _hls_colour(patch)
             skin = _hls_colour(forehead)
-            de = float(np.linalg.norm(_lab(colour) - _lab(skin)))
+            de = float(np.linalg.norm(srgb_to_lab(colour) - srgb_to_lab(skin)))
             if de >= SKIN_DELTA_E:
                 hair = srgb_to_linear(colour)
                 notes.append(f"hair colour from {len(patch)} photo pixels above the hairline (ΔE {de:.0f} from "

@@ -29,23 +29,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from .colour import srgb_to_linear
+from .colour import srgb_to_lab
 
-__all__ = ["REACH", "lab", "skin_extension"]
+__all__ = ["REACH", "skin_extension"]
 
 #: how far beyond the hull skin may be taken, as a fraction of the hull's size
 REACH = 0.6
 CHROMA_SIGMAS = 2.5
 LIGHTNESS_SIGMAS = 2.5
-
-
-def lab(srgb: np.ndarray) -> np.ndarray:
-    """sRGB in [0, 1] (..., 3) -> CIELAB (D65)."""
-    lin = srgb_to_linear(srgb)
-    M = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]])
-    xyz = lin @ M.T / np.array([0.95047, 1.0, 1.08883])
-    f = np.where(xyz > (6 / 29) ** 3, np.cbrt(np.maximum(xyz, 0)), xyz / (3 * (6 / 29) ** 2) + 4 / 29)
-    return np.stack([116 * f[..., 1] - 16, 500 * (f[..., 0] - f[..., 1]), 200 * (f[..., 1] - f[..., 2])], -1)
 
 
 def skin_extension(img: np.ndarray, inside: np.ndarray, outside_px: np.ndarray, in_photo: np.ndarray,
@@ -62,7 +53,7 @@ def skin_extension(img: np.ndarray, inside: np.ndarray, outside_px: np.ndarray, 
     from scipy.ndimage import binary_opening, gaussian_filter, label
 
     h, w = inside.shape
-    L = lab(img)
+    L = srgb_to_lab(img)
     sample = L[inside & in_photo]
     if len(sample) < 50:
         return np.zeros((h, w)), np.zeros((h, w), bool)
