@@ -678,11 +678,16 @@ def run_benchmarks(size=(512, 512), repeat: int = 5, frames: int = 120,
     rates = steady(poses)
     rows.append(_row(f"steady headless frames/s {size[0]}x{size[1]} 4x MSAA, head moving, with hair (short02), "
                      "brows and lashes (pose+draw+read)", statistics.median(rates), "frames/s", ">= 60", rates))
+    layer = r.scene.proxy_layer
+    med, s = _median_time(lambda: [layer.set_positions(poses[k % len(poses)]) for k in range(8)], repeat)
+    rows.append(_row("proxies per frame on the CPU (the head's positions texture; the vertex shader poses them)",
+                     med / 8 * 1e3, "ms", "", s))
     r.release()
     r = bare
     proxies = [load_proxy(n) for n in ("short02", "eyebrow001", "eyelashes01")]
     med, s = _median_time(lambda: [p.positions(poses[k % len(poses)]) for k in range(8) for p in proxies], repeat)
-    rows.append(_row("proxies posed per frame (hair, brows, lashes; numpy)", med / 8 * 1e3, "ms", "", s))
+    rows.append(_row("proxies posed in numpy (hair, brows, lashes; the decoder's reference)", med / 8 * 1e3, "ms",
+                     "", s))
     from dataclasses import replace as _replace_head
 
     bigger = _replace_head(head, positions=head.positions * np.array([1.04, 0.98, 1.03]), _cache={})

@@ -1,7 +1,10 @@
-"""GL objects for a head's proxies (hair, eyebrows, eyelashes): one vertex buffer per
-proxy, updated from the head's pose each frame, drawn in two passes so that the cards'
-soft alpha has no holes whatever the order: first every fragment opaque enough
-(alpha >= 0.5) with depth written, then the thin fringe blended over it without."""
+"""GL objects for a head's proxies (hair, eyebrows, eyelashes): one static vertex buffer
+per proxy holding each vertex's binding to the head (base triangle, barycentric weights,
+offset, strand tangent and card normal in the triangle's frame), posed in the vertex
+shader from the head's positions, uploaded once a frame as a float texture.  Drawn with
+alpha to coverage under multisampling; without it, in two passes so that the cards' soft
+alpha has no holes whatever the order: first every fragment opaque enough (alpha >= 0.5)
+with depth written, then the thin fringe blended over it without."""
 from __future__ import annotations
 
 import moderngl
@@ -22,48 +25,74 @@ GL_SAMPLE_ALPHA_TO_ONE = 0x809F
 #: hair cards face outwards: their backs are culled (half the layers software GL must
 #: rasterise; brows and lashes are thin and stay two-sided)
 CULL = {"hair": "back"}
+#: texels per row of the head's positions texture
+HEAD_TEXTURE_WIDTH = 1024
+#: the texture unit of the head's positions (the head's atlas is on unit 0)
+HEAD_TEXTURE_UNIT = 1
+#: one drawn vertex: base triangle (3 int32), weights, offset, tangent, normal (3 float32 each)
+VERTEX_FORMAT = ("3i 3f 3f 3f 3f", "in_refs", "in_weights", "in_offset", "in_tangent", "in_normal")
 
 
 class ProxyLayer:
     """The proxies of ``look`` on ``head`` (a HeadModel: the proxies are fitted to it, and
-    its rest pose gives each drawn vertex's strand
-    tangent and card normal, kept in its base triangle's frame so that a pose only
-    rotates them)."""
+    its rest pose gives each drawn vertex's strand tangent and card normal, kept in its
+    base triangle's frame so that a pose only rotates them)."""
 
     def __init__(self, ctx: moderngl.Context, look: Look, head):
         self.ctx = ctx
         self.look = look
         self.proxies: list[Proxy] = look.proxies(head)          # fitted to this head
         self.texture = head.texture                              # photo colours, if any
-        head_positions = head.positions
         self.set = ProxySet(self.proxies)
         self.program = load_program(ctx, "hair.vert", "hair.frag")
-        pos, frames = self.set.pose(head_positions)
-        local = np.zeros((len(pos), 2, 3))
-        self._data = np.zeros((len(pos), 9), "f4")
+        n = head.n_vertices
+        rows = -(-n // HEAD_TEXTURE_WIDTH)
+        self._head_data = np.zeros((rows * HEAD_TEXTURE_WIDTH, 3), "f4")
+        self.head_texture = ctx.texture((HEAD_TEXTURE_WIDTH, rows), 3, dtype="f4")
+        self.head_texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        pos, frames = self.set.pose(head.positions)
         self._items = []
         for p, rng in zip(self.proxies, self.set.ranges):
             tangent, normal = _tangents(p, pos[rng])
-            local[rng, 0] = np.einsum("dij,dj->di", frames[rng], tangent)
-            local[rng, 1] = np.einsum("dij,dj->di", frames[rng], normal)
-            dyn = ctx.buffer(reserve=len(p.corner) * 36, dynamic=True)
+            binding = np.empty((len(p.corner), 15), "f4")
+            binding.view("i4")[:, 0:3] = p.refs[p.corner]
+            binding[:, 3:6] = p.weights[p.corner]
+            binding[:, 6:9] = p.offsets[p.corner]
+            binding[:, 9:12] = np.einsum("dij,dj->di", frames[rng], tangent)
+            binding[:, 12:15] = np.einsum("dij,dj->di", frames[rng], normal)
+            static = ctx.buffer(binding.tobytes())
             uv = ctx.buffer(np.ascontiguousarray(p.uv, "f4").tobytes())
             ibo = ctx.buffer(np.ascontiguousarray(p.triangles, "i4").tobytes(), dynamic=True)
-            vao = ctx.vertex_array(self.program, [(dyn, "3f 3f 3f", "in_position", "in_tangent", "in_normal"),
-                                                  (uv, "2f", "in_uv")], index_buffer=ibo, index_element_size=4,
-                                   skip_errors=True)
-            self._items.append((p, rng, dyn, uv, ibo, vao))
-        self._local = local
+            vao = ctx.vertex_array(self.program, [(static, *VERTEX_FORMAT), (uv, "2f", "in_uv")],
+                                   index_buffer=ibo, index_element_size=4, skip_errors=True)
+            self._items.append((p, rng, static, uv, ibo, vao))
+        self._head_positions = None
+        self._scales = None
+        self.set_positions(head.positions)
+
+    def covers(self, triangles: np.ndarray) -> np.ndarray:
+        """Which head ``triangles`` (T, 3) lie under the hair (each corner a vertex the
+        hair is bound to): a mask (T,)."""
+        under = np.zeros(int(np.max(triangles, initial=0)) + 1, bool)
+        for p in self.proxies:
+            if p.kind == "hair":
+                refs = p.refs.ravel()
+                under[refs[refs < len(under)]] = True
+        return under[np.asarray(triangles)].all(axis=1)
 
     def set_positions(self, head_positions: np.ndarray) -> None:
-        """Pose every proxy on the head's vertices (N, 3), model units."""
-        pos, frames = self.set.pose(head_positions)
-        d = self._data
-        d[:, 0:3] = pos
-        d[:, 3:9] = np.matmul(self._local, frames).reshape(-1, 6)
-        for _, rng, dyn, _, _, _ in self._items:
-            dyn.orphan()                      # a fresh store: no wait on the last frame still drawing
-            dyn.write(d[rng])
+        """A new head pose: its vertices (N, 3), model units (the proxies are posed from
+        them in the vertex shader)."""
+        p = np.asarray(head_positions)
+        self._head_data[:len(p)] = p
+        self.head_texture.write(self._head_data)
+        self._head_positions = p
+        self._scales = [p_.scale(p) for p_ in self.proxies]
+
+    def posed(self) -> np.ndarray:
+        """The drawn vertices of every proxy on the last pose (D, 3), model units, stacked
+        as :attr:`set` orders them (numpy: what the vertex shader computes)."""
+        return self.set.pose(self._head_positions)[0]
 
     def draw(self, view: np.ndarray, proj: bytes) -> None:
         """Draw into the bound framebuffer, after the head's opaque parts; ``view``: the
@@ -83,6 +112,9 @@ class ProxyLayer:
         ctx.enable(moderngl.DEPTH_TEST)
         coverage = ctx.fbo.samples > 1
         passes = (2,) if coverage else (0, 1)
+        self.head_texture.use(location=HEAD_TEXTURE_UNIT)
+        prog["u_head"].value = HEAD_TEXTURE_UNIT
+        posed = None if coverage else self.posed()
         for pass_ in passes:
             prog["u_pass"].value = pass_
             if pass_ == 2:
@@ -94,16 +126,17 @@ class ProxyLayer:
                 ctx.blend_func = (moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA, moderngl.ONE,
                                   moderngl.ONE_MINUS_SRC_ALPHA)
                 ctx.fbo.depth_mask = False
-            for p, rng, _, _, ibo, vao in self._items:
+            for (p, rng, _, _, ibo, vao), scale in zip(self._items, self._scales):
                 if pass_ != 2:
                     # the two-pass path sorts: front to back for the opaque pass, back to
                     # front for the blended fringe (alpha to coverage needs no order, and
                     # software GL gains nothing from sorting it)
-                    rel = self._data[rng, 0:3] - eye.astype("f4")
+                    rel = posed[rng] - eye
                     vd = np.einsum("ij,ij->i", rel, rel)
                     depth = vd[p.triangles].sum(axis=1)
                     order = np.argsort(depth if pass_ == 0 else -depth)
                     ibo.write(np.ascontiguousarray(p.triangles[order], "i4"))
+                prog["u_scale"].value = float(scale)
                 prog["u_color"].value = tuple(float(c) for c in self.look.color_of(p, self.texture))
                 prog["u_strands"].value = STRANDS[p.kind]
                 prog["u_shine"].value = SHINE[p.kind]
@@ -123,9 +156,10 @@ class ProxyLayer:
         ctx.cull_face = 'back'
 
     def release(self) -> None:
-        for _, _, dyn, uv, ibo, vao in self._items:
-            for obj in (vao, dyn, uv, ibo):
+        for _, _, static, uv, ibo, vao in self._items:
+            for obj in (vao, static, uv, ibo):
                 obj.release()
+        self.head_texture.release()
         self.program.release()
 
 

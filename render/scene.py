@@ -71,6 +71,9 @@ class HeadScene:
         self._n_base = n
         self.refinement = None
         skull = self._skull(head) if smooth_skull else np.zeros(0, np.int64)
+        if len(skull) and self.proxy_layer is not None:
+            # the hair's outline is the head's there: the skull under it needs no refining
+            skull = skull[~self.proxy_layer.covers(tri[skull])]
         if len(skull):
             keys = self._gather if tex else np.arange(n)
             self.refinement = Refinement(draw_tri[skull], keys, n, tri)

@@ -35,11 +35,12 @@ class RenderTarget:
             color_attachments=[ctx.renderbuffer(size, 4, samples=self.samples)],
             depth_attachment=ctx.depth_renderbuffer(size, samples=self.samples))
         if self.samples:
-            self.resolved = ctx.framebuffer(
-                color_attachments=[ctx.renderbuffer(size, 4)],
-                depth_attachment=ctx.depth_renderbuffer(size))
+            # colour only: resolving the depth samples as well doubles the blit's cost on
+            # software GL, and only :meth:`read_depth` wants them (resolved on demand)
+            self.resolved = ctx.framebuffer(color_attachments=[ctx.renderbuffer(size, 4)])
         else:
             self.resolved = self.multisampled
+        self._depth = None                       # the depth-only resolve target, made on demand
         # the backdrop, drawn once per size into a framebuffer like the target; each
         # frame starts as a copy of it (colour and cleared depth): cheaper than clearing
         # and shading the backdrop again on software GL
@@ -72,7 +73,14 @@ class RenderTarget:
 
     def read_depth(self) -> np.ndarray:
         """Window depth of the last frame, ``(H, W)`` float32 in [0, 1], row 0 at the top."""
-        data = self.resolved.read(components=1, attachment=-1, dtype="f4")
+        source = self.resolved
+        if self.samples:
+            if self._depth is None:
+                self._depth = self.ctx.framebuffer(color_attachments=[self.ctx.renderbuffer(self.size, 4)],
+                                                   depth_attachment=self.ctx.depth_renderbuffer(self.size))
+            self.ctx.copy_framebuffer(self._depth, self.multisampled)
+            source = self._depth
+        data = source.read(components=1, attachment=-1, dtype="f4")
         w, h = self.size
         return np.frombuffer(data, dtype="f4").reshape(h, w)[::-1]
 
@@ -82,7 +90,7 @@ class RenderTarget:
             # framebuffer after creating one, which must not be a deleted name
             self.ctx.detect_framebuffer(0).use()
         seen = set()
-        for name in ("multisampled", "resolved", "backdrop"):
+        for name in ("multisampled", "resolved", "backdrop", "_depth"):
             fbo = getattr(self, name, None)
             if fbo is not None and id(fbo) not in seen:
                 seen.add(id(fbo))

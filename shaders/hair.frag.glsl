@@ -1,9 +1,7 @@
 #version 330 core
 // Procedural strands on hair cards: alpha from strands across the card (hashed per
 // strand: width, tone, opacity), the gaps between strands shadowed.
-#include "lights.glsl"
 
-uniform vec3 u_color;           // linear RGB base colour
 uniform float u_strands;        // strands across one unit of u
 uniform vec2 u_width;           // strand width range, a fraction of its cell
 uniform float u_opacity;        // the kind's overall opacity
@@ -37,9 +35,10 @@ void main() {
     a = mix(a, width, clamp(fw * 1.5 - 0.5, 0.0, 1.0));
     float alpha = mix(u_min_alpha, 1.0, a) * (0.85 + 0.15 * hash(id + 17.0)) * u_opacity;
     if (u_pass != 2 && (alpha < 0.03 || (u_pass == 0 ? alpha < u_alpha_cut : alpha >= u_alpha_cut))) discard;
-    vec3 base = u_color * mix(0.7, 1.25, hash(id + 3.0)) * mix(0.55, 1.0, a);
+    // tone 0.7..1.25 and the shadow between strands 0.55, in sRGB (their 1/2.2 powers)
+    vec3 c = v_diffuse * mix(0.85, 1.1, hash(id + 3.0)) * mix(0.76, 1.0, a) + v_spec * a;
     // opaque pass: alpha 1; blended fringe: straight alpha (blended as premultiplied by the
     // blend function); alpha to coverage: the alpha sets the samples covered, and
     // GL_SAMPLE_ALPHA_TO_ONE makes each covered sample opaque
-    f_color = vec4(to_srgb(base * v_diffuse + v_spec * a), u_pass == 0 ? 1.0 : alpha);
+    f_color = vec4(c, u_pass == 0 ? 1.0 : alpha);
 }

@@ -72,3 +72,69 @@ def test_hair_frames_match_their_references(renderers, name, sample, frame, view
     assert d.mean() < 2.0 and np.percentile(d, 99) < 40
     # and the hair shows: much of the image differs from the bald head's
     assert (np.abs(img.astype(int) - plain.astype(int)).max(axis=2) > 40).mean() > 0.05
+
+
+def test_the_vertex_shader_poses_the_proxies_as_the_decoder_does(gl_context, head):
+    """The cards are posed on the GPU from the head's positions texture.  Read back (each
+    vertex drawn as a point into its own texel of a float framebuffer), every drawn
+    vertex lies where ``Proxy.pose`` (numpy, float64) puts it, on a grown head in a head
+    turn with the jaw open, to 1e-6 of the head's height."""
+    import moderngl
+    from dataclasses import replace
+
+    from mpeg4face.decoder.face.rig import generic_rig
+    from mpeg4face.render.proxies import HEAD_TEXTURE_UNIT, VERTEX_FORMAT, ProxyLayer
+    from mpeg4face.render.shaders import shader_source
+
+    grow = np.array([1.05, 0.97, 1.02])
+    grown = replace(head, positions=head.positions * grow, _cache={})
+    layer = ProxyLayer(gl_context, Look(), grown)
+    values = np.zeros(68)
+    values[47], values[48], values[2] = 0.25e5, 0.15e5, 600.0        # head pitch, yaw; open_jaw
+    pose = generic_rig().pose(values).positions * grow
+    layer.set_positions(pose)
+    width = 64
+    # the shader as drawn, but each vertex put on a texel of its own, its position the colour
+    vert = shader_source("hair.vert").replace(
+        "gl_Position = u_proj * p;",
+        f"gl_Position = vec4((vec2(gl_VertexID % {width}, gl_VertexID / {width}) + 0.5) / {width}.0 * 2.0 - 1.0, "
+        "0.0, 1.0); gl_PointSize = 1.0;")
+    assert "gl_VertexID" in vert
+    frag = "#version 330 core\nin vec3 v_model; out vec4 f_out; void main() { f_out = vec4(v_model, 1.0); }"
+    capture = gl_context.program(vertex_shader=vert, fragment_shader=frag)
+    target = gl_context.texture((width, width), 4, dtype="f4")
+    fbo = gl_context.framebuffer(color_attachments=[target])
+    height = np.ptp(pose[:, 1])
+    try:
+        fbo.use()
+        gl_context.viewport = (0, 0, width, width)
+        gl_context.disable(moderngl.DEPTH_TEST | moderngl.BLEND | moderngl.CULL_FACE)
+        assert gl_context.error == "GL_NO_ERROR"
+        layer.head_texture.use(location=HEAD_TEXTURE_UNIT)
+        capture["u_head"].value = HEAD_TEXTURE_UNIT
+        want = layer.posed()
+        rest = layer.set.pose(grown.positions)[0]
+        for (p, rng, static, _, _, _), scale in zip(layer._items, layer._scales):
+            n = len(p.corner)
+            assert n <= width * width
+            capture["u_scale"].value = float(scale)
+            fbo.clear(0.0, 0.0, 0.0, 0.0)
+            # the binding's first three attributes (the capture shader needs no more)
+            assert VERTEX_FORMAT[0].startswith("3i 3f 3f ") and VERTEX_FORMAT[1:4] == ("in_refs", "in_weights",
+                                                                                  "in_offset")
+            vao = gl_context.vertex_array(capture, [(static, "3i 3f 3f 24x", *VERTEX_FORMAT[1:4])])
+            vao.render(moderngl.POINTS, vertices=n)
+            vao.release()
+            got = np.frombuffer(fbo.read(components=4, dtype="f4"), "f4").reshape(-1, 4)[:n]
+            assert np.all(got[:, 3] == 1.0)                          # every vertex landed on its texel
+            err = np.abs(got[:, :3] - want[rng]).max() / height
+            print(f"{p.name}: largest difference {err:.2e} of the head's height")
+            assert err < 1e-6
+            assert np.abs(got[:, :3] - rest[rng]).max() / height > 1e-3       # and the pose moved them
+            assert gl_context.error == "GL_NO_ERROR"
+    finally:
+        gl_context.detect_framebuffer(0).use()          # never release a bound framebuffer
+        fbo.release()
+        target.release()
+        capture.release()
+        layer.release()
