@@ -79,9 +79,9 @@ def test_the_vertex_shader_poses_the_proxies_as_the_decoder_does(gl_context, hea
     vertex drawn as a point into its own texel of a float framebuffer), every drawn
     vertex lies where ``Proxy.pose`` (numpy, float64) puts it, on a grown head in a head
     turn with the jaw open, to 1e-6 of the head's height."""
-    import moderngl
     from dataclasses import replace
 
+    import moderngl
     from mpeg4face.decoder.face.rig import generic_rig
     from mpeg4face.render.proxies import HEAD_TEXTURE_UNIT, VERTEX_FORMAT, ProxyLayer
     from mpeg4face.render.shaders import shader_source
