@@ -212,6 +212,13 @@ class HeadScene:
         ctx.disable(moderngl.BLEND)
         ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
         ctx.depth_func = "<"
+        # alpha to coverage (multisampled) is order independent: the hair goes first, so
+        # that the depth test rejects the scalp and forehead under it early (the
+        # two-pass blend of a single-sampled target must come last)
+        hair_first = self.proxy_layer is not None and ctx.fbo.samples > 1
+        if hair_first:
+            self.proxy_layer.draw(camera.view_matrix(), proj)
+            ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
         self._draw("skin")
         if self._skull_coarse is not None:
             d = self._dynamic_data
@@ -234,7 +241,7 @@ class HeadScene:
         self._draw("cornea")
         fbo.depth_mask = True
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
-        if self.proxy_layer is not None:
+        if self.proxy_layer is not None and not hair_first:
             self.proxy_layer.draw(camera.view_matrix(), proj)
         if backdrop:
             # at the far plane, last, so only uncovered pixels are shaded
