@@ -80,6 +80,34 @@ class ProxyLayer:
                 under[refs[refs < len(under)]] = True
         return under[np.asarray(triangles)].all(axis=1)
 
+    def scalp_tint(self, triangles: np.ndarray, n_vertices: int) -> tuple[np.ndarray, tuple[float, float, float]]:
+        """How much of the hair's colour each head vertex's skin takes, ``(N,)`` in
+        [0, 1], and that colour (linear RGB): the scalp under the hair is dyed, as a scalp
+        texture would be, so that a gap between cards shows hair-dark skin, not pink.
+        Full under the hair, half a ring inside its border, none on it (``triangles``: the
+        head's)."""
+        hair = [p for p in self.proxies if p.kind == "hair"]
+        weight = np.zeros(n_vertices)
+        if not hair:
+            return weight, (0.0, 0.0, 0.0)
+        under = np.zeros(n_vertices, bool)
+        for p in hair:
+            under[p.refs.ravel()] = True
+        t = np.asarray(triangles)
+
+        def erode(mask):
+            # a vertex on a triangle that leaves the region is on its border
+            out = mask.copy()
+            out[t[~mask[t].all(axis=1)].ravel()] = False
+            return out
+
+        # the hair's border ring stays skin (cards bound there hang over the hairline),
+        # the next ring takes half
+        inner = erode(under)
+        weight[inner] = 0.5
+        weight[erode(inner)] = 1.0
+        return weight, tuple(float(c) for c in self.look.color_of(hair[0], self.texture))
+
     def set_positions(self, head_positions: np.ndarray) -> None:
         """A new head pose: its vertices (N, 3), model units (the proxies are posed from
         them in the vertex shader)."""

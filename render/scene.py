@@ -21,6 +21,10 @@ from .proxies import ProxyLayer
 from .refine import Refinement, skull_triangles
 from .shaders import load_program
 
+#: how far the scalp under the hair takes the hair's colour, and how much darker (the
+#: roots' shadow)
+SCALP_DYE = 0.9
+SCALP_SHADE = 0.6
 BACKGROUND_TOP = (0.36, 0.38, 0.42)       # sRGB
 BACKGROUND_BOTTOM = (0.14, 0.15, 0.17)
 
@@ -59,6 +63,10 @@ class HeadScene:
         n = len(self._gather) if tex else head.n_vertices
         static = np.empty((n, 12), dtype="f4")
         static[:, 0:3] = head.albedo[src]
+        if self.proxy_layer is not None and not tex:
+            # the scalp under the hair dyed its colour (a photo already has its own)
+            w, colour = self.proxy_layer.scalp_tint(head.triangles, head.n_vertices)
+            static[:, 0:3] += (SCALP_DYE * w[:, None]) * (np.asarray(colour) * SCALP_SHADE - static[:, 0:3])
         static[:, 3] = head.ao[src]
         static[:, 4] = head.material[src]
         static[:, 5:9] = head.eye_dir[src]

@@ -3,8 +3,8 @@ FAP poses, head rotation."""
 import numpy as np
 import pytest
 from mpeg4face.decoder.face.head import MATERIALS
-from mpeg4face.decoder.face.mesh import closest_surface_points
-from mpeg4face.decoder.face.proxies import HAIR, Look, load_proxy, proxy_names
+from mpeg4face.decoder.face.mesh import closest_surface_points, signed_surface_distance
+from mpeg4face.decoder.face.proxies import HAIR, Look, load_proxy, proxy_names, scalp_triangles
 from mpeg4face.decoder.face.rig import FaceRig, fap_vector, generic_rig
 from mpeg4face.decoder.personalise.pipeline import personalise
 
@@ -124,11 +124,10 @@ def test_lashes_stay_on_the_lid_margin_through_a_blink(head):
 @pytest.mark.parametrize("name", HAIR)
 def test_hair_never_goes_inside_the_scalp(head, heads, name):
     """No hair vertex is under the skin (a signed distance from the outer skin, the side
-    its normal points to) of the generic head or of a personalised one (the proxy is
+    its interpolated vertex normals point to: a fold's own triangle may face away) of the generic head or of a personalised one (the proxy is
     fitted to it: ``Look.proxies(head)``), and none deeper than 0.1 % of the head's
     height in a pose (the skin under the fringe moves with the brows)."""
-    t = head.part_triangles("skin")
-    t = t[np.all(head.material[t] == MATERIALS["skin"], axis=1)]
+    t = scalp_triangles(head.positions, head.part_triangles("skin"), head.material, MATERIALS["skin"])
     H = np.ptp(head.positions[:, 1])
     fitted = Look(hair=name).proxies(heads["model"])[0]
     assert fitted.name == name
@@ -139,8 +138,37 @@ def test_hair_never_goes_inside_the_scalp(head, heads, name):
         hair = unfitted if what == "generic" else fitted
         pos = np.asarray(pos, float)
         q = hair.positions(pos)
-        cp, d, ct = closest_surface_points(q, pos, t)
-        nrm = np.cross(pos[t[ct, 1]] - pos[t[ct, 0]], pos[t[ct, 2]] - pos[t[ct, 0]])
-        signed = np.sign(np.einsum("ij,ij->i", q - cp, nrm)) * d
+        signed = signed_surface_distance(q, pos, t)[0]
+        signed[q[:, 1] < pos[:, 1].min()] = np.inf                  # under the neck cut: not in the head
         print(f"{name} on the {what} head: deepest {100 * signed.min() / H:.3f} % H")
         assert signed.min() >= (-0.001 * H if what == "posed" else 0.0)
+
+
+@pytest.mark.parametrize("what", ["generic", "personalised"])
+def test_a_fringe_hangs_in_front_of_the_lashes(head, heads, what):
+    """bob01's fringe covers an eye; the lashes stand out of the lid further than the cut
+    hangs there.  Fitted to a head (``Look.proxies``), every hair vertex over a lash (within
+    ``LASH_REACH`` across the view) and near it in depth lies ``LASH_GAP`` in front of it."""
+    from scipy.spatial import cKDTree
+
+    from mpeg4face.decoder.face.proxies import LASH_GAP, LASH_REACH
+
+    model = head if what == "generic" else heads["model"]
+    hair, _, lashes = Look(hair="bob01").proxies(model)
+    pos = model.positions
+    q, lash = hair.positions(pos), lashes.positions(pos)
+    over = cKDTree(lash[:, :2]).query_ball_point(q[:, :2], LASH_REACH)
+    checked = 0
+    for i, js in enumerate(over):
+        if js:
+            front = lash[js, 2].max()
+            if q[i, 2] > front - 0.3:                    # the fringe, not hair behind the head
+                checked += 1
+                assert q[i, 2] >= front + LASH_GAP - 1e-9
+    print(f"{what}: {checked} fringe vertices over the lashes")
+    assert checked > 30
+    # unfitted, the cut's own binding leaves some behind them (what the fit is for)
+    raw = load_proxy("bob01").positions(head.positions)
+    behind = [i for i, js in enumerate(cKDTree(lash[:, :2]).query_ball_point(raw[:, :2], LASH_REACH))
+              if js and lash[js, 2].max() - 0.3 < raw[i, 2] < lash[js, 2].max() + LASH_GAP]
+    assert what != "generic" or len(behind) > 0

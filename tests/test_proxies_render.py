@@ -138,3 +138,49 @@ def test_the_vertex_shader_poses_the_proxies_as_the_decoder_does(gl_context, hea
         target.release()
         capture.release()
         layer.release()
+
+
+@pytest.fixture(scope="module")
+def every_cut(renderers):
+    from mpeg4face.decoder.face.proxies import HAIR
+    from mpeg4face.render.offscreen import OffscreenRenderer
+
+    bald = renderers[4][1]
+    made = {name: OffscreenRenderer((256, 256), look=Look(hair=name), ctx=bald.ctx) for name in HAIR}
+    yield made
+    for r in made.values():
+        r.release()
+
+
+def _scalp(bald, head, cam):
+    """Pixels of the bald head's skin above the hairline (feature point 11.1) on screen,
+    away from the silhouette; and the bald image."""
+    from scipy.ndimage import binary_erosion
+
+    b = bald.render(camera=cam, positions=head.positions).astype(float)
+    backdrop = bald.render(camera=cam, positions=head.positions + 1000.0).astype(float)
+    H, W = b.shape[:2]
+    top = cam.project(np.array([head.feature_point_positions()["11.1"]]), (W, H))[0, 1]
+    scalp = binary_erosion(np.abs(b - backdrop).max(axis=2) > 12, iterations=4)
+    scalp[int(top) - 6:] = False
+    return scalp, b
+
+
+@pytest.mark.parametrize("view", ["front", "three-quarter", "left", "right"])
+def test_no_cut_shows_bare_scalp(renderers, every_cut, head, view):
+    """Where the cards of a cut leave a gap over the scalp, the skin there is dyed the
+    hair's colour (as a scalp texture would be): no scalp pixel looks like the bald
+    head's skin, for every shipped cut and view; and the cards themselves cover most of
+    the scalp (their depth is in front of the bald head's)."""
+    bald = renderers[4][1]
+    cam = bald.camera(view)
+    scalp, b = _scalp(bald, head, cam)
+    bald.render(camera=cam, positions=head.positions)
+    depth_bald = bald.read_depth()
+    for name, r in every_cut.items():
+        a = r.render(camera=cam, positions=head.positions).astype(float)
+        bare = (np.abs(a - b).max(axis=2) < 12) & scalp
+        in_front = (r.read_depth() < depth_bald - 1e-6)[scalp].mean()
+        print(f"{name}, {view}: {scalp.sum()} scalp pixels, {bare.sum()} bare, {100 * in_front:.1f} % under cards")
+        assert bare.sum() == 0
+        assert in_front > 0.9

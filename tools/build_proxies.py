@@ -33,14 +33,13 @@ sys.path.insert(0, ROOT)
 
 from decoder.face.head import MATERIALS, load_generic_head
 from decoder.face.mesh import closest_surface_points
-from decoder.face.proxies import NEAR_SKIN, lift_out_of_skin, triangle_frames
+from decoder.face.proxies import NEAR_SKIN, lift_out_of_skin, scalp_triangles, triangle_frames
 
 ASSETS = os.path.join(ROOT, "assets", "makehuman")
 OUT_DIR = os.path.join(ROOT, "decoder", "face", "data", "proxies")
-# bob01 and ponytail01 hang partly on hm08 helper geometry; their rebinding is not right
-# yet (vertices deep inside the skull), so they are not shipped
 PROXIES = {                       # name -> (kind, folder)
     "short02": ("hair", "hair/short02"), "short04": ("hair", "hair/short04"), "afro01": ("hair", "hair/afro01"),
+    "bob01": ("hair", "hair/bob01"), "ponytail01": ("hair", "hair/ponytail01"),
     "eyebrow001": ("eyebrows", "eyebrows/eyebrow001"), "eyebrow006": ("eyebrows", "eyebrows/eyebrow006"),
     "eyelashes01": ("eyelashes", "eyelashes/eyelashes01"),
 }
@@ -96,8 +95,7 @@ def read_proxy_obj(path: str):
 
 
 def _outer_skin(head) -> np.ndarray:
-    t = head.part_triangles("skin")
-    return t[np.all(head.material[t] == MATERIALS["skin"], axis=1)]
+    return scalp_triangles(head.positions, head.part_triangles("skin"), head.material, MATERIALS["skin"])
 
 
 def _out_of_the_skin(head, rest: np.ndarray) -> np.ndarray:
@@ -206,6 +204,12 @@ def build_one(name: str, head, base: np.ndarray, b2s: dict[int, int]) -> dict:
         w[loose] = np.c_[1 - bv - bw, bv, bw]
     if kind == "hair":
         rest = _out_of_the_skin(head, rest)
+        # the head ends at the neck cut: hair that would hang below it in the air (a
+        # ponytail's end) is left out
+        keep = rest[faces[:, :, 0], 1].max(axis=1) > g[:, 1].min()
+        faces = faces[keep]
+        used, faces[:, :, 0] = np.unique(faces[:, :, 0], return_inverse=True)
+        head_refs, w, rest, loose = head_refs[used], w[used], rest[used], loose[used]
     base_point = np.einsum("pk,pkc->pc", w, g[head_refs])
     frames = triangle_frames(g[head_refs])
     local = np.einsum("pij,pj->pi", frames, rest - base_point)

@@ -315,3 +315,33 @@ def closest_surface_points(points: np.ndarray, positions: np.ndarray, triangles:
         best_p[r] = cp[sel]
         best_t[r] = idx[sel]
     return best_p, best_d, best_t
+
+
+def signed_surface_distance(points: np.ndarray, positions: np.ndarray, triangles: np.ndarray,
+                            k: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Signed distance of each point from a triangle surface (positive on the side its
+    normals point to), with ``(closest points (M, 3), unit normals there (M, 3))``.
+
+    The side is read from the vertex normals interpolated at the closest point, not from
+    the closest triangle's own normal: where the closest point lies on a fold (an eyelid's
+    margin, the rim of an ear), the triangle found may face away from the point and call a
+    point outside the surface inside it; the interpolated normal is the mean of both
+    sides there."""
+    points = np.asarray(points, float)
+    p = np.asarray(positions, float)
+    tri = np.asarray(triangles, np.int64)
+    cp, d, ct = closest_surface_points(points, p, tri, k=k)
+    vn = VertexNormals(tri, len(p))(p, dtype=np.float64)
+    t = tri[ct]
+    a, b, c = p[t[:, 0]], p[t[:, 1]], p[t[:, 2]]
+    v0, v1, v2 = b - a, c - a, cp - a
+    d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
+    d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
+    den = d00 * d11 - d01 * d01
+    den = np.where(np.abs(den) < 1e-30, 1e-30, den)
+    bv = (d11 * d20 - d01 * d21) / den
+    bw = (d00 * d21 - d01 * d20) / den
+    n = (1.0 - bv - bw)[:, None] * vn[t[:, 0]] + bv[:, None] * vn[t[:, 1]] + bw[:, None] * vn[t[:, 2]]
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+    side = np.where(np.einsum("ij,ij->i", points - cp, n) < 0.0, -1.0, 1.0)
+    return side * d, cp, n

@@ -18,7 +18,7 @@ from importlib import resources
 import numpy as np
 
 #: the hair cuts shipped (``--hair``), eyebrows and eyelashes
-HAIR = ("short02", "short04", "afro01")
+HAIR = ("short02", "short04", "afro01", "bob01", "ponytail01")
 EYEBROWS = ("eyebrow001", "eyebrow006")
 EYELASHES = ("eyelashes01",)
 #: the default look: a neutral short cut, the thinner brows, the lashes
@@ -127,22 +127,31 @@ SCALP_GAP = 0.01
 NEAR_SKIN = 0.05
 
 
+def scalp_triangles(positions: np.ndarray, triangles: np.ndarray, material: np.ndarray, skin: int) -> np.ndarray:
+    """The outer skin that hair rests on: ``triangles`` all of whose corners are of
+    material ``skin``, less the flat cap that closes the neck cut (its corners all on the
+    cut's plane, the head's lowest): hair below the cut hangs in the air, not in the head."""
+    p = np.asarray(positions, float)
+    t = np.asarray(triangles)
+    t = t[np.all(np.asarray(material)[t] == skin, axis=1)]
+    floor = p[t, 1].min()
+    return t[~np.all(p[t, 1] < floor + 1e-6, axis=1)]
+
+
 def lift_out_of_skin(points: np.ndarray, positions: np.ndarray, triangles: np.ndarray,
                      gap: float = SCALP_GAP) -> tuple[np.ndarray, np.ndarray]:
-    """``points`` (P, 3) that are less than ``gap`` above the surface (``positions``,
-    ``triangles``: the outer skin) moved out along its normal to ``gap`` above it:
-    ``(new points, moved mask)``."""
-    from .mesh import closest_surface_points
+    """``points`` (P, 3) above the neck cut that are less than ``gap`` above the surface
+    (``positions``, ``triangles``: the outer skin, :func:`scalp_triangles`; the side read from its interpolated vertex normals,
+    :func:`~.mesh.signed_surface_distance`) moved out along that normal to ``gap`` above
+    it: ``(new points, moved mask)``."""
+    from .mesh import signed_surface_distance
 
     pts = np.asarray(points, float)
     if len(pts) == 0:
         return pts.copy(), np.zeros(0, bool)
-    g = np.asarray(positions, float)
-    cp, _, ct = closest_surface_points(pts, g, triangles)
-    t = triangles[ct]
-    nrm = np.cross(g[t[:, 1]] - g[t[:, 0]], g[t[:, 2]] - g[t[:, 0]])
-    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
-    low = np.einsum("ij,ij->i", pts - cp, nrm) < gap
+    height, cp, nrm = signed_surface_distance(pts, positions, triangles)
+    # nothing under the neck cut is in the head
+    low = (height < gap) & (pts[:, 1] > np.asarray(positions, float)[np.unique(triangles), 1].min())
     out = pts.copy()
     out[low] = cp[low] + gap * nrm[low]
     return out, low
@@ -168,6 +177,44 @@ def fit_to_head(proxy: Proxy, positions: np.ndarray, outer_triangles: np.ndarray
     offsets[i] = np.einsum("pij,pj->pi", frames[i], new[moved] - base) / proxy.scale(p)
     offsets.setflags(write=False)
     return replace(proxy, offsets=offsets)
+
+
+#: hair in front of the eyes (a fringe) stays this far (1.5 mm) in front of the lashes
+LASH_GAP = 0.015
+#: within this distance across the view (4 mm) of a lash vertex, hair is "over" it
+LASH_REACH = 0.04
+
+
+def clear_of_lashes(hair: Proxy, lashes: Proxy, positions: np.ndarray) -> Proxy:
+    """``hair`` whose vertices hang in front of the eyes (a fringe over an eye) moved
+    forward (+z, the face's direction) to ``LASH_GAP`` in front of the ``lashes`` under
+    them on the head's rest ``positions``, by changing their stored offsets (every pose
+    keeps it).  Lashes stand out of the lids further than a fringe hangs in front of the
+    eye, and would otherwise show through it."""
+    from dataclasses import replace
+
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(positions, float)
+    q, frames = hair.pose(p)
+    lash = lashes.positions(p)
+    near = cKDTree(lash[:, :2]).query_ball_point(q[:, :2], LASH_REACH)
+    front = np.full(len(q), -np.inf)
+    for i, js in enumerate(near):
+        if js:
+            front[i] = lash[js, 2].max()
+    # over a lash and near it in depth (not the hair at the back of the head)
+    over = np.isfinite(front) & (q[:, 2] > front - 0.3) & (q[:, 2] < front + LASH_GAP)
+    if not over.any():
+        return hair
+    i = np.flatnonzero(over)
+    new = q[i].copy()
+    new[:, 2] = front[i] + LASH_GAP
+    base = np.einsum("pk,pkc->pc", hair.weights[i], p[hair.refs[i]])
+    offsets = np.array(hair.offsets, float)
+    offsets[i] = np.einsum("pij,pj->pi", frames[i], new - base) / hair.scale(p)
+    offsets.setflags(write=False)
+    return replace(hair, offsets=offsets)
 
 
 def proxy_names() -> tuple[str, ...]:
@@ -214,9 +261,11 @@ class Look:
         if head is not None:
             from .head import MATERIALS
 
-            t = head.part_triangles("skin")
-            t = t[np.all(head.material[t] == MATERIALS["skin"], axis=1)]
+            t = scalp_triangles(head.positions, head.part_triangles("skin"), head.material, MATERIALS["skin"])
             out = [fit_to_head(p, head.positions, t) for p in out]
+            lashes = [p for p in out if p.kind == "eyelashes"]
+            if lashes:
+                out = [clear_of_lashes(p, lashes[0], head.positions) if p.kind == "hair" else p for p in out]
         return out
 
     def color_of(self, proxy: Proxy, texture=None) -> tuple[float, float, float]:
