@@ -3,8 +3,14 @@ FAP poses, head rotation."""
 import numpy as np
 import pytest
 from mpeg4face.decoder.face.head import MATERIALS
-from mpeg4face.decoder.face.mesh import closest_surface_points, signed_surface_distance
-from mpeg4face.decoder.face.proxies import HAIR, Look, load_proxy, proxy_names, scalp_triangles
+from mpeg4face.decoder.face.mesh import signed_surface_distance
+from mpeg4face.decoder.face.proxies import (
+    HAIR,
+    Look,
+    load_proxy,
+    proxy_names,
+    scalp_triangles,
+)
 from mpeg4face.decoder.face.rig import FaceRig, fap_vector, generic_rig
 from mpeg4face.decoder.personalise.pipeline import personalise
 
@@ -149,9 +155,8 @@ def test_a_fringe_hangs_in_front_of_the_lashes(head, heads, what):
     """bob01's fringe covers an eye; the lashes stand out of the lid further than the cut
     hangs there.  Fitted to a head (``Look.proxies``), every hair vertex over a lash (within
     ``LASH_REACH`` across the view) and near it in depth lies ``LASH_GAP`` in front of it."""
-    from scipy.spatial import cKDTree
-
     from mpeg4face.decoder.face.proxies import LASH_GAP, LASH_REACH
+    from scipy.spatial import cKDTree
 
     model = head if what == "generic" else heads["model"]
     hair, _, lashes = Look(hair="bob01").proxies(model)

@@ -33,7 +33,12 @@ sys.path.insert(0, ROOT)
 
 from decoder.face.head import MATERIALS, load_generic_head
 from decoder.face.mesh import closest_surface_points
-from decoder.face.proxies import NEAR_SKIN, lift_out_of_skin, scalp_triangles, triangle_frames
+from decoder.face.proxies import (
+    NEAR_SKIN,
+    lift_out_of_skin,
+    scalp_triangles,
+    triangle_frames,
+)
 
 ASSETS = os.path.join(ROOT, "assets", "makehuman")
 OUT_DIR = os.path.join(ROOT, "decoder", "face", "data", "proxies")
