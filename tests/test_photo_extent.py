@@ -108,3 +108,45 @@ def test_no_step_where_the_photo_ends(heads, gl_context):
         jumps.append(np.abs(np.diff(line, axis=0)).max())
     print(f"largest jump {max(jumps):.0f} (photo's local contrast {contrast:.0f})")
     assert max(jumps) <= contrast
+
+
+def test_the_glasses_frame_is_no_skin(heads):
+    """Grace Hopper wears skin-toned glasses.  Their rims above the eyes pass the colour
+    test, and used as skin they drew a line over the temples: they are found (ridges near
+    the eyes) over most of the width above each eye, and the photo's trust stays off them
+    beyond the points' hull."""
+    import mpeg4face.decoder.personalise.skin_extent as ext
+
+    fdp, _ = heads
+    seen = {}
+    keep_frame, keep_extension = ext.glasses_frame, ext.skin_extension
+
+    def frame(img, gx, gy, *a, **k):
+        seen["frame"] = keep_frame(img, gx, gy, *a, **k)
+        seen["gx"], seen["gy"] = gx, gy
+        return seen["frame"]
+
+    def extension(*a, **k):
+        seen["trust"], skinlike = keep_extension(*a, **k)
+        return seen["trust"], skinlike
+
+    ext.glasses_frame, ext.skin_extension = frame, extension
+    try:
+        personalise(load_generic_head(), fdp)
+    finally:
+        ext.glasses_frame, ext.skin_extension = keep_frame, keep_extension
+    img = fdp.texture
+    H, W = img.shape[:2]
+    px = {k: np.array([u * W, (1 - v) * H]) for k, (u, v) in fdp.texture_coords.items()}
+    gx, gy, found, trust = seen["gx"], seen["gy"], seen["frame"], seen["trust"]
+    for outer, inner, pupil in (("4.5", "4.1", "3.5"), ("4.6", "4.2", "3.6")):
+        lo, hi = sorted((px[outer][0], px[inner][0]))
+        band = (gx > lo) & (gx < hi) & (gy > px[pupil][1] - 40) & (gy < px[pupil][1] - 10)
+        cols = np.unique(np.nonzero(band)[1])
+        covered = np.mean([found[:, c][band[:, c]].any() for c in cols])
+        print(f"rim above {pupil}: found over {100 * covered:.0f} % of the brow's width")
+        assert covered > 0.6
+    print(f"{found.sum()} frame pixels; trust on them: median {np.median(trust[found]):.2f}, "
+          f"95th percentile {np.percentile(trust[found], 95):.2f}")
+    assert found.sum() > 500
+    assert np.percentile(trust[found], 95) < 0.5

@@ -11,7 +11,8 @@ the expanded triangulation already maps every vertex into it, so:
 2. **Skin pixels** around the hull, out to :data:`REACH` of the hull's size: chroma
    within :data:`CHROMA_SIGMAS` robust spreads and lightness within
    :data:`LIGHTNESS_SIGMAS` of the model, inside the photo.  Hair, headwear, background
-   and dark glasses frames fail one of the two.
+   and dark glasses frames fail one of the two; a skin-toned frame is found as ridges
+   around the eyes (:func:`glasses_frame`) and left out as well.
    Above the hairline when the FDP gives it (11.1-11.3: hair there, however skin-like
    blond hair looks) and under the jaw line (2.14, 2.1, 2.13: collars, shadow) nothing
    is taken.
@@ -31,12 +32,72 @@ import numpy as np
 
 from .colour import srgb_to_lab
 
-__all__ = ["REACH", "skin_extension"]
+__all__ = ["REACH", "glasses_frame", "skin_extension"]
 
 #: how far beyond the hull skin may be taken, as a fraction of the hull's size
 REACH = 0.6
 CHROMA_SIGMAS = 2.5
 LIGHTNESS_SIGMAS = 2.5
+
+
+#: glasses: ridges this many times the skin's own (its median on the lower face), at a
+#: scale of this fraction of the hull's size, around the eyes
+FRAME_RIDGE = 3.0
+FRAME_SCALE = 0.012
+#: the search zone around each eye: an ellipse of these multiples of the eye's half width
+FRAME_ZONE = (3.0, 2.0)
+
+
+def glasses_frame(img: np.ndarray, gx: np.ndarray, gy: np.ndarray, eyes: list, lower_face: np.ndarray,
+                  size: float, px_per_canvas: float) -> np.ndarray:
+    """Where a glasses frame can be found around the eyes, ``(H, W)`` bool on the canvas.
+
+    A frame is a thin band (rims, the bridge, the arms towards the ears) that a colour
+    test passes when it is skin-toned.  It is found as ridges of the CIELAB channels (the
+    Hessian's larger eigenvalue, at :data:`FRAME_SCALE` of the hull's size) stronger than
+    :data:`FRAME_RIDGE` times the skin's own texture on ``lower_face`` (a (H, W) bool:
+    cheeks and chin), inside an ellipse around each eye (``eyes``: ``(centre (2,),
+    half width)`` in photo pixels; ``gx``, ``gy``: photo coordinates of the canvas
+    pixels), in pieces at least as long as an eye is wide.  Wrinkles there go with it:
+    they are left to the fill, never painted where the frame was."""
+    from scipy.ndimage import binary_dilation, gaussian_filter, label
+
+    lab = srgb_to_lab(img)
+    s = max(1.0, FRAME_SCALE * size / px_per_canvas)
+    ridge = np.zeros(img.shape[:2])
+    for c in range(3):
+        x = lab[..., c]
+        xx = gaussian_filter(x, s, order=(0, 2))
+        yy = gaussian_filter(x, s, order=(2, 0))
+        xy = gaussian_filter(x, s, order=(1, 1))
+        mean = (xx + yy) / 2
+        rad = np.sqrt(((xx - yy) / 2) ** 2 + xy ** 2)
+        r = np.maximum(np.abs(mean + rad), np.abs(mean - rad))
+        ref = np.median(r[lower_face]) if lower_face.any() else 0.0
+        ridge = np.maximum(ridge, r / max(ref, 1e-6))
+    zone = np.zeros(img.shape[:2], bool)
+    longest = 0.0
+    for centre, half in eyes:
+        zone |= ((gx - centre[0]) / (FRAME_ZONE[0] * half)) ** 2 + ((gy - centre[1]) / (FRAME_ZONE[1] * half)) ** 2 < 1
+        longest = max(longest, 2.0 * half / px_per_canvas)
+    strong = (ridge > FRAME_RIDGE) & zone
+    labels, n = label(strong, structure=np.ones((3, 3)))
+    if n == 0:
+        return strong
+    ys, xs = np.nonzero(labels)
+    lab_of = labels[ys, xs]
+    x_lo = np.full(n + 1, np.inf)
+    x_hi = np.full(n + 1, -np.inf)
+    y_lo = np.full(n + 1, np.inf)
+    y_hi = np.full(n + 1, -np.inf)
+    np.minimum.at(x_lo, lab_of, xs)
+    np.maximum.at(x_hi, lab_of, xs)
+    np.minimum.at(y_lo, lab_of, ys)
+    np.maximum.at(y_hi, lab_of, ys)
+    extent = np.maximum(x_hi - x_lo, y_hi - y_lo) + 1
+    long = extent >= longest
+    long[0] = False
+    return binary_dilation(long[labels], iterations=max(1, round(s)))
 
 
 def skin_extension(img: np.ndarray, inside: np.ndarray, outside_px: np.ndarray, in_photo: np.ndarray,

@@ -55,6 +55,7 @@ GUTTER = 4                 # pixels between atlas regions (mipmaps must not blee
 MAX_CANVAS = 4096          # the photo part of the atlas is scaled down beyond this
 FEATHER = 0.15             # the photo fades out inside its hull over this fraction of the hull size
 BLEND_SIGMA = 0.08         # blur (fraction of the hull size) of the fill around the photo
+FINE_FILL = 0.02           # the fill's small scale, for narrow gaps in the trusted skin (fraction of the hull size)
 #: chart ids of the atlas regions
 PHOTO, CAVITY, SOCKET, TEETH_UPPER, TEETH_LOWER, TONGUE, EYE = range(7)
 CHARTS = ("photo", "cavity", "socket", "teeth_upper", "teeth_lower", "tongue", "eye")
@@ -342,7 +343,7 @@ def fit_texture(head: HeadModel, tex_coords: dict, image: np.ndarray, ortho: boo
         sub_img = np.stack([map_coordinates(image[..., c].astype(np.float64) / 255.0, [gy, gx], order=1, mode="nearest")
                             for c in range(3)], -1)
     # beyond the hull, the photo is used wherever it shows skin joined to the face
-    from .skin_extent import skin_extension
+    from .skin_extent import glasses_frame, skin_extension
 
     in_photo = iny[:, None] & inx[None, :]
     inside = (sd < -feather) & in_photo
@@ -354,6 +355,16 @@ def fit_texture(head: HeadModel, tex_coords: dict, image: np.ndarray, ortho: boo
             pts = np.array(sorted(pts, key=lambda p: p[0]))
             yline = np.interp(gx, pts[:, 0], pts[:, 1])                # image y grows downwards
             allowed &= (gy >= yline) if keep_below else (gy <= yline)
+    # a glasses frame around the eyes is no skin, however skin-toned
+    eyes = [(tex_px[c], abs(tex_px[a][0] - tex_px[b][0]) / 2) for c, a, b in (("3.5", "3.7", "3.11"),
+                                                                            ("3.6", "3.8", "3.12"))
+            if all(k in tex_px for k in (c, a, b))]
+    frame = np.zeros_like(in_photo)
+    if eyes and all(k in tex_px for k in ("9.15", "2.1", "8.3", "8.4")):
+        lower = ((gy > tex_px["9.15"][1]) & (gy < tex_px["2.1"][1]) & (gx > tex_px["8.4"][0])
+                 & (gx < tex_px["8.3"][0]) & in_photo)
+        frame = glasses_frame(sub_img, gx, gy, eyes, lower, float(np.ptp(hull_px, axis=0).max()), 1.0 / scale)
+    allowed &= ~frame
     extra, skinlike = skin_extension(sub_img, inside, sd, in_photo, float(np.ptp(hull_px, axis=0).max()),
                                         feather, allowed)
     mask = np.maximum(mask, extra)
@@ -370,6 +381,14 @@ def fit_texture(head: HeadModel, tex_coords: dict, image: np.ndarray, ortho: boo
     num = np.stack([gaussian_filter(trusted[..., c], wide, mode="nearest") for c in range(3)], -1)
     reach_w = np.clip(den / 0.2, 0.0, 1.0)[..., None]
     local = num / np.maximum(den, 1e-6)[..., None]
+    # a narrow gap in the trusted skin (a glasses frame's rim, a strand of hair) takes
+    # the colours right beside it, not the wide fill's average (which showed as a light
+    # line along a frame): the same normalised convolution at a small scale first
+    fine = max(1.0, FINE_FILL * np.ptp(hull_px, axis=0).max() * scale)
+    den_f = gaussian_filter(weight, fine, mode="nearest")
+    num_f = np.stack([gaussian_filter(trusted[..., c], fine, mode="nearest") for c in range(3)], -1)
+    near_w = np.clip(den_f / 0.3, 0.0, 1.0)[..., None]
+    local = num_f / np.maximum(den_f, 1e-6)[..., None] * near_w + local * (1 - near_w)
     fill = canvas * (1 - reach_w) + local * reach_w
     canvas = sub_img * mask[..., None] + fill * (1 - mask[..., None])
 
