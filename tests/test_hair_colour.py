@@ -61,3 +61,28 @@ def test_the_astronaut_sample_has_light_brown_hair():
     h, l, s = rgb_to_hls(linear_to_srgb(est.hair))
     print(f"hair HLS {h:.3f} {l:.2f} {s:.2f}")
     assert 0.04 < h < 0.15 and 0.35 < l < 0.7 and s > 0.15          # a warm, mid-light brown
+
+
+def test_no_hair_colour_from_headwear():
+    """A hat with a badge above the hairline (black, half of it in gold braid) is not
+    hair: no colour, and the note says why.  Plain hair still gives one."""
+    img, uv = _photo()
+    hat = img.copy()
+    hat[:110] = (20, 20, 25)
+    hat[:110:4] = (200, 160, 60)                           # gold braid, two rows in four
+    hat[1:110:4] = (210, 170, 70)
+    est = estimate_hair_colours(hat, uv)
+    assert est.hair is None and any("not of one colour" in n for n in est.notes)
+    assert est.brows is not None
+    assert estimate_hair_colours(img, uv).hair is not None
+
+
+def test_the_hopper_sample_gives_no_hair_colour_under_her_hat():
+    import os
+
+    from mpeg4face.decoder.fdp.definition import read_fdp
+
+    fdp = read_fdp(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "samples",
+                                "grace_hopper.json"))
+    est = estimate_hair_colours(fdp.texture, fdp.texture_coords)
+    assert est.hair is None and any("headwear" in n for n in est.notes)

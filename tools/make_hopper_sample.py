@@ -43,7 +43,10 @@ def main() -> int:
     doc = {"about": "Grace M. Hopper (U.S. Navy portrait, public domain): 24 feature points placed by eye "
                     "(tools/make_hopper_sample.py)",
            "feature_points": {k: [round(c, 3) for c in v] for k, v in pts.items()},
-           "texture": {"image": "grace_hopper.jpg", "coords": tex}}
+           "texture": {"image": "grace_hopper.jpg", "coords": tex},
+           # her hair is under the hat: the photo gives no colour above the hairline, so
+           # the look says it (white, as at her temples)
+           "look": {"hair": "short02", "hair_color": "#d8d5cf"}}
     with open(os.path.join(ROOT, "samples", "grace_hopper.json"), "w") as fh:
         json.dump(doc, fh, indent=1)
         fh.write("\n")

@@ -7,7 +7,8 @@ higher than that (a face third is the nose base to chin distance, 9.15 or the no
 without those, 1.3 times the pupils' distance from the brows), as wide as the eyes are
 apart.  When that patch looks like the forehead (colour within ΔE 12 of the skin just
 above the brows) the person is taken to be bald or the photo to show no hair there, and
-no colour is given.  The brows are sampled in a box under each brow's top (4.3, 4.4) from
+no colour is given; nor when the patch is not of one colour (its pixels a mean ΔE
+of more than 25 from its colour: headwear, a badge).  The brows are sampled in a box under each brow's top (4.3, 4.4) from
 its inner to its outer corner; the darkest 35 % of those pixels are the hairs.  Each
 colour is taken in HLS as for the iris: the saturation-weighted circular mean hue with
 the median lightness and saturation of the pixels kept.
@@ -24,6 +25,9 @@ __all__ = ["HairColours", "estimate_hair_colours"]
 
 #: a hair patch closer than this (CIELAB ΔE) to the forehead skin is skin, not hair
 SKIN_DELTA_E = 12.0
+#: a patch whose pixels lie further than this (mean CIELAB ΔE) from its colour is
+#: not hair (a hat with its badge, a patterned background): no colour is taken from it
+MAX_SPREAD = 25.0
 
 
 @dataclass
@@ -102,7 +106,11 @@ def estimate_hair_colours(image: np.ndarray, tex_coords: dict) -> HairColours:
             colour = _hls_colour(patch)
             skin = _hls_colour(forehead)
             de = float(np.linalg.norm(srgb_to_lab(colour) - srgb_to_lab(skin)))
-            if de >= SKIN_DELTA_E:
+            spread = float(np.mean(np.linalg.norm(srgb_to_lab(patch) - srgb_to_lab(colour), axis=1)))
+            if spread > MAX_SPREAD:
+                notes.append(f"no hair colour: the photo above the hairline is not of one colour (a mean ΔE "
+                             f"{spread:.0f} from its colour: headwear?)")
+            elif de >= SKIN_DELTA_E:
                 hair = srgb_to_linear(colour)
                 notes.append(f"hair colour from {len(patch)} photo pixels above the hairline (ΔE {de:.0f} from "
                              "the forehead)")
