@@ -149,7 +149,9 @@ def lift_out_of_skin(points: np.ndarray, positions: np.ndarray, triangles: np.nd
     pts = np.asarray(points, float)
     if len(pts) == 0:
         return pts.copy(), np.zeros(0, bool)
-    height, cp, nrm = signed_surface_distance(pts, positions, triangles)
+    # hair this close to the skin has its closest point among the triangles around its
+    # nearest few vertices
+    height, cp, nrm = signed_surface_distance(pts, positions, triangles, k=4)
     # nothing under the neck cut is in the head
     low = (height < gap) & (pts[:, 1] > np.asarray(positions, float)[np.unique(triangles), 1].min())
     out = pts.copy()
