@@ -180,10 +180,155 @@ def _normals(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     return np.where(length > 0, out / np.maximum(length, 1e-30), np.array([0.0, 0.0, 1.0]))
 
 
-def build_gltf(head, rig, values: np.ndarray | None = None, fps: float = 25.0, name: str = "mpeg4face head"):
+#: the weight at which a proxy's linear morph target is taken (FAP value 200 / 1024)
+PROXY_SECANT = 200.0 / LINEAR_WEIGHT_SCALE
+#: the strand textures of the proxies' materials: texels per strand, and rows
+STRAND_TEXELS = 4
+STRAND_ROWS = 4
+
+
+def _strand_png(kind: str) -> tuple[bytes, float]:
+    """A strand texture for one kind of proxy (the renderer's procedural strands, baked:
+    ``render.proxies`` widths, opacities and the same hash), RGBA PNG bytes, and the
+    factor its tone was divided by (texture values stay within 1)."""
+    import io
+
+    from PIL import Image
+
+    from .decoder.personalise.colour import linear_to_srgb
+    from .render import proxies as rp
+
+    strands = int(round(rp.STRANDS[kind]))
+    w = 1 << int(np.ceil(np.log2(strands * STRAND_TEXELS)))
+    s = (np.arange(w) + 0.5) / w * strands
+    ident = np.floor(s)
+    f = s - ident
+
+    def h(p):
+        p = np.modf(p * 0.1031)[0]
+        p = p * (p + 33.33)
+        p = p * (p + p)
+        return np.modf(p)[0]
+
+    lo, hi = rp.WIDTH[kind]
+    width = lo + (hi - lo) * h(ident)
+    edge = 0.3 * width
+    a = np.clip(f / edge, 0, 1) ** 2 * (3 - 2 * np.clip(f / edge, 0, 1))
+    b = np.clip((width - f) / edge, 0, 1) ** 2 * (3 - 2 * np.clip((width - f) / edge, 0, 1))
+    cover = a * b
+    alpha = (rp.MIN_ALPHA[kind] + (1 - rp.MIN_ALPHA[kind]) * cover) * (0.85 + 0.15 * h(ident + 17.0)) * rp.OPACITY[kind]
+    tone = (0.7 + 0.55 * h(ident + 3.0)) * (0.55 + 0.45 * cover)        # linear, as the shader's
+    top = 1.25
+    rgb = linear_to_srgb(np.clip(tone / top, 0, 1))
+    row = np.c_[np.repeat(rgb[:, None], 3, axis=1), alpha[:, None]]
+    img = np.repeat(row[None], STRAND_ROWS, axis=0)
+    png = io.BytesIO()
+    Image.fromarray((np.clip(img, 0, 1) * 255).round().astype(np.uint8), "RGBA").save(png, format="PNG")
+    return png.getvalue(), top
+
+
+def _proxy_primitives(doc, g, view, accessor, head, look, morphs: list[dict], joint: int) -> list:
+    """One primitive per proxy of ``look`` (fitted to ``head``): its drawn vertices at
+    rest, bound to ``joint`` (the head's), with a morph target for every one of the
+    head's (``morphs``): the proxy posed on the head moved by that target, less its rest
+    (so the brows ride the brow FAPs and the lashes the lids); a material of the kind's
+    colour and a baked strand texture (alpha masked)."""
+    from .decoder.face.proxies import ProxySet
+
+    proxies = look.proxies(head)
+    rest = np.asarray(head.positions, np.float64)
+    pset = ProxySet(proxies)
+    at_rest = pset.pose(rest)[0]
+    # the offsets keep their rest scale: a target that moves a scale reference vertex
+    # (the jaw) must not move every vertex of the cut a little
+    scales = [p.scale(rest) for p in proxies]
+    # a card held away from the skin swings with its triangle's turn, not in proportion
+    # to the weight: a linear target (weight = value / 1024) is the secant at a typical
+    # weight (FAP value 200), an interval's (a short stretch the head's field is linear
+    # on) and an ARKit shape's at weight 1
+    moved = [None] * len(morphs)
+    chains = {}
+    for k, m in enumerate(morphs):
+        if m["kind"] == "interval":
+            # a FAP's intervals follow each other outwards from 0: each one's target is
+            # the step from where the ones before it left the proxy
+            chains.setdefault((m["fap"], m["lo"] >= 0), []).append(k)
+            continue
+        t = PROXY_SECANT if m["kind"] == "linear" else 1.0
+        moved[k] = (pset.pose(rest + t * np.asarray(m["target"], np.float64), scales)[0] - at_rest) / t
+    for (_, positive), ks in chains.items():
+        ks.sort(key=lambda k: morphs[k]["lo"] if positive else -morphs[k]["hi"])
+        head_at = rest.copy()
+        before = at_rest
+        for k in ks:
+            head_at = head_at + np.asarray(morphs[k]["target"], np.float64)
+            after = pset.pose(head_at, scales)[0]
+            moved[k] = after - before
+            before = after
+    out = []
+    kinds = {}
+    for p, rng in zip(proxies, pset.ranges):
+        if p.kind not in kinds:
+            png, top = _strand_png(p.kind)
+            doc.images.append(g.Image(bufferView=view(png), mimeType="image/png"))
+            doc.samplers.append(g.Sampler(magFilter=g.LINEAR, minFilter=g.LINEAR_MIPMAP_LINEAR))
+            doc.textures.append(g.Texture(sampler=len(doc.samplers) - 1, source=len(doc.images) - 1))
+            colour = [float(min(1.0, c * top)) for c in look.color_of(p, head.texture)]
+            from .render.proxies import ALPHA_CUT, SHINE
+
+            pbr = g.PbrMetallicRoughness(baseColorFactor=[*colour, 1.0], metallicFactor=0.0,
+                                         roughnessFactor=float(0.75 - 0.25 * SHINE[p.kind]),
+                                         baseColorTexture=g.TextureInfo(index=len(doc.textures) - 1))
+            doc.materials.append(g.Material(name=p.kind, pbrMetallicRoughness=pbr, alphaMode=g.MASK,
+                                            alphaCutoff=ALPHA_CUT, doubleSided=p.kind != "hair"))
+            kinds[p.kind] = len(doc.materials)             # the face's material is inserted at 0 later
+        pos = at_rest[rng]
+        tri = np.asarray(p.triangles, np.int64)
+        n = len(pos)
+        attrs = g.Attributes(
+            POSITION=accessor(pos.astype(np.float32), g.VEC3, g.FLOAT, g.ARRAY_BUFFER, True),
+            NORMAL=accessor(_normals(pos, tri).astype(np.float32), g.VEC3, g.FLOAT, g.ARRAY_BUFFER),
+            TEXCOORD_0=accessor(np.c_[p.uv[:, 0], 1.0 - p.uv[:, 1]].astype(np.float32), g.VEC2, g.FLOAT,
+                                g.ARRAY_BUFFER),
+            JOINTS_0=accessor(np.tile(np.array([joint, 0, 0, 0], np.uint8), (n, 1)), g.VEC4, g.UNSIGNED_BYTE,
+                              g.ARRAY_BUFFER),
+            WEIGHTS_0=accessor(np.tile(np.array([1, 0, 0, 0], np.float32), (n, 1)), g.VEC4, g.FLOAT,
+                               g.ARRAY_BUFFER))
+        targets = []
+        for d in moved:
+            dd = d[rng].astype(np.float32)
+            dd[np.abs(dd) < 1e-7] = 0.0
+            idx = np.flatnonzero(np.abs(dd).max(axis=1) > 0).astype(np.uint16 if n < 65536 else np.uint32)
+            # the bounds of what the target holds: its zeros count unless every vertex moves
+            zero = 0.0 if len(idx) < n else np.inf
+            acc = g.Accessor(componentType=g.FLOAT, count=n, type=g.VEC3,
+                             min=np.minimum(dd.min(axis=0), zero).astype(float).tolist(),
+                             max=np.maximum(dd.max(axis=0), -zero).astype(float).tolist())
+            acc.byteOffset = None
+            if len(idx):
+                acc.sparse = g.Sparse(count=len(idx),
+                                      indices=g.AccessorSparseIndices(bufferView=view(idx.tobytes()),
+                                                                      componentType=g.UNSIGNED_SHORT if n < 65536
+                                                                      else g.UNSIGNED_INT),
+                                      values=g.AccessorSparseValues(bufferView=view(np.ascontiguousarray(
+                                          dd[idx]).tobytes())))
+            doc.accessors.append(acc)
+            targets.append(g.Attributes(POSITION=len(doc.accessors) - 1))
+        prim = g.Primitive(attributes=attrs, indices=accessor(tri.astype(np.uint32).ravel(), g.SCALAR, g.UNSIGNED_INT,
+                                                              g.ELEMENT_ARRAY_BUFFER, True),
+                           material=kinds[p.kind], mode=g.TRIANGLES, extras={"proxy": p.name, "kind": p.kind})
+        prim.targets = targets
+        out.append(prim)
+    return out
+
+
+def build_gltf(head, rig, values: np.ndarray | None = None, fps: float = 25.0, name: str = "mpeg4face head",
+               look=None):
     """A ``pygltflib.GLTF2`` of ``head`` and its :class:`~.decoder.face.rig.FaceRig`;
     with ``values`` ``(F, 68)`` (FAP units, as :func:`~.decoder.stream.high_level.resolve_sequence`
-    gives them) an animation of them at ``fps``."""
+    gives them) an animation of them at ``fps``; with ``look`` (a
+    :class:`~.decoder.face.proxies.Look`) its hair, eyebrows and eyelashes as more
+    primitives of the mesh (:func:`_proxy_primitives`)."""
     import pygltflib as g
 
     from .decoder.personalise.bake import eye_uv, sample_rig, vertex_colors
@@ -283,11 +428,14 @@ def build_gltf(head, rig, values: np.ndarray | None = None, fps: float = 25.0, n
                                                           g.ELEMENT_ARRAY_BUFFER, True),
                        material=0, mode=g.TRIANGLES)
     prim.targets = [g.Attributes(POSITION=t["POSITION"]) for t in targets]
+    primitives = [prim]
+    if look is not None and look.proxies():
+        primitives += _proxy_primitives(doc, g, view, accessor, head, look, morphs, joint_names.index("head_pitch_roll"))
     names = [m["name"] for m in morphs]
     info = [{k: m[k] for k in ("fap", "kind", "scale", "lo", "hi") if k in m and m[k] is not None} for m in morphs]
     extras = {"targets": info, "units": head.units, "joints": _joint_spec(sampled, rest),
               "featurePoints": _feature_point_spec(head, vmap)}
-    doc.meshes.append(g.Mesh(name="head", primitives=[prim], weights=[0.0] * len(morphs),
+    doc.meshes.append(g.Mesh(name="head", primitives=primitives, weights=[0.0] * len(morphs),
                              extras={"targetNames": names, "mpeg4face": extras}))
     pbr = g.PbrMetallicRoughness(baseColorFactor=[1, 1, 1, 1], metallicFactor=0.0, roughnessFactor=0.6)
     if tex is not None:
@@ -299,9 +447,9 @@ def build_gltf(head, rig, values: np.ndarray | None = None, fps: float = 25.0, n
         Image.fromarray(np.asarray(tex.atlas, np.uint8)).save(png, format="PNG")
         doc.images.append(g.Image(bufferView=view(png.getvalue()), mimeType="image/png"))
         doc.samplers.append(g.Sampler(magFilter=g.LINEAR, minFilter=g.LINEAR_MIPMAP_LINEAR))
-        doc.textures.append(g.Texture(sampler=0, source=0))
-        pbr.baseColorTexture = g.TextureInfo(index=0)
-    doc.materials.append(g.Material(name="face", pbrMetallicRoughness=pbr, doubleSided=True))
+        doc.textures.append(g.Texture(sampler=len(doc.samplers) - 1, source=len(doc.images) - 1))
+        pbr.baseColorTexture = g.TextureInfo(index=len(doc.textures) - 1)
+    doc.materials.insert(0, g.Material(name="face", pbrMetallicRoughness=pbr, doubleSided=True))
     # nodes: 0 the mesh, then the joints
     doc.nodes.append(g.Node(name="head", mesh=0, skin=0))
     jindex = {}

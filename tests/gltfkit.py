@@ -84,11 +84,12 @@ def driven(doc, values) -> tuple[np.ndarray, dict]:
     return w, joints
 
 
-def pose(doc, frame: int | None = None, values=None) -> np.ndarray:
-    """The skinned mesh's vertex positions at keyframe ``frame`` of the first animation
-    (None: the rest pose), or driven by FAP values ``values`` (:func:`driven`)."""
+def pose(doc, frame: int | None = None, values=None, primitive: int = 0) -> np.ndarray:
+    """The skinned mesh's vertex positions (of its ``primitive``) at keyframe ``frame`` of
+    the first animation (None: the rest pose), or driven by FAP values ``values``
+    (:func:`driven`)."""
     mesh_node = next(k for k, n in enumerate(doc.nodes) if n.mesh is not None)
-    prim = doc.meshes[doc.nodes[mesh_node].mesh].primitives[0]
+    prim = doc.meshes[doc.nodes[mesh_node].mesh].primitives[primitive]
     base = accessor(doc, prim.attributes.POSITION)
     weights = np.asarray(doc.meshes[0].weights or [0.0] * len(prim.targets), float)
     trs = {k: (np.asarray(n.translation or [0, 0, 0], float), np.asarray(n.rotation or [0, 0, 0, 1], float))

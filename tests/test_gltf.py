@@ -174,3 +174,42 @@ def test_the_arkit_blendshapes_are_a_second_morph_set(speech_glb):
     # the FAP animation leaves them at 0
     w = gltfkit.accessor(doc, doc.animations[0].samplers[0].output).reshape(-1, len(names))
     assert not w[:, -52:].any() and w[:, :-52].any()
+
+
+def test_the_hair_brows_and_lashes_export_and_follow(tmp_path):
+    """With a look, the glTF carries each proxy as a primitive of the head's mesh with the
+    head's morph targets and joint: driven by FAP values from the file alone, the brows
+    rise with a brow FAP, the lashes close with the lid and the hair turns with the head,
+    where the renderer's binding (``ProxySet.pose`` on the rig's pose) puts them; and the
+    file passes the Khronos validator."""
+    from mpeg4face.decoder.face.proxies import Look, ProxySet
+    from mpeg4face.decoder.face.rig import fap_vector
+
+    rig = generic_rig()
+    look = Look()
+    doc = build_gltf(rig.head, rig, look=look)
+    path = tmp_path / "hair.glb"
+    path.write_bytes(gltf_bytes(doc))
+    report = validate(path)
+    assert report["issues"]["numErrors"] == 0, report["issues"]["messages"][:5]
+    doc = pygltflib.GLTF2().load(str(path))
+    prims = doc.meshes[0].primitives
+    proxies = look.proxies(rig.head)
+    assert [p.extras["proxy"] for p in prims[1:]] == [p.name for p in proxies]
+    assert len({len(p.targets) for p in prims}) == 1
+    for p in prims[1:]:
+        m = doc.materials[p.material]
+        assert m.alphaMode == "MASK" and m.pbrMetallicRoughness.baseColorTexture is not None
+    pset = ProxySet(proxies)
+    H = _height(rig)
+    for faps in ({"raise_l_i_eyebrow": 200, "raise_r_o_eyebrow": -150}, {"close_t_l_eyelid": 600},
+                 {"head_yaw": 25000, "head_pitch": -15000, "open_jaw": 500}):
+        values = fap_vector(faps)
+        want = pset.pose(rig.pose(values).positions.astype(float))[0]
+        rest = pset.pose(rig.head.positions)[0]
+        for k, (p, rng) in enumerate(zip(proxies, pset.ranges), start=1):
+            got = gltfkit.pose(doc, values=rig.clamp(values), primitive=k)
+            err = np.abs(got - want[rng]).max() / H
+            moved = np.abs(want[rng] - rest[rng]).max() / H
+            print(f"{faps}: {p.name} moved {100 * moved:.2f} % H, glTF off by {100 * err:.3f} % H")
+            assert err < 0.002 + 0.02 * moved

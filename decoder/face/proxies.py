@@ -101,13 +101,17 @@ class ProxySet:
         self.ranges = [slice(int(a), int(b)) for a, b in itertools.pairwise(starts)]
         self._which = np.repeat(np.arange(len(proxies)), sizes)
 
-    def pose(self, head_positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(positions (D, 3), frames (D, 3, 3))`` of all drawn vertices, model units."""
+    def pose(self, head_positions: np.ndarray, scales=None) -> tuple[np.ndarray, np.ndarray]:
+        """``(positions (D, 3), frames (D, 3, 3))`` of all drawn vertices, model units;
+        ``scales``: each proxy's offset scale (default: measured on ``head_positions``,
+        :meth:`Proxy.scale`)."""
         p = np.asarray(head_positions, float)
         tri = p[self.refs]
         base = np.einsum("pk,pkc->pc", self.weights, tri)
         frames = triangle_frames(tri)
-        scale = np.array([q.scale(p) for q in self.proxies])[self._which]
+        if scales is None:
+            scales = [q.scale(p) for q in self.proxies]
+        scale = np.asarray(scales, float)[self._which]
         return base + scale[:, None] * np.einsum("pi,pic->pc", self.offsets, frames), frames
 
 

@@ -89,7 +89,8 @@ def add_commands(sub) -> None:
                        "--fdp-out, write the (personalised) head as a complete FDP: feature points, the mesh "
                        "and its texture as faceSceneGraph, Face Animation Tables sampled from the project's "
                        "rig and a FIT of its default interpolation rules, so that any player with FAT support "
-                       "animates it as this one does.")
+                       "animates it as this one does.  A glTF (--out HEAD.glb) carries the hair, eyebrows and eyelashes "
+                       "too (--hair, --hair-color, --bald, or the FDP's look), with the head's morph targets.")
     p.add_argument("--fap", metavar="FILE.fap", help="FAP stream to deform the head with")
     p.add_argument("--fba", dest="fap", metavar="FILE.fba", help="the same from a binary FBA bitstream "
                    "(mpeg4face encode); --fap also recognises one by its start code")
@@ -102,6 +103,7 @@ def add_commands(sub) -> None:
                    "Face Animation Tables and a FIT; a textured head's atlas goes next to it as <stem>.png")
     p.add_argument("--fdp-tolerance", type=float, default=None, metavar="PERCENT",
                    help="--fdp-out: the tables' sampling error bound, %% of the head's height (default 0.02)")
+    add_look(p)
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("model", help="describe the generic head; draw its feature points",
@@ -381,7 +383,8 @@ def _export_gltf(args, head, rig) -> int:
     if args.fap:
         seq = load_fap(args.fap)
         values, fps = stream_values(seq, args, rig)[:, :68], seq.fps
-    doc = build_gltf(head, rig, values, fps)
+    look = look_for(args)                               # the glTF carries the hair, brows and lashes
+    doc = build_gltf(head, rig, values, fps, look=look)
     data = gltf_bytes(doc, binary=args.out.lower().endswith(".glb"))
     with atomic_output(args.out, "wb") as fh:
         fh.write(data)
