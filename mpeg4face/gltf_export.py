@@ -198,7 +198,7 @@ def _strand_png(kind: str) -> tuple[bytes, float]:
     from .decoder.personalise.colour import linear_to_srgb
     from .render import proxies as rp
 
-    strands = int(round(rp.STRANDS[kind]))
+    strands = round(rp.STRANDS[kind])
     w = 1 << int(np.ceil(np.log2(strands * STRAND_TEXELS)))
     s = (np.arange(w) + 0.5) / w * strands
     ident = np.floor(s)
