@@ -22,6 +22,8 @@ OPACITY = {"hair": 1.0, "eyebrows": 0.8, "eyelashes": 0.8}
 ALPHA_CUT = 0.5
 GL_SAMPLE_ALPHA_TO_COVERAGE = 0x809E
 GL_SAMPLE_ALPHA_TO_ONE = 0x809F
+#: coiled cuts: rings instead of strands (their cards run every way), and less shine
+CURLY = {"afro01"}
 #: hair cards face outwards: their backs are culled (half the layers software GL must
 #: rasterise; brows and lashes are thin and stay two-sided)
 CULL = {"hair": "back"}
@@ -29,8 +31,9 @@ CULL = {"hair": "back"}
 HEAD_TEXTURE_WIDTH = 1024
 #: the texture unit of the head's positions (the head's atlas is on unit 0)
 HEAD_TEXTURE_UNIT = 1
-#: one drawn vertex: base triangle (3 int32), weights, offset, tangent, normal (3 float32 each)
-VERTEX_FORMAT = ("3i 3f 3f 3f 3f", "in_refs", "in_weights", "in_offset", "in_tangent", "in_normal")
+#: one drawn vertex: base triangle (3 int32), weights, offset, tangent, normal (3 float32
+#: each), and 1 on the card's border (1 float32)
+VERTEX_FORMAT = ("3i 3f 3f 3f 3f 1f", "in_refs", "in_weights", "in_offset", "in_tangent", "in_normal", "in_border")
 
 
 class ProxyLayer:
@@ -54,12 +57,13 @@ class ProxyLayer:
         self._items = []
         for p, rng in zip(self.proxies, self.set.ranges):
             tangent, normal = _tangents(p, pos[rng])
-            binding = np.empty((len(p.corner), 15), "f4")
+            binding = np.empty((len(p.corner), 16), "f4")
             binding.view("i4")[:, 0:3] = p.refs[p.corner]
             binding[:, 3:6] = p.weights[p.corner]
             binding[:, 6:9] = p.offsets[p.corner]
             binding[:, 9:12] = np.einsum("dij,dj->di", frames[rng], tangent)
             binding[:, 12:15] = np.einsum("dij,dj->di", frames[rng], normal)
+            binding[:, 15] = _on_border(p)
             static = ctx.buffer(binding.tobytes())
             uv = ctx.buffer(np.ascontiguousarray(p.uv, "f4").tobytes())
             ibo = ctx.buffer(np.ascontiguousarray(p.triangles, "i4").tobytes(), dynamic=True)
@@ -167,10 +171,11 @@ class ProxyLayer:
                 prog["u_scale"].value = float(scale)
                 prog["u_color"].value = tuple(float(c) for c in self.look.color_of(p, self.texture))
                 prog["u_strands"].value = STRANDS[p.kind]
-                prog["u_shine"].value = SHINE[p.kind]
+                prog["u_shine"].value = SHINE[p.kind] * (0.3 if p.name in CURLY else 1.0)
                 prog["u_min_alpha"].value = MIN_ALPHA[p.kind]
                 prog["u_opacity"].value = OPACITY[p.kind]
                 prog["u_width"].value = WIDTH[p.kind]
+                prog["u_curl"].value = p.name in CURLY
                 if CULL.get(p.kind):
                     ctx.enable(moderngl.CULL_FACE)
                     ctx.cull_face = CULL[p.kind]
@@ -189,6 +194,17 @@ class ProxyLayer:
                 obj.release()
         self.head_texture.release()
         self.program.release()
+
+
+def _on_border(p: Proxy) -> np.ndarray:
+    """1 for the drawn vertices on the border of the proxy's cards (an edge of one
+    triangle only, counted on proxy vertices so that texture seams are no border), else 0."""
+    t = p.corner[p.triangles]
+    e = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
+    edges, count = np.unique(e, axis=0, return_counts=True)
+    border = np.zeros(p.n_vertices, bool)
+    border[edges[count == 1].ravel()] = True
+    return border[p.corner].astype("f4")
 
 
 def _tangents(p: Proxy, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -16,18 +16,21 @@ uniform sampler2D u_head;       // head vertex k at texel (k % width, k / width)
 uniform float u_scale;          // the head's growth since the generic head (scales offsets)
 uniform vec3 u_color;           // linear RGB base colour
 uniform float u_shine;          // specular strength
+uniform bool u_curl;            // coiled hair: no strand direction
 
 in ivec3 in_refs;       // the head vertices of the base triangle
 in vec3 in_weights;     // barycentric weights on it
 in vec3 in_offset;      // offset in its frame (model units on the generic head)
 in vec3 in_tangent;     // unit strand direction, in its frame
 in vec3 in_normal;      // unit card normal, in its frame
+in float in_border;     // 1 on the card's border
 in vec2 in_uv;
 
 out vec3 v_model;       // the posed position, model units (for tests: transform feedback)
 out vec3 v_diffuse;     // sRGB: the base colour lit (a strand's tone and shadow scale it)
 out vec3 v_spec;        // sRGB: what the highlight adds on a strand
 out vec2 v_uv;
+out float v_border;
 
 vec3 head_vertex(int k) {
     int w = textureSize(u_head, 0).x;
@@ -56,7 +59,8 @@ void main() {
     for (int i = 0; i < N_LIGHTS; ++i) {
         float tl = dot(t, L_DIR[i]);
         float wrap = max(dot(n, L_DIR[i]) * 0.5 + 0.5, 0.0);
-        light += L_COL[i] * sqrt(max(1.0 - tl * tl, 0.0)) * wrap * 0.8;
+        // coils have no one direction: wrapped Lambert instead of Kajiya-Kay
+        light += L_COL[i] * (u_curl ? wrap * wrap : sqrt(max(1.0 - tl * tl, 0.0)) * wrap) * 0.8;
     }
     vec3 hv = normalize(L_DIR[0] + v);
     float th1 = dot(normalize(t + 0.08 * n), hv);
@@ -70,5 +74,6 @@ void main() {
     v_diffuse = to_srgb(lit_base);
     v_spec = to_srgb(lit_base + spec) - v_diffuse;
     v_uv = in_uv;
+    v_border = in_border;
     gl_Position = u_proj * p;
 }

@@ -120,9 +120,9 @@ def test_the_vertex_shader_poses_the_proxies_as_the_decoder_does(gl_context, hea
             capture["u_scale"].value = float(scale)
             fbo.clear(0.0, 0.0, 0.0, 0.0)
             # the binding's first three attributes (the capture shader needs no more)
-            assert VERTEX_FORMAT[0].startswith("3i 3f 3f ") and VERTEX_FORMAT[1:4] == ("in_refs", "in_weights",
-                                                                                  "in_offset")
-            vao = gl_context.vertex_array(capture, [(static, "3i 3f 3f 24x", *VERTEX_FORMAT[1:4])])
+            assert VERTEX_FORMAT[0] == "3i 3f 3f 3f 3f 1f" and VERTEX_FORMAT[1:4] == ("in_refs", "in_weights",
+                                                                                     "in_offset")
+            vao = gl_context.vertex_array(capture, [(static, "3i 3f 3f 28x", *VERTEX_FORMAT[1:4])])
             vao.render(moderngl.POINTS, vertices=n)
             vao.release()
             got = np.frombuffer(fbo.read(components=4, dtype="f4"), "f4").reshape(-1, 4)[:n]
@@ -184,3 +184,38 @@ def test_no_cut_shows_bare_scalp(renderers, every_cut, head, view):
         print(f"{name}, {view}: {scalp.sum()} scalp pixels, {bare.sum()} bare, {100 * in_front:.1f} % under cards")
         assert bare.sum() == 0
         assert in_front > 0.9
+
+
+def test_coiled_hair_has_no_card_edges(renderers, head):
+    """afro01's cards stand out every way: drawn as strands with hard card edges its
+    outline was shingled.  Coiled (rings, fraying to the cards' borders), the outline of
+    its top is much smoother than with hard edges (the mean bend between neighbouring
+    outline samples, in a profile and a front render)."""
+    import mpeg4face.render.proxies as rp
+    from mpeg4face.render.offscreen import OffscreenRenderer
+    from test_skull import outline_radii
+
+    bald = renderers[4][1]
+    r = OffscreenRenderer((256, 256), look=Look(hair="afro01"), ctx=bald.ctx)
+    try:
+        rough = {}
+        for view in ("front", "left"):
+            cam = bald.camera(view)
+            bg = bald.render(camera=cam, positions=head.positions + 1000.0)
+            centre = cam.project(np.array([head.feature_point_positions()["11.1"]]), (256, 256))[0, :2]
+            centre = centre + np.array([0.0, 25.0])               # below the hairline: rays cross the hair
+            angles = np.linspace(np.radians(200), np.radians(340), 120)     # image y grows down: the top
+            for curly in (True, False):
+                keep = rp.CURLY
+                rp.CURLY = keep if curly else set()
+                try:
+                    img = r.render(camera=cam, positions=head.positions)
+                finally:
+                    rp.CURLY = keep
+                radii = outline_radii(img, bg, centre, angles, 140)
+                rough[view, curly] = float(np.abs(np.diff(radii, 2)).mean())
+        print({k: round(v, 2) for k, v in rough.items()})
+        for view in ("front", "left"):
+            assert rough[view, True] < 0.6 * rough[view, False]
+    finally:
+        r.release()
