@@ -429,7 +429,7 @@ def build_gltf(head, rig, values: np.ndarray | None = None, fps: float = 25.0, n
                        material=0, mode=g.TRIANGLES)
     prim.targets = [g.Attributes(POSITION=t["POSITION"]) for t in targets]
     primitives = [prim]
-    if look is not None and look.proxies():
+    if look is not None and look.proxies() and look.fits(head):
         primitives += _proxy_primitives(doc, g, view, accessor, head, look, morphs, joint_names.index("head_pitch_roll"))
     names = [m["name"] for m in morphs]
     info = [{k: m[k] for k in ("fap", "kind", "scale", "lo", "hi") if k in m and m[k] is not None} for m in morphs]

@@ -47,7 +47,9 @@ class HeadScene:
         self.head = head
         # hair, eyebrows and eyelashes (``look``; None or a bare look: none)
         self.look = look
-        self.proxy_layer = ProxyLayer(ctx, look, head) if look is not None and look.proxies() else None
+        # (none on a head of another topology: a substitute model from a foreign FDP)
+        wears = look is not None and bool(look.proxies()) and look.fits(head)
+        self.proxy_layer = ProxyLayer(ctx, look, head) if wears else None
         tex = head.texture
         self.textured = tex is not None
         self.programs = {

@@ -134,3 +134,26 @@ def test_the_identity_gallery(tmp_path):
     bad.write_text('{"feature_points": {}, "look": {"hair": "mohawk"}}')
     r = run_cli("gallery", "--identities", str(bad), "--out", str(tmp_path / "x.png"))
     assert r.returncode == 2 and "Traceback" not in r.stderr and not (tmp_path / "x.png").exists()
+
+
+def test_a_head_of_another_topology_wears_no_proxies(gl_context, head):
+    """The proxies are bound to the generic head's vertices: a head with a mesh of its own
+    (a substitute model from a foreign FDP) is drawn without them, not with cards hung on
+    the wrong vertices; a personalised-like head (same mesh, moved) wears them."""
+    from dataclasses import replace
+
+    from mpeg4face.render.offscreen import OffscreenRenderer
+
+    assert Look.fits(head) and Look.fits(replace(head, positions=head.positions * 1.03, _cache={}))
+    # the same vertices joined by triangles of its own (here: the generic ones, each
+    # turned to start at another corner): a mesh the bindings do not know
+    other = replace(head, triangles=np.ascontiguousarray(np.roll(head.triangles, 1, axis=1)), _cache={})
+    assert not Look.fits(other)
+    for model, wears in ((head, True), (other, False)):
+        r = OffscreenRenderer((128, 128), head=model, look=Look(), ctx=gl_context)
+        try:
+            assert (r.scene.proxy_layer is not None) == wears
+            img = r.render()
+            assert img.std() > 10                      # drawn either way
+        finally:
+            r.release()

@@ -261,8 +261,19 @@ class Look:
     hair_color: tuple[float, float, float] | None = None
     eyebrow_color: tuple[float, float, float] | None = None
 
+    @staticmethod
+    def fits(head) -> bool:
+        """Whether the proxies can be worn by ``head``: they are bound to the generic
+        head's vertices, so its topology (a personalised or calibrated head keeps it; a
+        substitute model from a foreign FDP has its own mesh, and wears none)."""
+        from .head import load_generic_head
+
+        g = load_generic_head()
+        return head.n_vertices == g.n_vertices and np.array_equal(head.triangles, g.triangles)
+
     def proxies(self, head=None) -> list[Proxy]:
-        """The proxies, fitted to ``head`` (a HeadModel, personalised or not) when given."""
+        """The proxies, fitted to ``head`` (a HeadModel, personalised or not) when given
+        (one that :meth:`fits`)."""
         out = [load_proxy(n) for n in (self.hair, self.eyebrows, self.eyelashes) if n is not None]
         if head is not None:
             from .head import MATERIALS

@@ -86,6 +86,11 @@ def head_and_rig(args, need_rig: bool = True):
         own, rig = substitute_model(fdp, head)
         tell(f"mpeg4face: {args.fdp}: a substitute model ({own.n_vertices:,} vertices, "
              f"{len(fdp.face_tables)} Face Animation Tables) animated by its own tables")
+        from ..decoder.face.proxies import Look
+
+        if not Look.fits(own):
+            tell(f"mpeg4face: {args.fdp}: its mesh is not the generic head's, so it wears no hair, brow or lash "
+                 "meshes (they are bound to the generic head's vertices)")
         return own, (rig if need_rig else None)
     result = personalise(head, fdp, prior=getattr(args, "prior", True))
     if result.interpolated:
