@@ -489,8 +489,9 @@ def cmd_gallery(args) -> int:
 
 
 #: looks given in turn to the identities whose FDP chooses none
-SHEET_LOOKS = ({"hair": "short02"}, {"hair": "short04", "hair_color": "#5a3b22"},
-               {"hair": "short02", "hair_color": "#2a1d14"}, {"hair": "short04", "hair_color": "#8a6a48"})
+SHEET_LOOKS = ({"hair": "short02"}, {"hair": "bob01", "hair_color": "#5a3b22"},
+               {"hair": "ponytail01", "hair_color": "#2a1d14"}, {"hair": "afro01", "hair_color": "#1c1410"},
+               {"hair": "short04", "hair_color": "#8a6a48"})
 
 
 def _identity_sheet(args):
