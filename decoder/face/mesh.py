@@ -331,8 +331,12 @@ def signed_surface_distance(points: np.ndarray, positions: np.ndarray, triangles
     p = np.asarray(positions, float)
     tri = np.asarray(triangles, np.int64)
     cp, d, ct = closest_surface_points(points, p, tri, k=k)
-    vn = VertexNormals(tri, len(p))(p, dtype=np.float64)
     t = tri[ct]
+    # area-weighted vertex normals of the corners concerned (a scatter by bincount: no
+    # sparse matrix to build for a one-off surface)
+    fn = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
+    flat = tri.ravel()
+    vn = np.stack([np.bincount(flat, weights=np.repeat(fn[:, c], 3), minlength=len(p)) for c in range(3)], axis=1)
     a, b, c = p[t[:, 0]], p[t[:, 1]], p[t[:, 2]]
     v0, v1, v2 = b - a, c - a, cp - a
     d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)

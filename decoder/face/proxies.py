@@ -204,11 +204,15 @@ def clear_of_lashes(hair: Proxy, lashes: Proxy, positions: np.ndarray) -> Proxy:
     p = np.asarray(positions, float)
     q, frames = hair.pose(p)
     lash = lashes.positions(p)
-    near = cKDTree(lash[:, :2]).query_ball_point(q[:, :2], LASH_REACH)
+    # the frontmost lash vertex within reach across the view, for the hair vertices
+    # within reach of the lashes' box at all (few: a fringe)
+    lo, hi = lash[:, :2].min(axis=0) - LASH_REACH, lash[:, :2].max(axis=0) + LASH_REACH
     front = np.full(len(q), -np.inf)
-    for i, js in enumerate(near):
-        if js:
-            front[i] = lash[js, 2].max()
+    cand = np.flatnonzero(np.all((q[:, :2] >= lo) & (q[:, :2] <= hi), axis=1))
+    if len(cand):
+        for i, js in zip(cand, cKDTree(lash[:, :2]).query_ball_point(q[cand, :2], LASH_REACH)):
+            if js:
+                front[i] = lash[js, 2].max()
     # over a lash and near it in depth (not the hair at the back of the head)
     over = np.isfinite(front) & (q[:, 2] > front - 0.3) & (q[:, 2] < front + LASH_GAP)
     if not over.any():
