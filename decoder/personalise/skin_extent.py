@@ -62,24 +62,39 @@ def glasses_frame(img: np.ndarray, gx: np.ndarray, gy: np.ndarray, eyes: list, l
     they are left to the fill, never painted where the frame was."""
     from scipy.ndimage import binary_dilation, gaussian_filter, label
 
-    lab = srgb_to_lab(img)
     s = max(1.0, FRAME_SCALE * size / px_per_canvas)
-    ridge = np.zeros(img.shape[:2])
-    for c in range(3):
-        x = lab[..., c]
-        xx = gaussian_filter(x, s, order=(0, 2))
-        yy = gaussian_filter(x, s, order=(2, 0))
-        xy = gaussian_filter(x, s, order=(1, 1))
-        mean = (xx + yy) / 2
-        rad = np.sqrt(((xx - yy) / 2) ** 2 + xy ** 2)
-        r = np.maximum(np.abs(mean + rad), np.abs(mean - rad))
-        ref = np.median(r[lower_face]) if lower_face.any() else 0.0
-        ridge = np.maximum(ridge, r / max(ref, 1e-6))
     zone = np.zeros(img.shape[:2], bool)
     longest = 0.0
     for centre, half in eyes:
         zone |= ((gx - centre[0]) / (FRAME_ZONE[0] * half)) ** 2 + ((gy - centre[1]) / (FRAME_ZONE[1] * half)) ** 2 < 1
         longest = max(longest, 2.0 * half / px_per_canvas)
+    if not zone.any() or not lower_face.any():
+        return np.zeros(img.shape[:2], bool)
+
+    def box(mask):
+        # the mask's bounding box with a margin for the filters (canvas index slices)
+        rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+        m = int(np.ceil(4 * s))
+        return (slice(max(rows[0] - m, 0), rows[-1] + m + 1), slice(max(cols[0] - m, 0), cols[-1] + m + 1))
+
+    def ridges(crop):
+        lab = srgb_to_lab(img[crop])
+        out = []
+        for c in range(3):
+            x = lab[..., c]
+            xx = gaussian_filter(x, s, order=(0, 2))
+            yy = gaussian_filter(x, s, order=(2, 0))
+            xy = gaussian_filter(x, s, order=(1, 1))
+            mean = (xx + yy) / 2
+            rad = np.sqrt(((xx - yy) / 2) ** 2 + xy ** 2)
+            out.append(np.maximum(np.abs(mean + rad), np.abs(mean - rad)))
+        return out
+
+    # computed on the eyes' box and the lower face's only
+    zb, lb = box(zone), box(lower_face)
+    ref = [np.median(r[lower_face[lb]]) for r in ridges(lb)]
+    ridge = np.zeros(img.shape[:2])
+    ridge[zb] = np.max([r / max(f, 1e-6) for r, f in zip(ridges(zb), ref)], axis=0)
     strong = (ridge > FRAME_RIDGE) & zone
     labels, n = label(strong, structure=np.ones((3, 3)))
     if n == 0:
