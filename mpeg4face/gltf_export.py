@@ -5,7 +5,8 @@ Unity and Unreal.
 What the file holds (built with ``pygltflib``; one binary buffer):
 
 * **One mesh** of every part of the head (one primitive; vertex colours, or the texture
-  atlas of a textured head), with normals.
+  atlas of a textured head), with normals; with a look, one more primitive per hair,
+  eyebrow and eyelash proxy (:func:`_proxy_primitives`).
 * **Joints** for what the rig does rigidly (:func:`~.decoder.personalise.bake.sample_rig`):
   ``head_yaw`` at 7.1 (FAP 49) with ``head_pitch_roll`` under it (48 then 50, so the head
   turns as ``yaw @ pitch @ roll``), ``eye_l`` / ``eye_r`` at the eyeball centres (yaw

@@ -10,6 +10,7 @@ from __future__ import annotations
 import moderngl
 import numpy as np
 
+from ..decoder.face.mesh import boundary_edges
 from ..decoder.face.proxies import Look, Proxy, ProxySet
 from .shaders import load_program
 
@@ -84,19 +85,24 @@ class ProxyLayer:
                 under[refs[refs < len(under)]] = True
         return under[np.asarray(triangles)].all(axis=1)
 
-    def scalp_tint(self, triangles: np.ndarray, n_vertices: int) -> tuple[np.ndarray, tuple[float, float, float]]:
+    def scalp_tint(self, positions: np.ndarray, triangles: np.ndarray,
+                   above: float | None = None) -> tuple[np.ndarray, tuple[float, float, float]]:
         """How much of the hair's colour each head vertex's skin takes, ``(N,)`` in
         [0, 1], and that colour (linear RGB): the scalp under the hair is dyed, as a scalp
         texture would be, so that a gap between cards shows hair-dark skin, not pink.
-        Full under the hair, half a ring inside its border, none on it (``triangles``: the
-        head's)."""
+        Full under the hair, half a ring inside its border, none on it (``positions``,
+        ``triangles``: the head's); only the scalp, above height ``above`` (model units:
+        a cut that hangs over the face leaves the face its colour)."""
         hair = [p for p in self.proxies if p.kind == "hair"]
+        n_vertices = len(positions)
         weight = np.zeros(n_vertices)
         if not hair:
             return weight, (0.0, 0.0, 0.0)
         under = np.zeros(n_vertices, bool)
         for p in hair:
             under[p.refs.ravel()] = True
+        if above is not None:
+            under &= np.asarray(positions)[:, 1] > above
         t = np.asarray(triangles)
 
         def erode(mask):
@@ -127,9 +133,9 @@ class ProxyLayer:
         return self.set.pose(self._head_positions)[0]
 
     def draw(self, view: np.ndarray, proj: bytes) -> None:
-        """Draw into the bound framebuffer, after the head's opaque parts; ``view``: the
-        camera's 4x4 view matrix.  Multisampled: one pass, alpha to coverage (order
-        independent).
+        """Draw into the bound framebuffer; ``view``: the camera's 4x4 view matrix.
+        Multisampled: one pass, alpha to coverage (order independent: the scene draws it
+        before the head, so that the depth test rejects the scalp under it early).
         Single-sampled: an opaque pass (alpha >= 0.5, depth written, front to back), then
         the fringe blended back to front without writing depth."""
         from .camera import gl_bytes
@@ -199,11 +205,8 @@ class ProxyLayer:
 def _on_border(p: Proxy) -> np.ndarray:
     """1 for the drawn vertices on the border of the proxy's cards (an edge of one
     triangle only, counted on proxy vertices so that texture seams are no border), else 0."""
-    t = p.corner[p.triangles]
-    e = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
-    edges, count = np.unique(e, axis=0, return_counts=True)
     border = np.zeros(p.n_vertices, bool)
-    border[edges[count == 1].ravel()] = True
+    border[boundary_edges(p.corner[p.triangles]).ravel()] = True
     return border[p.corner].astype("f4")
 
 

@@ -67,7 +67,7 @@ class HeadScene:
         static[:, 0:3] = head.albedo[src]
         if self.proxy_layer is not None and not tex:
             # the scalp under the hair dyed its colour (a photo already has its own)
-            w, colour = self.proxy_layer.scalp_tint(head.triangles, head.n_vertices)
+            w, colour = self.proxy_layer.scalp_tint(head.positions, head.triangles, self._brow_top(head))
             static[:, 0:3] += (SCALP_DYE * w[:, None]) * (np.asarray(colour) * SCALP_SHADE - static[:, 0:3])
         static[:, 3] = head.ao[src]
         static[:, 4] = head.material[src]
@@ -142,6 +142,16 @@ class HeadScene:
         self.positions = None
         self.set_positions(head.positions)
         check_gl_error(ctx, "creating the head scene")
+
+    @staticmethod
+    def _brow_top(head: HeadModel) -> float | None:
+        """1 cm above the brows' tops (4.3, 4.4), model units: where the scalp may begin
+        (None for a head without the feature points)."""
+        try:
+            fp = head.feature_point_positions()
+            return max(fp["4.3"][1], fp["4.4"][1]) + 0.1
+        except (KeyError, ValueError, IndexError):
+            return None
 
     @staticmethod
     def _skull(head: HeadModel) -> np.ndarray:

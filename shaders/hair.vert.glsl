@@ -26,7 +26,7 @@ in vec3 in_normal;      // unit card normal, in its frame
 in float in_border;     // 1 on the card's border
 in vec2 in_uv;
 
-out vec3 v_model;       // the posed position, model units (for tests: transform feedback)
+out vec3 v_model;       // the posed position, model units (read back by the tests)
 out vec3 v_diffuse;     // sRGB: the base colour lit (a strand's tone and shadow scale it)
 out vec3 v_spec;        // sRGB: what the highlight adds on a strand
 out vec2 v_uv;

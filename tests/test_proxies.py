@@ -3,7 +3,7 @@ FAP poses, head rotation."""
 import numpy as np
 import pytest
 from mpeg4face.decoder.face.head import MATERIALS
-from mpeg4face.decoder.face.mesh import signed_surface_distance
+from mpeg4face.decoder.face.mesh import closest_surface_points, signed_surface_distance
 from mpeg4face.decoder.face.proxies import (
     HAIR,
     Look,
@@ -177,3 +177,29 @@ def test_a_fringe_hangs_in_front_of_the_lashes(head, heads, what):
     behind = [i for i, js in enumerate(cKDTree(lash[:, :2]).query_ball_point(raw[:, :2], LASH_REACH))
               if js and lash[js, 2].max() - 0.3 < raw[i, 2] < lash[js, 2].max() + LASH_GAP]
     assert what != "generic" or len(behind) > 0
+
+
+@pytest.mark.parametrize("name", HAIR)
+def test_hair_away_from_the_skin_does_not_swing_with_the_face(head, name):
+    """Hair held away from the skin hangs from the skull: bound to skin a FAP moves, its
+    offset would swing it (bob01's fringe moved 11 % of the head's height with a blink,
+    16 % with a smile).  Every hair vertex further than 5 mm from the skin moves less than
+    0.1 % of the head's height under blinks, brow raises, a smile and an open jaw."""
+    from mpeg4face.decoder.face.proxies import NEAR_SKIN
+
+    rig = generic_rig()
+    hair = Look(hair=name).proxies(head)[0]
+    rest = hair.positions(head.positions)
+    t = scalp_triangles(head.positions, head.part_triangles("skin"), head.material, MATERIALS["skin"])
+    _, d, _ = closest_surface_points(rest, head.positions, t)
+    away = d > NEAR_SKIN
+    assert away.sum() > 50
+    H = np.ptp(head.positions[:, 1])
+    for faps in ({"close_t_l_eyelid": 1000, "close_t_r_eyelid": 1000},
+                 {"raise_l_i_eyebrow": 300, "raise_r_o_eyebrow": 300},
+                 {"stretch_r_cornerlip": 600, "raise_r_cornerlip": 400, "stretch_l_cornerlip": 600},
+                 {"open_jaw": 1000}):
+        q = hair.positions(rig.pose(fap_vector(faps)).positions.astype(float))
+        moved = np.linalg.norm(q - rest, axis=1)[away].max() / H
+        print(f"{name}, {sorted(faps)}: hair away from the skin moved at most {100 * moved:.3f} % H")
+        assert moved < 0.001

@@ -39,6 +39,14 @@ def test_hair_covers_the_scalp_without_holes(renderers, head, view, samples):
     assert through[scalp].sum() == 0
     assert lum[scalp].mean() < 0.6 * b.mean(axis=2)[scalp].mean()
     assert np.percentile(lum[scalp], 95) < 0.9 * np.median(b.mean(axis=2)[scalp])
+    # and the cards themselves are there (the scalp under them is dyed, so colour alone
+    # would not show a hole): in front of the bald head's depth over the scalp
+    hair.render(camera=cam, positions=head.positions)
+    depth_hair = hair.read_depth()
+    bald.render(camera=cam, positions=head.positions)
+    covered_by_cards = (depth_hair < bald.read_depth() - 1e-6)[scalp].mean()
+    print(f"{view}: cards over {100 * covered_by_cards:.1f} % of the scalp")
+    assert covered_by_cards > 0.97
 
 
 HAIR_FRAMES = [("hair_neutral_three-quarter_256.png", None, 0, "three-quarter"),

@@ -156,6 +156,38 @@ def _brows_on_their_points(head, rest: np.ndarray) -> np.ndarray:
     return cp + height[:, None] * nrm
 
 
+def _bind_to(points: np.ndarray, g: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's closest triangle of ``t`` (vertices ``g``) and the barycentric
+    weights of its closest point there: ``(refs (P, 3), weights (P, 3))``."""
+    from decoder.face.mesh import barycentric_weights
+
+    cp, _, ct = closest_surface_points(points, g, t)
+    return t[ct], barycentric_weights(cp, g[t[ct, 0]], g[t[ct, 1]], g[t[ct, 2]])
+
+
+#: skin that moves less than this (a fraction of the head's height) under every FAP but
+#: the head's rotation is skull
+RIGID = 1e-4
+
+
+def _rigid_skin(head) -> np.ndarray:
+    """``(N,)`` bool: the head vertices no FAP moves except the head's rotation (48-50):
+    each low-level FAP posed at +-600 on the generic rig."""
+    from decoder.face.rig import generic_rig
+
+    rig = generic_rig()
+    g = np.asarray(head.positions, float)
+    moved = np.zeros(len(g))
+    for fap in range(3, 69):
+        if fap in (48, 49, 50):
+            continue
+        for value in (600.0, -600.0):
+            v = np.zeros(68)
+            v[fap - 1] = value
+            moved = np.maximum(moved, np.linalg.norm(np.asarray(rig.pose(v).positions, float) - g, axis=1))
+    return moved < RIGID * np.ptp(g[:, 1])
+
+
 def _read_base(path: str) -> np.ndarray:
     with open(path, encoding="utf-8") as f:
         return np.array([[float(x) for x in line.split()[1:4]] for line in f if line.startswith("v ")])
@@ -196,25 +228,28 @@ def build_one(name: str, head, base: np.ndarray, b2s: dict[int, int]) -> dict:
             lid = np.concatenate([np.asarray(head.contours[c]) for c in head.contours if "lid" in c])
             near = np.linalg.norm(g[t][:, :, None, :] - g[lid][None, None], axis=3).min(axis=(1, 2)) < 0.03
             t = t[near]
-        cp, _, ct = closest_surface_points(rest[loose], g, t)
-        a, b, c = (g[t[ct, k]] for k in range(3))
-        # barycentric coordinates of the closest point in its triangle
-        v0, v1, v2 = b - a, c - a, cp - a
-        d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
-        d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
-        den = d00 * d11 - d01 * d01
-        bv = (d11 * d20 - d01 * d21) / den
-        bw = (d00 * d21 - d01 * d20) / den
-        head_refs[loose] = t[ct]
-        w[loose] = np.c_[1 - bv - bw, bv, bw]
+        head_refs[loose], w[loose] = _bind_to(rest[loose], g, t)
+    if kind == "hair":
+        # hair held away from the skin hangs from the skull: bound to skin that a FAP
+        # moves (the face), its offset would swing it with every smile and blink, so it
+        # is bound to the nearest skin that only turns with the head
+        _, d, _ = closest_surface_points(rest, g, _outer_skin(head))
+        rigid = _rigid_skin(head)
+        swings = (d > NEAR_SKIN) & ~np.all(rigid[head_refs], axis=1)
+        hangs = swings.copy()                   # they do not follow a new face: checked at each fit
+        if swings.any():
+            t = _outer_skin(head)
+            head_refs[swings], w[swings] = _bind_to(rest[swings], g, t[np.all(rigid[t], axis=1)])
+            loose |= swings
     if kind == "hair":
         rest = _out_of_the_skin(head, rest)
         # the head ends at the neck cut: hair that would hang below it in the air (a
         # ponytail's end) is left out
         keep = rest[faces[:, :, 0], 1].max(axis=1) > g[:, 1].min()
         faces = faces[keep]
-        used, faces[:, :, 0] = np.unique(faces[:, :, 0], return_inverse=True)
-        head_refs, w, rest, loose = head_refs[used], w[used], rest[used], loose[used]
+        used, inverse = np.unique(faces[:, :, 0], return_inverse=True)
+        faces[:, :, 0] = inverse.reshape(faces.shape[:2])
+        head_refs, w, rest, loose, hangs = head_refs[used], w[used], rest[used], loose[used], hangs[used]
     base_point = np.einsum("pk,pkc->pc", w, g[head_refs])
     frames = triangle_frames(g[head_refs])
     local = np.einsum("pij,pj->pi", frames, rest - base_point)
@@ -228,7 +263,7 @@ def build_one(name: str, head, base: np.ndarray, b2s: dict[int, int]) -> dict:
         "corner": pairs[:, 0].astype(np.int32), "uv": uv[pairs[:, 1]].astype(np.float32),
         "triangles": inverse.reshape(-1, 3).astype(np.int32),
         "rebound": loose,
-        "near_skin": _near_the_skin(head, rest) if kind == "hair" else np.zeros(len(rest), bool),
+        "near_skin": (_near_the_skin(head, rest) | hangs) if kind == "hair" else np.zeros(len(rest), bool),
     }
 
 

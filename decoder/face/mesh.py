@@ -332,20 +332,28 @@ def signed_surface_distance(points: np.ndarray, positions: np.ndarray, triangles
     tri = np.asarray(triangles, np.int64)
     cp, d, ct = closest_surface_points(points, p, tri, k=k)
     t = tri[ct]
+    bary = barycentric_weights(cp, p[t[:, 0]], p[t[:, 1]], p[t[:, 2]])
     # area-weighted vertex normals of the corners concerned (a scatter by bincount: no
     # sparse matrix to build for a one-off surface)
     fn = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
     flat = tri.ravel()
     vn = np.stack([np.bincount(flat, weights=np.repeat(fn[:, c], 3), minlength=len(p)) for c in range(3)], axis=1)
-    a, b, c = p[t[:, 0]], p[t[:, 1]], p[t[:, 2]]
-    v0, v1, v2 = b - a, c - a, cp - a
-    d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
-    d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
-    den = d00 * d11 - d01 * d01
-    den = np.where(np.abs(den) < 1e-30, 1e-30, den)
-    bv = (d11 * d20 - d01 * d21) / den
-    bw = (d00 * d21 - d01 * d20) / den
-    n = (1.0 - bv - bw)[:, None] * vn[t[:, 0]] + bv[:, None] * vn[t[:, 1]] + bw[:, None] * vn[t[:, 2]]
+    n = np.einsum("pk,pkc->pc", bary, vn[t])
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
     side = np.where(np.einsum("ij,ij->i", points - cp, n) < 0.0, -1.0, 1.0)
     return side * d, cp, n
+
+
+def barycentric_weights(q: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """``(P, 3)`` barycentric weights of points ``q`` (P, 3) in the triangles ``a``, ``b``,
+    ``c`` (P, 3 each), for points in their planes (closest points); a degenerate triangle
+    gives its first corner."""
+    v0, v1, v2 = b - a, c - a, q - a
+    d00, d01, d11 = (v0 * v0).sum(1), (v0 * v1).sum(1), (v1 * v1).sum(1)
+    d20, d21 = (v2 * v0).sum(1), (v2 * v1).sum(1)
+    den = d00 * d11 - d01 * d01
+    ok = np.abs(den) > 1e-30
+    den = np.where(ok, den, 1.0)
+    bv = np.where(ok, (d11 * d20 - d01 * d21) / den, 0.0)
+    bw = np.where(ok, (d00 * d21 - d01 * d20) / den, 0.0)
+    return np.c_[1.0 - bv - bw, bv, bw]

@@ -46,7 +46,7 @@ class Proxy:
     corner: np.ndarray
     uv: np.ndarray
     triangles: np.ndarray
-    near_skin: np.ndarray | None = None     # (P,) bool: hair within NEAR_SKIN of the generic skin
+    near_skin: np.ndarray | None = None     # (P,) bool: hair within NEAR_SKIN of the generic skin, or hung from the skull
 
     @property
     def n_vertices(self) -> int:
@@ -279,6 +279,9 @@ class Look:
         """The proxies, fitted to ``head`` (a HeadModel, personalised or not) when given
         (one that :meth:`fits`)."""
         out = [load_proxy(n) for n in (self.hair, self.eyebrows, self.eyelashes) if n is not None]
+        if head is not None and out and not self.fits(head):
+            raise ValueError("the hair, brow and lash meshes are bound to the generic head's vertices: "
+                             f"a head of {head.n_vertices} vertices with a mesh of its own cannot wear them")
         if head is not None:
             from .head import MATERIALS
 

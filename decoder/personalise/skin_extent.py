@@ -56,7 +56,7 @@ def glasses_frame(img: np.ndarray, gx: np.ndarray, gy: np.ndarray, eyes: list, l
     test passes when it is skin-toned.  It is found as ridges of the CIELAB channels (the
     Hessian's larger eigenvalue, at :data:`FRAME_SCALE` of the hull's size) stronger than
     :data:`FRAME_RIDGE` times the skin's own texture on ``lower_face`` (a (H, W) bool:
-    cheeks and chin), inside an ellipse around each eye (``eyes``: ``(centre (2,),
+    the lower face between the mouth corners, under the nose), inside an ellipse around each eye (``eyes``: ``(centre (2,),
     half width)`` in photo pixels; ``gx``, ``gy``: photo coordinates of the canvas
     pixels), in pieces at least as long as an eye is wide.  Wrinkles there go with it:
     they are left to the fill, never painted where the frame was."""
