@@ -240,6 +240,33 @@ def _hull_signed_distance(hull_px: np.ndarray, xs: np.ndarray, ys: np.ndarray) -
 
 # --------------------------------------------------------------------------- the fit
 
+def _wide_blur(stack: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """A Gaussian blur (``sigma`` pixels, edges continued) of the channels of ``stack``
+    (H, W, C): ``(channel 0, channels 1..)``.  A wide blur of a smooth field is taken on a
+    grid coarser by a factor of about sigma / 6 (block means), then interpolated back:
+    the same to a fraction of a percent, a fraction of the cost."""
+    from scipy.ndimage import gaussian_filter
+
+    h, w = stack.shape[:2]
+    k = int(max(1, min(sigma // 6, h // 8, w // 8)))
+    if k == 1:
+        out = np.stack([gaussian_filter(stack[..., c], sigma, mode="nearest") for c in range(stack.shape[2])], -1)
+        return out[..., 0], out[..., 1:]
+    hh, ww = -(-h // k) * k, -(-w // k) * k
+    padded = np.pad(stack, ((0, hh - h), (0, ww - w), (0, 0)), mode="edge")
+    coarse = padded.reshape(hh // k, k, ww // k, k, -1).mean(axis=(1, 3))
+    coarse = np.stack([gaussian_filter(coarse[..., c], sigma / k, mode="nearest") for c in range(stack.shape[2])], -1)
+    # block centres sit at (i + 0.5) k - 0.5 in pixel coordinates: sample there
+    from scipy.ndimage import map_coordinates
+
+    yy = (np.arange(h) + 0.5) / k - 0.5
+    xx = (np.arange(w) + 0.5) / k - 0.5
+    gy, gx = np.meshgrid(yy, xx, indexing="ij")
+    out = np.stack([map_coordinates(coarse[..., c], [gy, gx], order=1, mode="nearest")
+                    for c in range(stack.shape[2])], -1)
+    return out[..., 0], out[..., 1:]
+
+
 def fit_texture(head: HeadModel, tex_coords: dict, image: np.ndarray, ortho: bool = False,
                 source: str = "<texture>", coords_source: str | None = None) -> HeadTexture:
     """Texture ``head`` (neutral positions, model units) from ``image`` ((H, W, 3) uint8
@@ -377,8 +404,7 @@ def fit_texture(head: HeadModel, tex_coords: dict, image: np.ndarray, ortho: boo
     wide = 3.0 * sigma
     weight = mask * skinlike
     trusted = sub_img * weight[..., None]
-    den = gaussian_filter(weight, wide, mode="nearest")
-    num = np.stack([gaussian_filter(trusted[..., c], wide, mode="nearest") for c in range(3)], -1)
+    den, num = _wide_blur(np.concatenate([weight[..., None], trusted], axis=-1), wide)
     reach_w = np.clip(den / 0.2, 0.0, 1.0)[..., None]
     local = num / np.maximum(den, 1e-6)[..., None]
     # a narrow gap in the trusted skin (a glasses frame's rim, a strand of hair) takes
