@@ -46,7 +46,8 @@ class ProxyLayer:
         self.ctx = ctx
         self.look = look
         self.proxies: list[Proxy] = look.proxies(head)          # fitted to this head
-        self.texture = head.texture                              # photo colours, if any
+        # linear RGB per proxy (photo colours, if any, come with the head's texture)
+        self.colours = [tuple(float(c) for c in look.color_of(p, head.texture)) for p in self.proxies]
         self.set = ProxySet(self.proxies)
         self.program = load_program(ctx, "hair.vert", "hair.frag")
         n = head.n_vertices
@@ -116,7 +117,7 @@ class ProxyLayer:
         inner = erode(under)
         weight[inner] = 0.5
         weight[erode(inner)] = 1.0
-        return weight, tuple(float(c) for c in self.look.color_of(hair[0], self.texture))
+        return weight, self.colours[self.proxies.index(hair[0])]
 
     def set_positions(self, head_positions: np.ndarray) -> None:
         """A new head pose: its vertices (N, 3), model units (the proxies are posed from
@@ -164,7 +165,7 @@ class ProxyLayer:
                 ctx.blend_func = (moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA, moderngl.ONE,
                                   moderngl.ONE_MINUS_SRC_ALPHA)
                 ctx.fbo.depth_mask = False
-            for (p, rng, _, _, ibo, vao), scale in zip(self._items, self._scales):
+            for (p, rng, _, _, ibo, vao), scale, colour in zip(self._items, self._scales, self.colours):
                 if pass_ != 2:
                     # the two-pass path sorts: front to back for the opaque pass, back to
                     # front for the blended fringe (alpha to coverage needs no order, and
@@ -175,7 +176,7 @@ class ProxyLayer:
                     order = np.argsort(depth if pass_ == 0 else -depth)
                     ibo.write(np.ascontiguousarray(p.triangles[order], "i4"))
                 prog["u_scale"].value = float(scale)
-                prog["u_color"].value = tuple(float(c) for c in self.look.color_of(p, self.texture))
+                prog["u_color"].value = colour
                 prog["u_strands"].value = STRANDS[p.kind]
                 prog["u_shine"].value = SHINE[p.kind] * (0.3 if p.name in CURLY else 1.0)
                 prog["u_min_alpha"].value = MIN_ALPHA[p.kind]

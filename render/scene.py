@@ -94,6 +94,10 @@ class HeadScene:
             self._skull_tri = local.reshape(-1, 3).astype("i4")
             self._skull_static = ctx.buffer(np.concatenate([static, extra])[self._skull_vertices].tobytes())
             self._skull_data = np.empty((len(self._skull_vertices), 6), dtype="f4")
+            # where each of its vertices comes from each frame: a draw vertex, or a new one
+            sv = self._skull_vertices
+            kept, new = np.flatnonzero(sv < n), np.flatnonzero(sv >= n)
+            self._skull_sources = (kept, sv[kept], new, sv[new] - n)
             self._skull_dynamic = ctx.buffer(reserve=self._skull_data.nbytes, dynamic=True)
         self._static = ctx.buffer(static.tobytes())
         self._dynamic_data = np.empty((n, 6), dtype="f4")        # the draw vertices (the refined skull has its own)
@@ -181,11 +185,10 @@ class HeadScene:
         self._dynamic.write(d)
         if self.refinement is not None:
             p_new, n_new = self.refinement.apply(d[:, 0:3], d[:, 3:6])
-            sv = self._skull_vertices
-            base = sv < nb
-            self._skull_data[base] = d[sv[base]]
-            self._skull_data[~base, 0:3] = p_new[sv[~base] - nb]
-            self._skull_data[~base, 3:6] = n_new[sv[~base] - nb]
+            kept, from_base, new, from_new = self._skull_sources
+            self._skull_data[kept] = d[from_base]
+            self._skull_data[new, 0:3] = p_new[from_new]
+            self._skull_data[new, 3:6] = n_new[from_new]
             self._skull_dynamic.write(self._skull_data)
         self.positions = positions
         if self.proxy_layer is not None:

@@ -72,6 +72,19 @@ class Proxy:
         frames = triangle_frames(tri)
         return base + self.scale(p) * np.einsum("pi,pic->pc", self.offsets, frames), frames
 
+    def moved_to(self, index: np.ndarray, new: np.ndarray, positions: np.ndarray, frames: np.ndarray) -> Proxy:
+        """This proxy with vertices ``index`` placed at ``new`` (len(index), 3) on the
+        head's rest ``positions``, by changing their stored offsets (so every pose keeps
+        the move); ``frames``: :meth:`pose`'s frames there."""
+        from dataclasses import replace
+
+        p = np.asarray(positions, float)
+        base = np.einsum("pk,pkc->pc", self.weights[index], p[self.refs[index]])
+        offsets = np.array(self.offsets, float)
+        offsets[index] = np.einsum("pij,pj->pi", frames[index], new - base) / self.scale(p)
+        offsets.setflags(write=False)
+        return replace(self, offsets=offsets)
+
     def corner_operator(self):
         """Sparse (D, T): sums a per-triangle quantity over the triangles around each
         drawn vertex (for the renderer's tangents and normals)."""
@@ -167,8 +180,6 @@ def fit_to_head(proxy: Proxy, positions: np.ndarray, outer_triangles: np.ndarray
     """``proxy`` refitted to a personalised head (rest ``positions``; ``outer_triangles``
     its outer skin): hair the new shape has swallowed is lifted back out of the skin, by
     changing those vertices' stored offsets (so every pose keeps the lift)."""
-    from dataclasses import replace
-
     if proxy.kind != "hair" or proxy.near_skin is None or not proxy.near_skin.any():
         return proxy
     idx = np.flatnonzero(proxy.near_skin)
@@ -176,13 +187,7 @@ def fit_to_head(proxy: Proxy, positions: np.ndarray, outer_triangles: np.ndarray
     new, moved = lift_out_of_skin(pos[idx], positions, outer_triangles)
     if not moved.any():
         return proxy
-    p = np.asarray(positions, float)
-    i = idx[moved]
-    base = np.einsum("pk,pkc->pc", proxy.weights[i], p[proxy.refs[i]])
-    offsets = np.array(proxy.offsets, float)
-    offsets[i] = np.einsum("pij,pj->pi", frames[i], new[moved] - base) / proxy.scale(p)
-    offsets.setflags(write=False)
-    return replace(proxy, offsets=offsets)
+    return proxy.moved_to(idx[moved], new[moved], positions, frames)
 
 
 #: hair in front of the eyes (a fringe) stays this far (1.5 mm) in front of the lashes
@@ -197,8 +202,6 @@ def clear_of_lashes(hair: Proxy, lashes: Proxy, positions: np.ndarray) -> Proxy:
     them on the head's rest ``positions``, by changing their stored offsets (every pose
     keeps it).  Lashes stand out of the lids further than a fringe hangs in front of the
     eye, and would otherwise show through it."""
-    from dataclasses import replace
-
     from scipy.spatial import cKDTree
 
     p = np.asarray(positions, float)
@@ -220,11 +223,7 @@ def clear_of_lashes(hair: Proxy, lashes: Proxy, positions: np.ndarray) -> Proxy:
     i = np.flatnonzero(over)
     new = q[i].copy()
     new[:, 2] = front[i] + LASH_GAP
-    base = np.einsum("pk,pkc->pc", hair.weights[i], p[hair.refs[i]])
-    offsets = np.array(hair.offsets, float)
-    offsets[i] = np.einsum("pij,pj->pi", frames[i], new - base) / hair.scale(p)
-    offsets.setflags(write=False)
-    return replace(hair, offsets=offsets)
+    return hair.moved_to(i, new, p, frames)
 
 
 def proxy_names() -> tuple[str, ...]:
