@@ -61,6 +61,13 @@ MAX_FIT_TERMS = 10_000
 MAX_SCENE_IMAGES = 16
 #: pixels per side of a texture image
 MAX_IMAGE_SIDE = 8192
+#: pixels of any one image in an FDP that arrives over the network (checked from the
+#: image's header before a pixel is decoded: a 1.8 KB PNG can declare 8192x8192, 200 MB
+#: decoded); ``serve --max-image-pixels`` and ``Receiver(max_image_pixels=)`` change it
+MAX_WIRE_IMAGE_PIXELS = 2048 * 2048
+#: the side of the texture a receiver keeps for drawing (larger atlases are reduced:
+#: a call tile is at most a few hundred pixels high)
+MAX_RECEIVER_TEXTURE_SIDE = 1024
 
 # ----------------------------------------------------------------- streams
 #: frames skipped between two FBA planes.  With it the syntax bounds a plane (at most 75
@@ -98,6 +105,18 @@ MAX_MESSAGES_PER_SECOND = 200
 MAX_BYTES_PER_SECOND = 64 * KiB
 #: session headers a connection may send per minute (each one re-personalises the face)
 MAX_HEADERS_PER_MINUTE = 6
+#: seconds an FDP check (the server) or a personalisation (a receiver) may take in its
+#: worker process before the worker is killed and the FDP refused
+MAX_FDP_CHECK_SECONDS = 10.0
+MAX_PERSONALISE_SECONDS = 30.0
+#: worker processes for FDP checks and personalisation (per serve or receiving process)
+FDP_WORKERS = 2
+#: address space of one such worker process (a hostile FDP fails there, not here)
+MAX_WORKER_BYTES = 3 * 1024 * MiB
+#: memory growth per participant, measured (``bench --only-call``, tests/test_hostile_peers.py)
+#: with the worst FDP the limits allow: at a receiver, and at the server
+MAX_RECEIVER_PARTICIPANT_BYTES = 64 * MiB
+MAX_SERVER_PARTICIPANT_BYTES = 16 * MiB
 #: messages and bytes waiting for one receiver; beyond, its queue is cut back to what it
 #: needs to catch up (a slow receiver never stalls the room)
 MAX_QUEUED_MESSAGES = 1024

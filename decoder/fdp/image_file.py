@@ -29,8 +29,10 @@ def read_image(path: str | os.PathLike, what: str = "texture image") -> np.ndarr
     return decode_image(read_input_file(path, what, MAX_IMAGE_FILE_BYTES), path, what)
 
 
-def decode_image(data: bytes, source: str, what: str = "texture image") -> np.ndarray:
-    """The same from an image file's bytes (read from a file or a network message)."""
+def decode_image(data: bytes, source: str, what: str = "texture image", max_pixels: int | None = None) -> np.ndarray:
+    """The same from an image file's bytes (read from a file or a network message).
+    ``max_pixels``: refuse an image of more pixels (width x height), read from its
+    header before any pixel is decoded (the network's pixel budget)."""
     from PIL import Image, UnidentifiedImageError
 
     path = source
@@ -41,6 +43,10 @@ def decode_image(data: bytes, source: str, what: str = "texture image") -> np.nd
                 w, h = im.size
                 if max(w, h) > MAX_SIDE:
                     raise InputError(f"{what} is {w}x{h} pixels; at most {MAX_SIDE} per side are accepted", path)
+                if max_pixels is not None and w * h > max_pixels:
+                    side = int(max_pixels ** 0.5)
+                    raise InputError(f"{what} is {w}x{h} pixels; at most {max_pixels:,} ({side}x{side}) are "
+                                     "accepted from the network", path)
                 if min(w, h) < 8:
                     raise InputError(f"{what} is only {w}x{h} pixels", path)
                 if im.mode.startswith("I") or im.mode == "F":

@@ -32,7 +32,7 @@ import numpy as np
 from ..errors import InputError
 from ..limits import (
     MAX_FDP_FILE_BYTES,
-    MAX_FDP_WIRE_BYTES,
+    MAX_FDP_WIRE_BYTES, MAX_WIRE_IMAGE_PIXELS,
     MAX_IMAGE_FILE_BYTES,
     MAX_MESH_TRIANGLES,
     MAX_MESH_VERTICES,
@@ -122,10 +122,13 @@ def _parse_part(data: bytes, begins: str, what: str, not_it: str, source: str) -
     return parse_fdp(text, source)
 
 
-def unpack_fdp(blob: bytes, source: str = "<network>") -> FaceDefinition:
+def unpack_fdp(blob: bytes, source: str = "<network>",
+               max_pixels: int | None = MAX_WIRE_IMAGE_PIXELS) -> FaceDefinition:
     """Read an FDP blob back into a complete :class:`FaceDefinition` (nothing is read
     from files).  A malformed or hostile blob raises :class:`InputError` naming
-    ``source`` and the byte position in the inflated data."""
+    ``source`` and the byte position in the inflated data.  ``max_pixels``: the pixel
+    budget of each image in it, checked from the image's header (None: the file limit
+    only)."""
     from .image_file import decode_image
     from .surface import Surface, check_surface
 
@@ -148,7 +151,7 @@ def unpack_fdp(blob: bytes, source: str = "<network>") -> FaceDefinition:
         parts[kind] = raw[pos + 5:pos + 5 + n]
         pos += 5 + n
     if FDP_SCENE in parts:
-        return _unpack_substitute(parts, source)
+        return _unpack_substitute(parts, source, max_pixels)
     if SCENE_IMAGES in parts:
         raise InputError("substitute model images (part 6) without a substitute model (part 5)", source)
     if FDP_JSON not in parts:
@@ -157,7 +160,7 @@ def unpack_fdp(blob: bytes, source: str = "<network>") -> FaceDefinition:
     if TEXTURE in parts:
         if not fdp.texture_coords:
             raise InputError("a texture image without texture coordinates", source)
-        fdp.texture = decode_image(parts[TEXTURE], source, "texture image")
+        fdp.texture = decode_image(parts[TEXTURE], source, "texture image", max_pixels)
     elif fdp.texture_coords:
         raise InputError("texture coordinates without a texture image", source)
     if CALIBRATION_MESH in parts:
@@ -182,13 +185,14 @@ def unpack_fdp(blob: bytes, source: str = "<network>") -> FaceDefinition:
             raise InputError("a textured calibration mesh without its texture image", source)
         fdp.calibration = check_surface(Surface(p, t, uv, "calibration texture" if textured else None, source))
         if textured:
-            fdp.calibration_texture = decode_image(parts[CALIBRATION_TEXTURE], source, "calibration mesh texture")
+            fdp.calibration_texture = decode_image(parts[CALIBRATION_TEXTURE], source, "calibration mesh texture",
+                                                   max_pixels)
     elif CALIBRATION_TEXTURE in parts:
         raise InputError("a calibration texture without a calibration mesh", source)
     return fdp
 
 
-def _unpack_substitute(parts: dict, source: str) -> FaceDefinition:
+def _unpack_substitute(parts: dict, source: str, max_pixels: int | None) -> FaceDefinition:
     """Parts 5 and 6: a substitute model and its images."""
     from .image_file import decode_image
 
@@ -228,7 +232,7 @@ def _unpack_substitute(parts: dict, source: str) -> FaceDefinition:
                                  f"{MAX_IMAGE_FILE_BYTES:,}", source, offset=where)
             if url in images:
                 raise InputError(f"image {url[:80]!r} given twice", source, offset=where)
-            images[url] = decode_image(blob[pos + 4:pos + 4 + lp], source, "substitute model texture")
+            images[url] = decode_image(blob[pos + 4:pos + 4 + lp], source, "substitute model texture", max_pixels)
             pos += 4 + lp
         if pos != len(blob):
             raise InputError(f"{len(blob) - pos} bytes after the last image", source, offset="part 6")
