@@ -32,11 +32,12 @@ import numpy as np
 from ..errors import InputError
 from ..limits import (
     MAX_FDP_FILE_BYTES,
-    MAX_FDP_WIRE_BYTES, MAX_WIRE_IMAGE_PIXELS,
+    MAX_FDP_WIRE_BYTES,
     MAX_IMAGE_FILE_BYTES,
     MAX_MESH_TRIANGLES,
     MAX_MESH_VERTICES,
     MAX_SCENE_IMAGES,
+    MAX_WIRE_IMAGE_PIXELS,
 )
 from . import fat, vrml
 from .definition import FaceDefinition, format_fdp_vrml, parse_fdp
