@@ -496,6 +496,13 @@ class Receiver:
             p = self._by_name.get(name)
             return (p.head, p.rig, (p.name, p.generation)) if p is not None else self._gone_heads.get(name)
 
+    def fdp_digest(self, name: str) -> str:
+        """The SHA-256 (hex) of ``name``'s FDP blob as received ('' without an FDP, or
+        when ``name`` is not present): equal digests mean the same face."""
+        with self._lock:
+            p = self._by_name.get(name)
+            return p.fdp_digest if p is not None else ""
+
     def pose_of(self, name: str, values: np.ndarray):
         """``(head, pose, key)``: ``values`` on ``name``'s head (the last one it had, if it
         has left): for rendering every frame of :meth:`take`."""
