@@ -29,7 +29,7 @@ from typing import IO, Iterator
 
 from .errors import OutputError
 
-__all__ = ["atomic_output", "check_writable", "check_folder_writable", "output_target", "own_descriptor"]
+__all__ = ["OutputSet", "atomic_output", "check_writable", "check_folder_writable", "output_target", "own_descriptor"]
 
 
 #: how long a FIFO output waits for a reader (seconds) before it is an error
@@ -182,3 +182,147 @@ def check_folder_writable(folder: str, name: str | None = None) -> None:
     os.close(fd)
     with contextlib.suppress(OSError):
         os.unlink(probe)
+
+
+class OutputSet:
+    """The outputs of one command, written all together or not at all.
+
+    Every output is written first to a temporary file beside its target (any writer can
+    write it: :meth:`path` gives its name, :meth:`open` opens it); nothing appears under
+    the targets' names until :meth:`commit`, which renames them into place one after the
+    other.  :meth:`discard` (or leaving the ``with`` block by an exception) removes every
+    temporary file, and the folders :meth:`folder` created, so that a command that fails
+    leaves nothing behind.  A special target (``/dev/null``, ``/dev/stdout``, a FIFO) is
+    staged in a private temporary folder and written through at commit, before the
+    renames (it cannot be taken back).
+
+    >>> with OutputSet() as out:
+    ...     save_png(out.path("a.png"), image)    # a.png appears at the end of the block
+    """
+
+    def __init__(self) -> None:
+        self._staged: list[tuple[str, str, str, bool]] = []    # (name given, temporary, target, special)
+        self._folders: list[str] = []                          # created here, removed on discard
+        self._private: str | None = None
+        self._done = False
+
+    def __enter__(self) -> "OutputSet":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.discard()
+
+    def folder(self, path: str | os.PathLike) -> None:
+        """Make sure folder ``path`` exists (its parent must): it is created now if it is
+        missing, and removed again on :meth:`discard` (if nothing else was put there)."""
+        path = os.fspath(path)
+        if os.path.isdir(path):
+            check_folder_writable(path)
+            return
+        parent = os.path.dirname(os.path.abspath(path))
+        if os.path.lexists(path):
+            raise OutputError(f"{path}: exists and is not a folder")
+        if not os.path.isdir(parent):
+            raise OutputError(f"{path}: folder {parent} does not exist")
+        try:
+            os.mkdir(path)
+        except OSError as exc:
+            raise OutputError(f"{path}: cannot create the folder ({exc.strerror})") from None
+        self._folders.append(os.path.abspath(path))
+        check_folder_writable(path)
+
+    def path(self, path: str | os.PathLike) -> str:
+        """The temporary file to write ``path``'s content to (created, empty); it becomes
+        ``path`` at :meth:`commit`.  The destination is checked here
+        (:func:`check_writable`)."""
+        if self._done:
+            raise RuntimeError("this OutputSet has been committed or discarded")
+        path = os.fspath(path)
+        check_writable(path)
+        target, special = output_target(path)
+        if special:
+            if self._private is None:
+                self._private = tempfile.mkdtemp(prefix="mpeg4face-")
+            folder = self._private
+        else:
+            folder = os.path.dirname(os.path.abspath(target))
+        # the extension is kept (writers may look at it); the rest of the name is not needed
+        ext = os.path.splitext(os.path.basename(target))[1]
+        ext = ext if ext.isascii() and ext[1:].isalnum() else ""
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=ext, dir=folder)
+        except OSError as exc:
+            raise OutputError(f"{path}: cannot write here ({exc.strerror})") from None
+        os.close(fd)
+        self._staged.append((path, tmp, target, special))
+        return tmp
+
+    @contextlib.contextmanager
+    def open(self, path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
+        """Open the temporary file of ``path`` for writing (see :meth:`path`)."""
+        tmp = self.path(path)
+        try:
+            with open(tmp, mode) as fh:
+                yield fh
+        except OSError as exc:
+            raise OutputError(f"{os.fspath(path)}: cannot write ({exc.strerror or exc})") from None
+
+    @property
+    def names(self) -> list[str]:
+        """The outputs staged so far, as named."""
+        return [s[0] for s in self._staged]
+
+    def commit(self) -> None:
+        """Put every output in place: special targets written through first, then the
+        temporary files renamed onto their targets (an existing file keeps its
+        permissions)."""
+        if self._done:
+            return
+        try:
+            for name, tmp, target, special in self._staged:
+                if special:
+                    with open(tmp, "rb") as src, atomic_output(name, "wb") as dst:
+                        while True:
+                            block = src.read(1 << 20)
+                            if not block:
+                                break
+                            dst.write(block)
+            for name, tmp, target, special in self._staged:
+                if special:
+                    continue
+                try:
+                    try:
+                        mode = stat.S_IMODE(os.stat(target).st_mode)
+                    except OSError:
+                        mode = 0o666 & ~_umask()
+                    os.chmod(tmp, mode)
+                    os.replace(tmp, target)
+                except OSError as exc:
+                    raise OutputError(f"{name}: cannot write ({exc.strerror or exc})") from None
+        except BaseException:
+            self.discard()
+            raise
+        self._done = True
+        self._cleanup_private()
+
+    def discard(self) -> None:
+        """Remove every temporary file and the folders created here (if empty)."""
+        for _name, tmp, _target, _special in self._staged:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+        for folder in reversed(self._folders):
+            with contextlib.suppress(OSError):
+                os.rmdir(folder)
+        self._folders = []
+        self._cleanup_private()
+        self._done = True
+
+    def _cleanup_private(self) -> None:
+        if self._private is not None:
+            import shutil
+
+            shutil.rmtree(self._private, ignore_errors=True)
+            self._private = None

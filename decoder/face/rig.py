@@ -46,12 +46,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InputError
 from . import tables
 from .fap_fields import BiharmonicSystem, geodesic_distance
 from .head import MATERIALS, HeadModel, load_generic_head
 from .mesh import edges_of
 
-__all__ = ["FaceRig", "Pose", "generic_rig", "fap_vector", "JAW_FAPS", "EYELID_FAPS"]
+__all__ = ["FaceRig", "Pose", "generic_rig", "fap_vector", "check_pose", "reach_error", "JAW_FAPS", "EYELID_FAPS",
+           "MAX_POSE_COORDINATE"]
+
+#: the largest magnitude a vertex coordinate of a pose may reach (model units), for every
+#: head and every rig (also a substitute model's).  A thousand times the largest
+#: coordinate a reader accepts (``limits.MAX_COORDINATE``): far beyond any real motion,
+#: and far inside float32 (3.4e38), so that a pose is finite and its squares and cross
+#: products (normals) stay finite in float64.  A rig whose largest reachable displacement
+#: within its FAP ranges goes beyond it is refused when it is built.
+MAX_POSE_COORDINATE = 1e15
 
 JAW_FAPS = (3, 14, 15)
 EYELID_FAPS = (19, 20, 21, 22)
@@ -90,6 +100,25 @@ def fap_vector(values: dict[int | str, float] | None = None) -> np.ndarray:
     return out
 
 
+def check_pose(positions: np.ndarray, source: str) -> None:
+    """An :class:`InputError` naming ``source`` unless every coordinate of ``positions`` is
+    finite and within :data:`MAX_POSE_COORDINATE` (a pose is never returned otherwise)."""
+    p = np.asarray(positions)
+    if p.size and not float(np.abs(p).max()) <= MAX_POSE_COORDINATE:    # (NaN fails too)
+        bad = np.flatnonzero(~(np.abs(p).reshape(len(p), -1).max(axis=1) <= MAX_POSE_COORDINATE))
+        raise InputError(f"this frame moves {len(bad):,} vertices (the first: {int(bad[0])}) beyond "
+                         f"{MAX_POSE_COORDINATE:g} model units or to a value that is not finite: the face's "
+                         "coordinates or animation are out of scale", source)
+
+
+def reach_error(bound: float, what: str, source: str) -> None:
+    """An :class:`InputError` naming ``source`` unless ``bound`` (the largest coordinate a
+    rig can reach) is finite and within :data:`MAX_POSE_COORDINATE`."""
+    if not (np.isfinite(bound) and bound <= MAX_POSE_COORDINATE):
+        raise InputError(f"{what} can move a vertex as far as {bound:.3g} model units from the origin, beyond "
+                         f"{MAX_POSE_COORDINATE:g}: its coordinates or animation are out of scale", source)
+
+
 @dataclass
 class Pose:
     """One animated frame: what the renderer draws."""
@@ -123,11 +152,18 @@ class FaceRig:
     #: the built-in FAP interpolation rules for streams played on this face
     interpolation = None
 
-    def __init__(self, head: HeadModel, template: "FaceRig | None" = None):
+    def __init__(self, head: HeadModel, template: "FaceRig | None" = None, source: str = "the head"):
         """``template``: a rig of a head with the same mesh (the generic head's, for a
         personalised head).  Its fields are unitless weights per vertex and carry over
-        unchanged: only the geometric parts (pivots, lids, neck) are measured again."""
+        unchanged: only the geometric parts (pivots, lids, neck) are measured again.
+        ``source`` names the head in errors (its FDP): a head that the FAPs, within their
+        ranges, could move beyond :data:`MAX_POSE_COORDINATE` is refused here."""
         self.head = head
+        self.source = source
+        if not np.all(np.isfinite(head.positions)) or \
+                float(np.abs(head.positions).max(initial=0.0)) > MAX_POSE_COORDINATE:
+            reach_error(float(np.abs(np.nan_to_num(head.positions, nan=np.inf)).max(initial=0.0)),
+                        "the head (neutral)", source)
         self.fapu = head.fapu
         p = head.positions
         n = head.n_vertices
@@ -304,6 +340,29 @@ class FaceRig:
         self.neck_weight = w
         self._neck_partial = np.flatnonzero(w < 1.0 - 1e-6)
         self._neutral32 = np.ascontiguousarray(p, np.float32)
+        reach_error(self.reach(), "the FAPs on this head", source)
+
+    def reach(self) -> float:
+        """A bound on the largest coordinate magnitude any pose of this rig can have (FAP
+        values clamped to their ranges): the neutral head, plus every field's largest
+        displacement, plus what the rotations about their pivots and the translations can
+        add."""
+        with np.errstate(all="ignore"):
+            vmax = np.maximum(np.abs(self._lo), np.abs(self._hi)) * np.abs(self._units)
+            bound = float(np.abs(self.head.positions).max(initial=0.0))
+            if self._skin_fields.size:
+                bound += float((np.abs(self._skin_fields).astype(np.float64) @ vmax[self._skin_fap_index]).max())
+            if self._tongue_fields.size:
+                bound += float((np.abs(self._tongue_fields) @ vmax[self._tongue_fap_index]).max())
+            jaw = vmax[list(np.asarray(JAW_FAPS) - 1)].sum()
+            bound += 2 * float(np.linalg.norm(self._chin - self.jaw_pivot)) + float(jaw)
+            thrust = float(vmax[[26, 27]].max())
+            eyes = float(np.abs(self._eye_centres).max(initial=0.0)) * np.sqrt(3)
+            # each rotation about a pivot c moves a point by at most 2 |c| further out
+            for c in (self.jaw_pivot, self.head_pivot, self._roll_axis_point):
+                bound += 2 * float(np.linalg.norm(c))
+            bound += 2 * 2 * eyes + thrust + 2 * float(self.head.eye_radius)      # eyeballs and lids
+        return bound if np.isfinite(bound) else float("inf")
 
     # ------------------------------------------------------------------ eyelid building
     def _build_lid(self, side, k, ps, skin_tri, ns, skin_lo, fp):
@@ -408,7 +467,9 @@ class FaceRig:
                 pos[part] = _rotvec_batch(before, c, axis, angle * self.neck_weight[part])
         irisd = self.fapu.IRISD
         pupil0 = head.pupil_radius * 2
-        scales = tuple(float(np.clip((pupil0 + v[k] * irisd) / pupil0, 0.1, 2.8)) for k in (28, 29))
+        scales = tuple(float(np.clip(np.nan_to_num((pupil0 + v[k] * irisd) / pupil0, nan=1.0), 0.1, 2.8))
+                       for k in (28, 29))
+        check_pose(pos, self.source)
         return Pose(pos, scales)
 
     def jaw_transform(self, open_m: float, thrust_m: float, shift_m: float):

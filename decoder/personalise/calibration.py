@@ -67,6 +67,11 @@ PARTIAL_ROUNDS = 3
 #: a closest point counts as inside a partial scan when the way to it is this close to
 #: the triangle's normal (cosine)
 BORDER_COS = 0.8
+#: fewer head vertices than this on the calibration mesh after the first placement: the
+#: mesh and the feature points have nothing in common (nothing can be fitted)
+MIN_PLACED = 3
+#: feature points named in that error, the farthest first
+NAMED_POINTS = 8
 #: the median distance of the skin feature points from the calibration mesh, as a
 #: fraction of the head's size, beyond which the mesh is taken to be in other units or
 #: another frame
@@ -183,13 +188,15 @@ def project_onto_cylinder_triangles(points_uv: np.ndarray, near: np.ndarray, pos
 # --------------------------------------------------------------------------- the fit
 
 def fit_to_surface(head: HeadModel, surface: Surface, targets: np.ndarray, weights=None, prior=None,
-                   rest: np.ndarray | None = None) -> CalibrationFit:
+                   rest: np.ndarray | None = None, given=None) -> CalibrationFit:
     """Fit ``head`` (personalised: its feature points on ``targets``) to ``surface``
     (already in the head's frame and units).  ``weights``: the head's DFFD weights, for
     the exact feature-point correction.  ``prior`` (an :class:`~.prior.IdentityPrior`
     on the generic head, whose positions are ``rest``): when the surface covers only
     part of the head (a face scan), the rest of the head takes the prior's shape fitted
-    to the part it covers (see :func:`complete_with_prior`)."""
+    to the part it covers (see :func:`complete_with_prior`).  ``given``: the indices of
+    the feature points the FDP gave (the others were completed), named when the mesh and
+    the points have nothing in common (an :class:`InputError`)."""
     from ..face.fap_fields import cotangent_laplacian, geodesic_distance
     from ..face.mesh import closest_surface_points
     from .texture_fit import expanded_triangulation
@@ -237,6 +244,9 @@ def fit_to_surface(head: HeadModel, surface: Surface, targets: np.ndarray, weigh
     for round_ in range(ROUNDS):
         new, placed, resolved, triangle, barycentric = _place(pt, surface, q, idx, ref, n, outer, tri_outer, n0, size,
                                                               mean_op, border_check=partial)
+        if round_ == 0 and int(placed[outer].sum()) < MIN_PLACED:
+            raise InputError(_nothing_in_common(int(placed[outer].sum()), fps, np.asarray(targets, float), surface,
+                                                size, given), surface.source)
         if round_ == 0 and prior is not None and rest is not None and placed[outer].mean() < PARTIAL_COVERAGE:
             # a partial scan (a face): what it does not cover follows the prior's shape
             # fitted to what it does, blended into the scan harmonically below
@@ -286,6 +296,25 @@ def fit_to_surface(head: HeadModel, surface: Surface, targets: np.ndarray, weigh
                           prior_weights)
 
 
+def _nothing_in_common(count: int, fps, targets: np.ndarray, surface: Surface, size: float, given=None) -> str:
+    """The error when (almost) no vertex lands on the calibration mesh, naming the feature
+    points that lie farthest off it."""
+    from ..face.mesh import closest_surface_points
+
+    _, gap, _ = closest_surface_points(targets, surface.positions, surface.triangles)
+    gap = np.where(np.isfinite(gap), gap, np.inf)
+    if given is not None:
+        keep = np.zeros(len(gap), bool)
+        keep[np.asarray(list(given), np.int64)] = True
+        gap = np.where(keep, gap, -1.0)
+    far = [i for i in np.argsort(-gap) if gap[i] > MAX_FEATURE_POINT_GAP * size][:NAMED_POINTS]
+    where = (f"feature points {', '.join(fps.labels[i] for i in far)} lie far off it (the farthest "
+             f"{gap[far[0]] / size:.3g} times the head's size away)" if far
+             else "the mesh does not cover the head where its feature points put it")
+    return (f"{count} vertices of the head land on the calibration mesh, so the fit has no points in common with "
+            f"it: {where}; are the points and the mesh in one frame and in the same units?")
+
+
 def _neighbour_average(mean_op, idx, values, valid, rounds: int = 4):
     """Average of ``values`` (rows for the vertices ``idx``) over their neighbourhood
     (a few rings), counting only the ``valid`` rows."""
@@ -306,9 +335,13 @@ def complete_with_prior(prior, rest: np.ndarray, positions: np.ndarray, covered:
     ``covered`` vertices: ``(positions of the whole head (N, 3), mode coefficients)``.
     ``rest``: the generic head the modes displace; ``noise``: the misfit allowed per
     vertex, as a fraction of the head's height (it sets the Gaussian prior's weight)."""
+    from .degenerate import DegenerateFit, solve
     from .feature_points import fit_similarity
 
     sel = np.flatnonzero(covered)
+    if len(sel) < 3:
+        raise DegenerateFit(f"{len(sel)} vertices of the head land on the calibration mesh: the shape prior cannot be "
+                            "fitted to it")
     K = len(prior.modes)
     A = prior.modes[:, sel].reshape(K, -1).astype(np.float64).T             # (3P, K)
     lam = (noise * prior.height) ** 2
@@ -316,9 +349,9 @@ def complete_with_prior(prior, rest: np.ndarray, positions: np.ndarray, covered:
     model = rest.copy()
     w = np.zeros(K)
     for _ in range(PARTIAL_ROUNDS):
-        sim = fit_similarity(model[sel], positions[sel])
+        sim = fit_similarity(model[sel], positions[sel], "the head's vertices on the calibration mesh")
         x = sim.inverse().apply(positions[sel])
-        w = np.linalg.solve(G, A.T @ (x - rest[sel]).ravel())
+        w = solve(G, A.T @ (x - rest[sel]).ravel(), "the shape prior's fit to the calibration mesh")
         model = rest + prior.shape(w)
     return sim.apply(model), w
 
@@ -453,7 +486,7 @@ def _repair_folds(head: HeadModel, new: np.ndarray, pos0: np.ndarray, L, fps, me
 
 
 def _harmonic(L, n, known, values):
-    from scipy.sparse.linalg import spsolve
+    from .degenerate import spsolve
 
     mask = np.zeros(n, bool)
     mask[known] = True
@@ -466,7 +499,7 @@ def _harmonic(L, n, known, values):
     b = -(L[unknown][:, known] @ values)
     from scipy.sparse import diags
     A = A + diags(np.full(len(unknown), 1e-9 * abs(A).max()))
-    sol = spsolve(A, b)
+    sol = spsolve(A, b, "the smooth completion of the calibration fit")
     out[unknown] = np.asarray(sol).reshape(len(unknown), -1)
     return out
 

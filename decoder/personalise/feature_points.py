@@ -24,8 +24,13 @@ import numpy as np
 from scipy.spatial import Delaunay
 
 from .cylindrical import cylindrical_projection
+from .degenerate import DegenerateFit, require_finite, svd
 
-__all__ = ["Similarity", "fit_similarity", "interpolate_missing"]
+__all__ = ["Similarity", "fit_similarity", "interpolate_missing", "check_outlying_points", "OUTLIER_FACTOR"]
+
+#: a given feature point this many times farther from the points' median than the median
+#: point is is taken for a mistake (other units, a typo): the sample FDPs reach 4.4
+OUTLIER_FACTOR = 50.0
 
 
 @dataclass(frozen=True)
@@ -43,19 +48,56 @@ class Similarity:
         return Similarity(1.0 / self.scale, R.T, -(self.translation @ R) / self.scale)
 
 
-def fit_similarity(src: np.ndarray, dst: np.ndarray) -> Similarity:
-    """Least-squares ``dst ~ s R src + t`` (Umeyama), R a proper rotation."""
-    src = np.asarray(src, float)
-    dst = np.asarray(dst, float)
+def fit_similarity(src: np.ndarray, dst: np.ndarray, what: str = "the points") -> Similarity:
+    """Least-squares ``dst ~ s R src + t`` (Umeyama), R a proper rotation.  ``what`` names
+    the points in the :class:`~.degenerate.DegenerateFit` raised when they cannot
+    determine it: fewer than 3, not finite, or all in one place or on one line (on
+    either side)."""
+    src = np.asarray(src, float).reshape(-1, 3)
+    dst = np.asarray(dst, float).reshape(-1, 3)
+    if len(src) != len(dst):
+        raise ValueError("fit_similarity: src and dst differ in length")
+    if len(src) < 3:
+        raise DegenerateFit(f"{what}: {len(src)} in common, at least 3 are needed for an alignment")
+    require_finite(what, src, dst)
     ms, md = src.mean(0), dst.mean(0)
     a, b = src - ms, dst - md
+    for side in (a, b):
+        spread = svd(side, what, compute_uv=False)
+        if not spread[1] > 1e-9 * max(spread[0], 1e-300):
+            raise DegenerateFit(f"{what} lie in one place or on one line: no alignment is determined")
     var = (a ** 2).sum() / len(a)
-    U, S, Vt = np.linalg.svd(b.T @ a / len(a))
+    U, S, Vt = svd(b.T @ a / len(a), what)
     d = np.sign(np.linalg.det(U @ Vt))
     D = np.diag([1.0, 1.0, d])
     R = U @ D @ Vt
     s = float((S * np.diag(D)).sum() / var) if var > 0 else 1.0
     return Similarity(s, R, md - s * ms @ R.T)
+
+
+def check_outlying_points(labels, points: np.ndarray, source: str) -> None:
+    """An :class:`~..errors.InputError` naming ``source`` and the feature points (of
+    ``labels``) that are not finite or lie :data:`OUTLIER_FACTOR` times farther from the
+    points' median than the median point: one such point would take the whole alignment
+    with it (the rest of the face shrunk onto one spot)."""
+    from ..errors import InputError
+
+    pts = np.asarray(points, float).reshape(-1, 3)
+    bad = [labels[i] for i in np.flatnonzero(~np.isfinite(pts).all(axis=1))]
+    if bad:
+        raise InputError(f"feature points {', '.join(bad[:8])} are not finite", source)
+    if len(pts) < 3:
+        return
+    d = np.linalg.norm(pts - np.median(pts, axis=0), axis=1)
+    typical = float(np.median(d))
+    if not typical > 0:
+        return
+    far = np.flatnonzero(d > OUTLIER_FACTOR * typical)
+    if len(far):
+        far = far[np.argsort(-d[far])]
+        raise InputError(f"feature points {', '.join(labels[i] for i in far[:8])} lie far from the others "
+                         f"({d[far[0]] / typical:.3g} times as far from their median as the typical point): "
+                         "check their units and values", source)
 
 
 def interpolate_missing(generic: np.ndarray, given: dict[int, np.ndarray], axis_xz, radius) -> tuple[np.ndarray, list[int]]:

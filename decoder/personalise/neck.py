@@ -101,12 +101,12 @@ def clean_neck_cut(generic: HeadModel, positions: np.ndarray) -> np.ndarray:
     """``positions`` (N, 3, model units, the generic head's frame) of a personalised
     head with its neck cut planar, horizontal and smooth (see the module's steps); the
     generic head's topology gives the rim and the cap."""
-    from scipy.sparse.linalg import spsolve
-
     from ..face.fap_fields import cotangent_laplacian
+    from .degenerate import lstsq, require_finite, spsolve
 
     loop, cap_rim, centre = neck_loop(generic)
     q = np.array(positions, float)
+    require_finite("the head's neck", q)
     r = q[loop]
     y = float(r[:, 1].mean())
     c = r[:, [0, 2]].mean(axis=0)
@@ -116,7 +116,7 @@ def clean_neck_cut(generic: HeadModel, positions: np.ndarray) -> np.ndarray:
     # least-squares Fourier series of the radius over the rim's angles
     k = np.arange(1, HARMONICS + 1)
     A = np.c_[np.ones(len(ang)), np.cos(np.outer(ang, k)), np.sin(np.outer(ang, k))]
-    coef, *_ = np.linalg.lstsq(A, rad, rcond=None)
+    coef = lstsq(A, rad, "the neck's cut", min_rows=A.shape[1])
     smooth = A @ coef
     new = np.empty_like(r)
     new[:, 0] = c[0] + smooth * np.cos(ang)
@@ -163,7 +163,7 @@ def clean_neck_cut(generic: HeadModel, positions: np.ndarray) -> np.ndarray:
         b = -(L[free][:, np.flatnonzero(fixed)] @ vals[fixed])
         from scipy.sparse import diags
 
-        sol = spsolve(Lf + diags(np.full(len(free), 1e-12)), b)
+        sol = spsolve(Lf + diags(np.full(len(free), 1e-12)), b, "the neck's smooth blend")
         vals[free] = np.asarray(sol).reshape(len(free), 3)
     out[idx] += vals
     out[loop] = new

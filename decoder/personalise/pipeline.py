@@ -49,7 +49,8 @@ from ..face.head import HeadModel
 from ..fdp.definition import FaceDefinition
 from .cylindrical import head_cylinder
 from .dffd import DffdWeights, dffd_weights
-from .feature_points import Similarity, fit_similarity, interpolate_missing
+from .degenerate import DegenerateFit
+from .feature_points import Similarity, check_outlying_points, fit_similarity, interpolate_missing
 from .prior import identity_prior
 from .repair import (
     correct_residual_smoothly,
@@ -80,7 +81,16 @@ def personalise(head: HeadModel, fdp: FaceDefinition, weights: DffdWeights | Non
     """Turn ``head`` (the generic head) into the FDP's face; see the module docstring.
     ``prior``: fit the statistical shape prior first (:mod:`.prior`; heads of the
     generic topology, FDPs without a calibration mesh), else the seed's method alone
-    (cylindrical interpolation of the missing points, then the DFFD)."""
+    (cylindrical interpolation of the missing points, then the DFFD).  Whatever the
+    FDP, the result is a finite head or an :class:`InputError` naming the FDP (a fit
+    that has too little to go on included: :class:`~.degenerate.DegenerateFit`)."""
+    try:
+        return _personalise(head, fdp, weights, prior)
+    except DegenerateFit as exc:
+        raise InputError(exc.message, fdp.source) from None
+
+
+def _personalise(head: HeadModel, fdp: FaceDefinition, weights: DffdWeights | None, prior: bool) -> Personalisation:
     t0 = time.perf_counter()
     labels_all = tables.feature_point_labels()
     fps = head.feature_points
@@ -89,7 +99,8 @@ def personalise(head: HeadModel, fdp: FaceDefinition, weights: DffdWeights | Non
     index = [labels_all.index(k) for k in labels]
     if len(index) < 4:
         raise InputError(f"only {len(index)} usable feature points; at least 4 are needed", fdp.source)
-    sim = fit_similarity(pts, generic[index])
+    check_outlying_points(labels, pts, fdp.source)
+    sim = fit_similarity(pts, generic[index], "the feature points")
     if not (np.isfinite(sim.scale) and sim.scale > 0):
         raise InputError("the feature points cannot be aligned to a face (degenerate)", fdp.source)
     # with a calibration mesh the scan gives the shape, and the fit to it starts from the
@@ -132,7 +143,7 @@ def personalise(head: HeadModel, fdp: FaceDefinition, weights: DffdWeights | Non
         new_eye_centres[k] = head.eye_centres[k] + shift
     for part in ("teeth_upper", "teeth_lower", "tongue"):
         sl = head.part(part)
-        s = fit_similarity(head.positions[sl], pos[sl])
+        s = fit_similarity(head.positions[sl], pos[sl], f"the deformed {part}")
         pos[sl] = s.apply(head.positions[sl])
     keep_lids_off_the_eyes(head, pos, new_eye_centres)
     correct_residual_smoothly(head, weights, pos, targets)
@@ -152,7 +163,7 @@ def personalise(head: HeadModel, fdp: FaceDefinition, weights: DffdWeights | Non
     calibration = None
     if fdp.has_calibration_mesh():
         new_head, calibration = _calibrate(new_head, head, fdp, sim, targets, weights,
-                                           identity_prior(head) if prior else None)
+                                           identity_prior(head) if prior else None, index)
         notes.append(f"calibration mesh: {int(calibration.fit.placed.sum())} vertices placed on it, "
                      f"{int(calibration.fit.resolved.sum())} of them by the fold fallback, "
                      f"{int(calibration.fit.filled.sum())} interpolated")
@@ -188,7 +199,7 @@ class Calibration:
 
 
 def _calibrate(new_head: HeadModel, generic: HeadModel, fdp: FaceDefinition, sim: Similarity, targets, weights,
-               shape_prior=None):
+               shape_prior=None, given=None):
     """Fit the personalised head to the FDP's calibration mesh (see :mod:`.calibration`;
     ``shape_prior`` completes a partial one)."""
     from ..fdp.surface import Surface
@@ -196,7 +207,7 @@ def _calibrate(new_head: HeadModel, generic: HeadModel, fdp: FaceDefinition, sim
 
     surface = fdp.calibration_surface()
     moved = Surface(sim.apply(surface.positions), surface.triangles, surface.corner_uv, surface.image, surface.source)
-    fit = fit_to_surface(new_head, moved, targets, weights, shape_prior, generic.positions)
+    fit = fit_to_surface(new_head, moved, targets, weights, shape_prior, generic.positions, given)
     pos = fit.positions
     if not np.all(np.isfinite(pos)):
         raise InputError("fitting the calibration mesh gave a mesh that is not finite", surface.source)

@@ -30,6 +30,7 @@ from importlib import resources
 import numpy as np
 
 from ..face.head import HeadModel
+from .degenerate import solve
 from .feature_points import Similarity, fit_similarity
 
 __all__ = ["MODES", "NOISE", "IdentityPrior", "PriorFit", "identity_prior", "prior_data"]
@@ -77,14 +78,14 @@ class IdentityPrior:
         B = self.basis[:K][:, idx].reshape(K, -1).T                 # (3P, K)
         lam = (float(noise) * self.height) ** 2
         A = B.T @ B + lam * np.eye(K)
-        sim = fit_similarity(pts, generic_fp[idx])
+        sim = fit_similarity(pts, generic_fp[idx], "the feature points")
         w = np.zeros(K)
         model = np.asarray(generic_fp, float)
         for _ in range(ROUNDS):
             r = (sim.apply(pts) - generic_fp[idx]).ravel()
-            w = np.linalg.solve(A, B.T @ r)
+            w = solve(A, B.T @ r, "the shape prior's fit to the feature points")
             model = generic_fp + np.tensordot(w, self.basis[:K], axes=1)
-            sim = fit_similarity(pts, model[idx])
+            sim = fit_similarity(pts, model[idx], "the feature points")
         return PriorFit(w, sim, model)
 
 

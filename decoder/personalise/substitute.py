@@ -45,12 +45,13 @@ from ..errors import InputError
 from ..face import tables
 from ..face.fapu import fapu_from_feature_points
 from ..face.head import MATERIALS, PART_NAMES, FeaturePointSet, HeadModel, HeadTexture
-from ..face.rig import Pose
+from ..face.rig import MAX_POSE_COORDINATE, Pose, check_pose, reach_error
 from ..fdp import vrml
 from ..fdp.definition import FaceDefinition
 from .colour import srgb_to_linear
 from .cylindrical import head_cylinder
-from .feature_points import fit_similarity, interpolate_missing
+from .degenerate import DegenerateFit
+from .feature_points import check_outlying_points, fit_similarity, interpolate_missing
 
 __all__ = ["DEFAULT_COLOR", "TableRig", "substitute_model", "table_coefficients"]
 
@@ -96,6 +97,7 @@ class TableRig:
     def __init__(self, head: HeadModel, instances, face_tables, fapu, source: str = "<fdp>"):
         self.head = head
         self.fapu = fapu
+        self.source = source
         self.tables = tuple(face_tables)
         # channels: 0..67 the FAPs (their values), 68.. the tabled visemes / expressions
         self.high_channels = {}
@@ -188,6 +190,49 @@ class TableRig:
         for t in self._transforms:
             t.rotations.sort(key=lambda r: r[0])
         self.tabled = frozenset(t.fap for t in self.tables if t.fap > 2)
+        reach_error(self.reach(), "its Face Animation Tables", source)
+
+    def reach(self) -> float:
+        """A bound on the largest coordinate magnitude any pose can have: FAP values within
+        the rig's clamp (+-_VALUE_LIMIT FAP units), viseme and expression weights within
+        0..63; every table interval at its largest share, every transform at its largest
+        scale and translation (rotations keep lengths)."""
+        with np.errstate(all="ignore"):
+            high = self._fap_of >= tables.FAP_COUNT
+            top = np.where(high, _HIGH_MAX, _VALUE_LIMIT)
+            bottom = np.where(high, 0.0, -_VALUE_LIMIT)
+            zero = np.clip(0.0, self._lo, self._hi)
+            share = np.maximum(np.abs(np.clip(top, self._lo, self._hi) - zero),
+                               np.abs(np.clip(bottom, self._lo, self._hi) - zero))
+            comp = np.abs(self._local0_flat)
+            if self._matrix.shape[1] and self._matrix.nnz:
+                comp = comp + abs(self._matrix) @ share
+            local = np.sqrt((comp.reshape(-1, 3) ** 2).sum(axis=1)) if len(comp) else np.zeros(0)
+            # per transform: |M p| <= gain |p| + shift
+            limits = np.full(self.n_channels, _VALUE_LIMIT)
+            limits[tables.FAP_COUNT:] = _HIGH_MAX
+            affine = []
+            for t in self._transforms:
+                if not (t.rotations or t.translations or t.scales):
+                    m = t.matrix
+                    affine.append((float(np.linalg.norm(m[:3, :3], 2)), float(np.linalg.norm(m[:3, 3]))))
+                    continue
+                f = t.fields
+                s = np.abs(np.asarray(f["scale"], np.float64)) * (
+                    1.0 + sum((np.abs(d) * limits[c] for c, d in t.scales), np.zeros(3)))
+                move = float(np.linalg.norm(f["translation"])) + sum(
+                    float(np.linalg.norm(d)) * limits[c] for c, d in t.translations)
+                centre = float(np.linalg.norm(f["center"]))
+                gain = float(s.max())
+                affine.append((gain, move + centre + gain * centre))
+            bound = 0.0
+            for a, b, base, chain in self._instances:
+                x = float(local[base:base + (b - a)].max(initial=0.0))
+                for k in reversed(chain):          # the innermost transform first
+                    g, sh = affine[k]
+                    x = g * x + sh
+                bound = max(bound, x)
+        return bound if np.isfinite(bound) else float("inf")
 
     # ---------------------------------------------------------------- frames
     @property
@@ -257,6 +302,7 @@ class TableRig:
                 # in float32, the output's precision (numpy's float64 (N, 3) x (3, 3) is slow)
                 np.matmul(p.astype(np.float32), M[:3, :3].T.astype(np.float32), out=out[a:b])
                 out[a:b] += M[:3, 3].astype(np.float32)
+        check_pose(out, self.source)
         return Pose(out)
 
     @staticmethod
@@ -312,9 +358,17 @@ def substitute_model(fdp: FaceDefinition, generic: HeadModel) -> tuple[HeadModel
     triangles = np.concatenate(tri).astype(np.int32)
     if not np.all(np.isfinite(positions)):
         raise InputError("the face scene graph's vertices are not finite after its transforms", source)
+    if float(np.abs(positions).max(initial=0.0)) > MAX_POSE_COORDINATE:
+        far = int(np.argmax(np.abs(positions).max(axis=1)))
+        raise InputError(f"the face scene graph's vertex {far} lies at {float(np.abs(positions[far]).max()):.3g} "
+                         f"after its transforms, beyond {MAX_POSE_COORDINATE:g}: its coordinates are out of scale",
+                         source)
     n = len(positions)
     albedo = np.concatenate(albedo).astype(np.float32)
-    points, fapu = _feature_points(fdp, positions, generic)
+    try:
+        points, fapu = _feature_points(fdp, positions, generic)
+    except DegenerateFit as exc:
+        raise InputError(exc.message, source) from None
     labels = tables.feature_point_labels()
     fp_array = np.asarray([points[k] for k in labels])
     near = _nearest_vertices(positions, fp_array)
@@ -329,7 +383,7 @@ def substitute_model(fdp: FaceDefinition, generic: HeadModel) -> tuple[HeadModel
         lip=np.zeros(n, np.float32), lip_color=np.asarray(srgb_to_linear(np.array([0.62, 0.36, 0.36])), np.float32),
         lip_pairs=np.zeros((0, 2), np.int64), contours={}, eye_dir=np.zeros((n, 4), np.float32), eye_centres=eyes,
         eye_radius=float(irisd0), iris_radius=float(irisd0 / 2), pupil_radius=float(irisd0 / 6),
-        feature_points=fps, units="the substitute model's own units")
+        feature_points=fps, units="the substitute model's own units", look=fdp.look)
     head._cache["fapu"] = fapu
     if any(img is not None for img in images):
         head.texture = _atlas(fdp, instances, uv_corners, images)
@@ -351,7 +405,8 @@ def _feature_points(fdp: FaceDefinition, positions: np.ndarray, generic: HeadMod
     given = {labels.index(k): np.asarray(v, np.float64) for k, v in fdp.points.items()}
     g = np.asarray([generic.feature_point_positions()[k] for k in labels])
     idx = sorted(given)
-    sim = fit_similarity(np.asarray([given[i] for i in idx]), g[idx])     # scene -> generic frame
+    check_outlying_points([labels[i] for i in idx], np.asarray([given[i] for i in idx]).reshape(-1, 3), fdp.source)
+    sim = fit_similarity(np.asarray([given[i] for i in idx]).reshape(-1, 3), g[idx], "the feature points")
     aligned = {i: sim.apply(given[i][None])[0] for i in idx}
     cyl = head_cylinder(generic.positions)
     done, _ = interpolate_missing(g, aligned, cyl.axis_xz, cyl.radius)

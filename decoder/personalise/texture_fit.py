@@ -45,6 +45,7 @@ from ..errors import InputError
 from ..face.head import MATERIALS, HeadModel, HeadTexture
 from .colour import hls_to_rgb, linear_to_srgb, rgb_to_hls, srgb_to_linear
 from .cylindrical import head_cylinder
+from .degenerate import lstsq, svd
 from .iris import estimate_iris_colour
 
 __all__ = ["ExpandedTriangulation", "expanded_triangulation", "fit_texture", "load_texture_parts",
@@ -138,7 +139,7 @@ def expanded_triangulation(points: np.ndarray, tex: np.ndarray, period: float | 
     are the points' texture coordinates; copies continue their affine fit."""
     P = np.asarray(points, float)
     T = np.asarray(tex, float)
-    A, *_ = np.linalg.lstsq(np.c_[P, np.ones(len(P))], T, rcond=None)
+    A = lstsq(np.c_[P, np.ones(len(P))], T, "the feature points' projection", min_rows=3)
     L = A[:2]                                           # d(tex) = d(point) @ L
 
     def copy(Q):
@@ -283,7 +284,7 @@ def fit_texture(head: HeadModel, tex_coords: dict, image: np.ndarray, ortho: boo
     fp = head.feature_point_positions()
     P3 = np.array([fp[k] for k in labels])
     T = np.array([tex_coords[k] for k in labels], float)
-    sv = np.linalg.svd(T - T.mean(axis=0), compute_uv=False)
+    sv = svd(T - T.mean(axis=0), "the texture coordinates", compute_uv=False)
     if sv[-1] < 1e-4:          # (in units of the image: a spread below 1e-4 across one direction)
         raise InputError("the texture coordinates lie in one place or on one line", where)
     pos = head.positions
@@ -294,7 +295,7 @@ def fit_texture(head: HeadModel, tex_coords: dict, image: np.ndarray, ortho: boo
         project, period = cyl.project, 2 * np.pi * cyl.radius
     P = project(P3)
     # a photo with parted lips: open the head's projection alike (texture lookup only)
-    A, *_ = np.linalg.lstsq(np.c_[P, np.ones(len(P))], T, rcond=None)
+    A = lstsq(np.c_[P, np.ones(len(P))], T, "the feature points' projection", min_rows=3)
     lip_offset = _lip_opening(head, project, dict(zip(labels, T)), A[:2])
     if lip_offset is not None:
         P = P + lip_offset[_fp_vertex(head, labels)]
@@ -546,6 +547,8 @@ def _lip_opening(head: HeadModel, project, tex: dict, L: np.ndarray) -> np.ndarr
     try:
         Linv = np.linalg.inv(L)
     except np.linalg.LinAlgError:
+        return None
+    if not np.all(np.isfinite(Linv)):
         return None
     fp = head.feature_point_positions()
     up_c, lo_c = head.contours["lip_inner_upper"], head.contours["lip_inner_lower"]
