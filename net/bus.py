@@ -14,19 +14,232 @@ room, cluster-wide).
   by the process the sender is connected to.  A process that starts (or restarts)
   subscribes first, then loads the bucket, then applies what arrived meanwhile, so it
   can serve a late joiner at once.
+
+The NATS connection (:class:`NatsOptions`) authenticates as nats-py does: user and
+password or a token in the URL, an NKey seed file, a ``.creds`` file, TLS.  Nothing
+this module logs or raises shows a credential (:meth:`NatsOptions.redact`).  A lost
+connection is retried for ever with a back-off (:data:`RETRY_FIRST` doubling to
+:data:`RETRY_MAX` seconds), logged once per attempt; meanwhile the local rooms go on,
+publishing drops its messages and the kept state waits to be written on reconnection.
 """
 from __future__ import annotations
 
 import asyncio
 import json
 import logging
+import os
+import ssl
+import stat
 import struct
+import time
+import urllib.parse
+from dataclasses import dataclass
 from typing import Callable
+
+from ..decoder.errors import InputError
 
 log = logging.getLogger("mpeg4face.serve")
 
 SUBJECT = "mpeg4face"
 BUCKET = "mpeg4face"
+
+#: reconnection back-off (seconds): the first wait, doubling up to the last
+RETRY_FIRST, RETRY_MAX = 0.2, 5.0
+#: seconds one connection attempt may take (TCP, TLS, the CONNECT handshake)
+CONNECT_TIMEOUT = 3.0
+#: seconds closing may spend draining the connection
+CLOSE_TIMEOUT = 1.0
+#: seconds between two warnings of the same kind (failed publishes, state writes)
+WARN_EVERY = 5.0
+#: the largest credential, key or certificate file read (bytes)
+MAX_CREDENTIAL_FILE_BYTES = 256 * 1024
+#: URL schemes of a NATS server
+NATS_SCHEMES = ("nats", "tls")
+
+
+class BusError(InputError):
+    """The bus cannot be used as configured (a bad URL or file, refused credentials,
+    JetStream off); the message names the file or the redacted URL."""
+
+
+def redact_url(url: str) -> str:
+    """``url`` with its userinfo (user:password, or a token) replaced by ``***``."""
+    u = urllib.parse.urlsplit(url)
+    if "@" not in u.netloc:
+        return url
+    return urllib.parse.urlunsplit((u.scheme, "***@" + u.netloc.rpartition("@")[2], u.path, u.query, u.fragment))
+
+
+def _read_file(path: str, what: str) -> bytes:
+    try:
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode):
+            raise BusError(f"{what} is not a regular file", path)
+        if st.st_size > MAX_CREDENTIAL_FILE_BYTES:
+            raise BusError(f"{what} of {st.st_size:,} bytes: more than {MAX_CREDENTIAL_FILE_BYTES:,}", path)
+        with open(path, "rb") as fh:
+            return fh.read(MAX_CREDENTIAL_FILE_BYTES + 1)
+    except OSError as exc:
+        raise BusError(f"cannot read the {what} ({exc.strerror or exc})", path) from None
+
+
+def _check_seed(seed: bytes, path: str, what: str) -> None:
+    try:
+        import nkeys
+    except ImportError:
+        raise BusError(f"a {what} needs the nkeys package (pip install nkeys)", path) from None
+    try:
+        kp = nkeys.from_seed(bytearray(seed))
+        public = kp.public_key
+        kp.wipe()
+    except Exception:                                # noqa: BLE001 - any malformed seed
+        raise BusError(f"not a valid {what} (an NKey user seed, SU...)", path) from None
+    if not public.startswith(b"U"):
+        raise BusError(f"not an NKey *user* seed (SU...; this one is for {public[:1].decode()} keys)", path)
+
+
+def _creds_section(text: bytes, begin: bytes) -> bytes | None:
+    """The body between a ``-----BEGIN ...-----`` line containing ``begin`` and the next
+    ``------END``/``-----END`` line of a .creds file."""
+    lines = text.splitlines()
+    for i, line in enumerate(lines):
+        if begin in line and line.lstrip().startswith(b"-"):
+            body = []
+            for other in lines[i + 1:]:
+                if other.lstrip().startswith(b"-") and b"END" in other:
+                    return b"".join(x.strip() for x in body)
+                body.append(other)
+    return None
+
+
+@dataclass(frozen=True)
+class NatsOptions:
+    """How to reach and authenticate to NATS: ``servers`` are ``nats://`` or ``tls://``
+    URLs (``nats://user:password@host:4222``, ``nats://token@host:4222``); ``nkey_seed``
+    is an NKey user seed file, ``creds`` a ``.creds`` file (a user JWT and its seed);
+    ``ca`` the certificate authority to trust, ``cert`` / ``key`` a client certificate
+    for TLS.  :meth:`check` reads every file once and says which one is wrong."""
+
+    servers: tuple[str, ...]
+    nkey_seed: str | None = None
+    creds: str | None = None
+    ca: str | None = None
+    cert: str | None = None
+    key: str | None = None
+
+    @classmethod
+    def parse(cls, url: str, **files) -> "NatsOptions":
+        """``url``: one URL or several, comma-separated (the servers of one cluster)."""
+        servers = tuple(s.strip() for s in url.split(",") if s.strip())
+        if not servers:
+            raise BusError("no NATS server URL", "--nats")
+        for s in servers:
+            u = urllib.parse.urlsplit(s)
+            if u.scheme not in NATS_SCHEMES or not u.hostname:
+                raise BusError(f"{redact_url(s)!r} is not a nats:// or tls:// URL (nats://[USER:PASSWORD@]HOST:4222)",
+                               "--nats")
+            try:
+                u.port
+            except ValueError:
+                raise BusError(f"{redact_url(s)!r}: the port is not a number in 0..65535", "--nats") from None
+        return cls(servers, **files)
+
+    @property
+    def tls(self) -> bool:
+        return bool(self.ca or self.cert) or any(s.startswith("tls://") for s in self.servers)
+
+    def display(self) -> str:
+        """The servers, credentials hidden: for every message."""
+        return ",".join(redact_url(s) for s in self.servers)
+
+    def redact(self, text: str) -> str:
+        """``text`` with every credential of the URLs replaced by ``***``."""
+        for s in self.servers:
+            u = urllib.parse.urlsplit(s)
+            for secret in (u.netloc.rpartition("@")[0] if "@" in u.netloc else "", u.password or "",
+                           u.username or ""):
+                if secret:
+                    text = text.replace(secret, "***")
+                    text = text.replace(urllib.parse.unquote(secret), "***")
+        return text
+
+    def check(self) -> list[str]:
+        """Read every file named: a :class:`BusError` naming the first that is wrong.
+        Returns warnings (a secret file that others may read)."""
+        warnings = []
+        if self.nkey_seed and self.creds:
+            raise BusError("give an NKey seed or a .creds file, not both", "--nats-nkey")
+        if self.key and not self.cert:
+            raise BusError("a client key needs its certificate (--nats-cert)", "--nats-key")
+        if self.nkey_seed:
+            _check_seed(_read_file(self.nkey_seed, "NKey seed file").strip(), self.nkey_seed, "NKey seed file")
+        if self.creds:
+            data = _read_file(self.creds, ".creds file")
+            jwt = _creds_section(data, b"NATS USER JWT")
+            seed = _creds_section(data, b"USER NKEY SEED")
+            if not jwt or jwt.count(b".") != 2:
+                raise BusError("no user JWT (-----BEGIN NATS USER JWT-----) in the .creds file", self.creds)
+            if not seed:
+                raise BusError("no user seed (-----BEGIN USER NKEY SEED-----) in the .creds file", self.creds)
+            _check_seed(seed, self.creds, ".creds file's seed")
+        for path in (self.nkey_seed, self.creds, self.key):
+            if path:
+                try:
+                    if os.stat(path).st_mode & 0o077:
+                        warnings.append(f"{path}: other users may read this secret (chmod 600 it)")
+                except OSError:
+                    pass
+        if self.tls:
+            self.ssl_context()
+        return warnings
+
+    def ssl_context(self) -> ssl.SSLContext:
+        for path, what in ((self.ca, "certificate authority"), (self.cert, "client certificate"),
+                           (self.key, "client key")):
+            if path:
+                _read_file(path, what)
+        try:
+            ctx = ssl.create_default_context(cafile=self.ca)
+        except (OSError, ssl.SSLError, ValueError) as exc:
+            raise BusError(f"cannot use this file as a certificate authority ({exc})", self.ca) from None
+        if self.cert:
+            try:
+                ctx.load_cert_chain(self.cert, self.key)
+            except (OSError, ssl.SSLError, ValueError) as exc:
+                which = self.cert if self.key is None else f"{self.cert} with {self.key}"
+                raise BusError(f"cannot use the client certificate and key ({exc})", which) from None
+        return ctx
+
+    def connect_kwargs(self) -> dict:
+        """nats-py's ``connect`` arguments for these credentials."""
+        kw: dict = {}
+        if self.tls:
+            kw["tls"] = self.ssl_context()
+        if self.nkey_seed:
+            kw["nkeys_seed"] = self.nkey_seed
+        if self.creds:
+            kw["user_credentials"] = self.creds
+        return kw
+
+
+def _is_refusal(exc: BaseException | None) -> bool:
+    """An error that trying again will not mend: credentials, TLS verification."""
+    if exc is None:
+        return False
+    text = str(exc).lower()
+    return (isinstance(exc, (ssl.SSLCertVerificationError, PermissionError))
+            or any(w in text for w in ("authorization", "authentication", "certificate verify failed",
+                                       "tls required", "secure connection")))
+
+
+def _is_connection_loss(exc: BaseException) -> bool:
+    return isinstance(exc, (OSError, asyncio.TimeoutError, EOFError)) or type(exc).__name__ in (
+        "UnexpectedEOF", "StaleConnectionError", "ConnectionClosedError", "NoServersError")
+
+
+def _why(exc: BaseException) -> str:
+    text = str(exc).strip() or type(exc).__name__
+    return text if type(exc).__name__ in text else f"{type(exc).__name__}: {text}"
 
 
 def pack_gop(units: list[bytes]) -> bytes:
@@ -80,39 +293,51 @@ class NatsBus:
 
     kind = "nats"
 
-    def __init__(self, url: str, max_gop: int = 4096):
-        self.url = url
+    def __init__(self, options: NatsOptions | str, max_gop: int = 4096):
+        self.options = options if isinstance(options, NatsOptions) else NatsOptions.parse(options)
+        self.url = self.options.display()                # for messages: no credentials
         self.max_gop = max_gop
         self._nc = None
         self._kv = None
         self._id = ""
         self._dirty: dict[tuple[str, str], tuple[bytes | None, list[bytes] | None]] = {}
+        #: what this process last wrote per sender, written again when NATS comes back empty
+        self._written: dict[tuple[str, str], tuple[bytes | None, list[bytes] | None]] = {}
         self._wake = asyncio.Event()
+        self._up = asyncio.Event()                       # connected (cleared while reconnecting)
         self._writer: asyncio.Task | None = None
-        self._pending: list | None = []              # messages that arrived while loading
+        self._pending: list | None = []                  # messages that arrived while loading
+        self._closing = False
+        self._attempts = 0                               # reconnection attempts since the connection was lost
+        self._down_since: float | None = None
+        self._last_error = ""
+        self._last_exc: BaseException | None = None
+        self._warned: dict[str, float] = {}
         self.on_message: Callable | None = None
         self.published = 0
         self.received = 0
+        self.dropped = 0                                 # messages not published: NATS was away
+        self.reconnections = 0
 
+    # ---------------------------------------------------------------- connecting
     async def start(self, server_id: str, on_message: Callable) -> dict:
-        """Connect, subscribe, load the kept state; returns it:
-        {(room, name): (header body, [AU messages])}."""
-        import nats
-        from nats.js.api import KeyValueConfig, StorageType
-
+        """Connect (trying again with the back-off until NATS answers; cancel to give
+        up), subscribe, load the kept state; returns it:
+        {(room, name): (header body, [AU messages])}.  Refused credentials, a failed
+        TLS verification or JetStream off raise :class:`BusError`."""
         self._id = server_id
         self.on_message = on_message
-        self._nc = await nats.connect(self.url, name=f"mpeg4face-serve-{server_id}", connect_timeout=5,
-                                      reconnect_time_wait=0.2, max_reconnect_attempts=-1,
-                                      allow_reconnect=True, max_outstanding_pings=3, ping_interval=5)
-        await self._nc.subscribe(f"{SUBJECT}.>", cb=self._on_nats)
-        js = self._nc.jetstream()
+        await self._first_connection()
+        nc = self._nc
+        await nc.subscribe(f"{SUBJECT}.>", cb=self._on_nats)
         try:
-            self._kv = await js.key_value(BUCKET)
-        except Exception:                            # noqa: BLE001 - not there yet: create it
-            self._kv = await js.create_key_value(KeyValueConfig(bucket=BUCKET, history=1,
-                                                                storage=StorageType.MEMORY))
-        await asyncio.sleep(0.05)                    # let the state written just before us arrive live
+            await self._bucket()
+        except Exception as exc:                         # noqa: BLE001 - JetStream off, or not allowed
+            raise BusError(f"NATS at {self.url} has no JetStream key-value store for us "
+                           f"({self.options.redact(_why(exc))}); run nats-server with JetStream (-js) and let "
+                           "these credentials use it", "--nats") from None
+        self._up.set()
+        await asyncio.sleep(0.05)                        # let the state written just before us arrive live
         state = await self._load()
         pending, self._pending = self._pending, None
         self._writer = asyncio.create_task(self._write_loop())
@@ -120,6 +345,118 @@ class NatsBus:
             self.on_message(*args)
         return state
 
+    async def _first_connection(self) -> None:
+        """A probe connection (no reconnection: every failure comes back here, and is
+        logged once, with the back-off), then the connection that stays."""
+        import nats
+
+        delay = RETRY_FIRST
+        attempt = 0
+        while True:
+            attempt += 1
+            self._last_error, self._last_exc = "", None
+            try:
+                probe = await nats.connect(list(self.options.servers), name=f"mpeg4face-serve-{self._id}-probe",
+                                           connect_timeout=CONNECT_TIMEOUT, allow_reconnect=False,
+                                           max_reconnect_attempts=1, reconnect_time_wait=0,
+                                           error_cb=self._quiet_error, **self.options.connect_kwargs())
+                await probe.close()
+                break
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:                     # noqa: BLE001 - unreachable, refused, TLS
+                why = self.options.redact(self._last_error or _why(exc))
+                if _is_refusal(exc) or _is_refusal(self._last_exc):
+                    raise BusError(f"NATS at {self.url} refused us ({why}): check the credentials "
+                                   "(--nats URL, --nats-nkey, --nats-creds) and TLS (--nats-ca)", "--nats") from None
+                log.warning("NATS at %s: not reachable (%s); attempt %d, trying again in %.1f s",
+                            self.url, why, attempt, delay)
+                await asyncio.sleep(delay)
+                delay = min(RETRY_MAX, delay * 2)
+        self._nc = await nats.connect(list(self.options.servers), name=f"mpeg4face-serve-{self._id}",
+                                      connect_timeout=CONNECT_TIMEOUT, allow_reconnect=True,
+                                      max_reconnect_attempts=-1, reconnect_time_wait=RETRY_FIRST,
+                                      reconnect_to_server_handler=self._next_attempt,
+                                      error_cb=self._on_error, disconnected_cb=self._on_disconnected,
+                                      reconnected_cb=self._on_reconnected, max_outstanding_pings=3,
+                                      ping_interval=5, **self.options.connect_kwargs())
+
+    async def _bucket(self) -> None:
+        from nats.js.api import KeyValueConfig, StorageType
+
+        js = self._nc.jetstream(timeout=CONNECT_TIMEOUT)
+        try:
+            self._kv = await js.key_value(BUCKET)
+        except asyncio.CancelledError:
+            raise
+        except Exception:                                # noqa: BLE001 - not there (yet, or any more): create it
+            self._kv = await js.create_key_value(KeyValueConfig(bucket=BUCKET, history=1,
+                                                                storage=StorageType.MEMORY))
+
+    def _next_attempt(self, servers, info) -> tuple:
+        """nats-py asks before every reconnection attempt: which server, after how long
+        (the back-off); each attempt is logged once."""
+        delay = min(RETRY_MAX, RETRY_FIRST * 2 ** min(self._attempts, 16))
+        chosen = servers[self._attempts % len(servers)] if servers else None
+        self._attempts += 1
+        away = time.monotonic() - self._down_since if self._down_since is not None else 0.0
+        if not self._closing:
+            last = f" (last error: {self.options.redact(self._last_error)})" if self._last_error else ""
+            log.warning("NATS at %s: reconnection attempt %d in %.1f s, away for %.1f s%s",
+                        self.url, self._attempts, delay, away, last)
+        return chosen, delay
+
+    async def _quiet_error(self, exc: Exception) -> None:
+        self._last_error, self._last_exc = _why(exc), exc
+
+    async def _on_error(self, exc: Exception) -> None:
+        """nats-py's errors: a connection attempt's is told with the next attempt (once);
+        others at most once every WARN_EVERY seconds per kind, never with a traceback."""
+        self._last_error = _why(exc)
+        if self._closing or self._down_since is not None or _is_connection_loss(exc):
+            return                                       # told by the connection-lost line
+        self._warn(type(exc).__name__, "NATS at %s: %s", self.url, self.options.redact(_why(exc)))
+
+    async def _on_disconnected(self) -> None:
+        self._up.clear()
+        if self._closing or self._down_since is not None:
+            return
+        self._down_since = time.monotonic()
+        self._attempts = 0
+        why = f" ({self.options.redact(self._last_error)})" if self._last_error else ""
+        log.warning("NATS at %s: connection lost%s; the local rooms go on, reconnecting (%.1f s doubling to %.0f s "
+                    "between attempts)", self.url, why, RETRY_FIRST, RETRY_MAX)
+
+    async def _on_reconnected(self) -> None:
+        away = time.monotonic() - self._down_since if self._down_since is not None else 0.0
+        self._down_since = None
+        self.reconnections += 1
+        log.warning("NATS at %s: reconnected after %.1f s (%d attempt(s)); %d message(s) were not published",
+                    self.url, away, self._attempts, self.dropped)
+        self._attempts = 0
+        self._last_error = ""
+        try:                                             # a restarted NATS lost the bucket (memory storage)
+            await asyncio.wait_for(self._bucket(), CONNECT_TIMEOUT)
+        except Exception as exc:                         # noqa: BLE001 - retried by the state writes
+            self._warn("bucket", "NATS at %s: the key-value bucket: %s", self.url, self.options.redact(_why(exc)))
+        for key, value in self._written.items():          # written again (the newest change wins)
+            old = self._dirty.get(key)
+            self._dirty[key] = value if old is None else (old[0] if old[0] is not None else value[0],
+                                                          old[1] if old[1] is not None else value[1])
+        self._up.set()
+        self._wake.set()
+
+    def _warn(self, kind: str, fmt: str, *args) -> None:
+        now = time.monotonic()
+        if now - self._warned.get(kind, -1e9) >= WARN_EVERY:
+            self._warned[kind] = now
+            log.warning(fmt, *args)
+
+    @property
+    def connected(self) -> bool:
+        return self._nc is not None and self._nc.is_connected and not self._closing
+
+    # ---------------------------------------------------------------- the kept state
     async def _load(self) -> dict:
         from nats.js.errors import NoKeysError
 
@@ -164,13 +501,17 @@ class NatsBus:
             self.on_message(*args)
 
     async def publish(self, room: str, name: str, message: bytes) -> None:
-        if self._nc is None or self._nc.is_closed:
+        """Publish now, or drop the message while NATS is away (a live stream does not
+        queue the past; the kept state is written again on reconnection)."""
+        if not self.connected:
+            self.dropped += 1
             return
         try:
             await self._nc.publish(f"{SUBJECT}.{room}.{name}", b"\x08" + self._id.encode() + message)
             self.published += 1
         except Exception as exc:                     # noqa: BLE001 - NATS away: local rooms go on
-            log.warning("NATS publish failed: %s", exc)
+            self.dropped += 1
+            self._warn("publish", "NATS at %s: publishing failed (%s)", self.url, self.options.redact(_why(exc)))
 
     def keep(self, room: str, name: str, header: bytes | None, gop: list[bytes] | None) -> None:
         """Write the kept state (the newest wins; written in the background, in order)."""
@@ -181,14 +522,21 @@ class NatsBus:
         self._wake.set()
 
     async def _write_loop(self) -> None:
+        """Write what changed, newest first wins; while NATS is away, wait for it (the
+        changes pile up as one entry per sender); a failed write is tried again after
+        RETRY_FIRST seconds at the earliest, so nothing spins."""
         while True:
             await self._wake.wait()
             self._wake.clear()
             while self._dirty:
+                if not self.connected:
+                    await self._up.wait()
+                    continue
                 (room, name), (header, gop) = next(iter(self._dirty.items()))
                 del self._dirty[(room, name)]
                 try:
                     if header == b"":                # the sender is gone: forget it everywhere
+                        self._written.pop((room, name), None)
                         for part in ("header", "gop", "owner"):
                             await self._kv.delete(f"{room}.{name}.{part}")
                         continue
@@ -196,10 +544,25 @@ class NatsBus:
                         await self._kv.put(f"{room}.{name}.header", header)
                     if gop is not None:
                         await self._kv.put(f"{room}.{name}.gop", pack_gop(gop))
-                except Exception as exc:             # noqa: BLE001 - NATS away: retried with the next change
-                    log.warning("NATS state write failed: %s", exc)
+                    old = self._written.get((room, name), (None, None))
+                    self._written[(room, name)] = (header if header is not None else old[0],
+                                                   gop if gop is not None else old[1])
+                except asyncio.CancelledError:
+                    raise
+                except Exception as exc:             # noqa: BLE001 - NATS away: tried again
+                    newer = self._dirty.get((room, name))
+                    if newer is None:
+                        self._dirty[(room, name)] = (header, gop)
+                    elif newer[0] is None and header is not None:
+                        self._dirty[(room, name)] = (header, newer[1])
+                    self._warn("state", "NATS at %s: writing the kept state failed (%s); trying again",
+                               self.url, self.options.redact(_why(exc)))
+                    await asyncio.sleep(RETRY_FIRST)
 
+    # ---------------------------------------------------------------- names
     async def claim(self, room: str, name: str, key_hash: str, alive: bool) -> bool:
+        if not self.connected:
+            return True                              # NATS away: this process decides
         key = f"{room}.{name}.owner"
         value = json.dumps({"key": key_hash, "server": self._id}).encode()
         try:
@@ -221,11 +584,25 @@ class NatsBus:
         except Exception:                            # noqa: BLE001 - someone else claimed it first
             return False
 
+    async def owner(self, room: str, name: str) -> dict | None:
+        """The owner entry of a name (``{"key": key hash, "server": server id}``), or None
+        (free, or NATS away)."""
+        if not self.connected:
+            return None
+        try:
+            entry = await self._kv.get(f"{room}.{name}.owner")
+            doc = json.loads(entry.value) if entry.value else None
+        except Exception:                            # noqa: BLE001 - none, or NATS away
+            return None
+        return doc if isinstance(doc, dict) else None
+
     async def release(self, room: str, name: str, key_hash: str) -> None:
         self.keep(room, name, b"", None)             # header, planes and owner go
 
     async def release_owner(self, room: str, name: str, key_hash: str) -> None:
         """Free the name if this key holds it (a connection that never sent a face)."""
+        if not self.connected:
+            return
         try:
             entry = await self._kv.get(f"{room}.{name}.owner")
             if entry.value and json.loads(entry.value).get("key") == key_hash:
@@ -241,10 +618,25 @@ class NatsBus:
         return int(self._nc.max_payload) - 9
 
     async def close(self) -> None:
+        """Stop: drain if connected (at most CLOSE_TIMEOUT seconds), else just close;
+        never waits for NATS to come back."""
+        self._closing = True
         if self._writer is not None:
             self._writer.cancel()
-        if self._nc is not None:
             try:
-                await self._nc.drain()
+                await self._writer
+            except BaseException:                    # noqa: BLE001 - cancelled
+                pass
+        nc = self._nc
+        if nc is None:
+            return
+        if nc.is_connected:
+            try:
+                await asyncio.wait_for(nc.drain(), CLOSE_TIMEOUT)
+            except Exception:                        # noqa: BLE001 - NATS went away meanwhile
+                pass
+        if not nc.is_closed:
+            try:
+                await asyncio.wait_for(nc.close(), CLOSE_TIMEOUT)
             except Exception:                        # noqa: BLE001
                 pass

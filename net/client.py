@@ -79,6 +79,8 @@ class ClientStats:
     received_messages: int = 0
     received_bytes: int = 0
     dropped_while_away: int = 0
+    sent_frames: int = 0                           # access units the connection took
+    sent_frame_bytes: int = 0                      # ... their bytes (the AU framing included)
     gaps: list = field(default_factory=list)       # (disconnected at, connected again at), monotonic
 
 
@@ -141,6 +143,9 @@ class CallClient:
         self._last_send = time.monotonic()
         self.stats.sent_messages += 1
         self.stats.sent_bytes += len(message)
+        if message and message[0] in (proto.AU, proto.AU_RAP):
+            self.stats.sent_frames += 1
+            self.stats.sent_frame_bytes += len(message)
         return True
 
     async def bye(self, reason: str = "bye", task: asyncio.Task | None = None) -> None:

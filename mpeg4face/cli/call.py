@@ -5,6 +5,7 @@ and across a LAN."""
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import json
 import math
 import os
@@ -15,6 +16,8 @@ import time
 from .common import EXIT_OK, add_size, tell
 
 DEFAULT_LISTEN = "127.0.0.1:8765"
+#: seconds between two status lines of `send`
+SEND_STATUS_EVERY = 5.0
 
 
 def add_commands(sub) -> None:
@@ -26,7 +29,15 @@ def add_commands(sub) -> None:
     p.add_argument("--listen", default=DEFAULT_LISTEN, metavar="HOST:PORT",
                    help=f"address to listen on (default {DEFAULT_LISTEN}: this machine only; 0.0.0.0:PORT for "
                    "the LAN; port 0 picks a free one, printed on standard output)")
-    p.add_argument("--nats", metavar="URL", help="share the rooms through this NATS server (nats://HOST:4222)")
+    p.add_argument("--nats", metavar="URL", help="share the rooms through this NATS server: nats://HOST:4222, "
+                   "with credentials nats://USER:PASSWORD@HOST:4222 or nats://TOKEN@HOST:4222, tls://HOST:4222 for "
+                   "TLS; several servers of one cluster comma-separated (credentials never appear in messages)")
+    p.add_argument("--nats-nkey", metavar="SEED_FILE", help="authenticate to NATS with this NKey user seed (SU...)")
+    p.add_argument("--nats-creds", metavar="FILE.creds", help="authenticate to NATS with this .creds file (a user "
+                   "JWT and its seed)")
+    p.add_argument("--nats-ca", metavar="CA.pem", help="TLS to NATS, trusting this certificate authority")
+    p.add_argument("--nats-cert", metavar="CERT.pem", help="TLS to NATS with this client certificate")
+    p.add_argument("--nats-key", metavar="KEY.pem", help="... and its private key (default: in --nats-cert)")
     p.add_argument("--token", metavar="SECRET", help="joining and sending need this token (default: "
                    "$MPEG4FACE_TOKEN if set)")
     p.add_argument("--cert", metavar="CERT.pem", help="serve wss:// with this certificate chain")
@@ -59,6 +70,9 @@ def add_commands(sub) -> None:
     p.add_argument("--start-delay", type=float, default=0.2, metavar="S",
                    help="seconds between connecting and frame 0 (default 0.2)")
     p.add_argument("--exit-after", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--quiet", action="store_true", help="print nothing but warnings and errors (by default: the "
+                   f"room, the name and the server once connected, then a status line every {SEND_STATUS_EVERY:g} s "
+                   "and a summary at the end, all on standard error)")
     _add_connection(p)
     p.set_defaults(func=cmd_send)
 
@@ -298,6 +312,49 @@ async def _connected(client, task, timeout: float) -> None:
         raise InputError(f"no room server answered within {timeout:g} s", client.endpoint.url())
 
 
+class _SendStatus:
+    """What `send` tells on stderr (nothing with --quiet): the room, the name and the
+    server's welcome once connected, then every SEND_STATUS_EVERY seconds the frames
+    sent, the bit rate since the last line and the reconnections."""
+
+    def __init__(self, client, quiet: bool):
+        self.client, self.quiet = client, quiet
+        self.task: asyncio.Task | None = None
+
+    def connected(self) -> None:
+        if self.quiet:
+            return
+        c = self.client
+        w = c.welcome or {}
+        limits = w.get("limits") if isinstance(w.get("limits"), dict) else {}
+        rate = limits.get("messages_per_second")
+        tell(f"mpeg4face send: connected to {c.endpoint.base}: room {w.get('room', c.endpoint.room)}, name "
+             f"{w.get('name', c.endpoint.name)}, server {w.get('server', '?')} (protocol {w.get('version', '?')}"
+             + (f"; at most {rate} messages/s" if rate is not None else "") + ")")
+        self.task = asyncio.ensure_future(self._every())
+
+    async def _every(self) -> None:
+        st = self.client.stats
+        frames, size, t = st.sent_frames, st.sent_frame_bytes, time.monotonic()
+        while True:
+            await asyncio.sleep(SEND_STATUS_EVERY)
+            now = time.monotonic()
+            kbit = (st.sent_frame_bytes - size) * 8 / max(now - t, 1e-9) / 1000
+            state = "" if self.client.connected.is_set() else "; not connected, reconnecting"
+            tell(f"mpeg4face send: {st.sent_frames} frames sent ({st.sent_frames - frames} in the last "
+                 f"{now - t:.0f} s), {kbit:.2f} kbit/s, {max(0, st.connects - 1)} reconnection(s), "
+                 f"{st.dropped_while_away} frame(s) dropped while away{state}")
+            frames, size, t = st.sent_frames, st.sent_frame_bytes, now
+
+    def summary(self, text: str) -> None:
+        if not self.quiet:
+            tell(text)
+
+    def close(self) -> None:
+        if self.task is not None:
+            self.task.cancel()
+
+
 def _write_stats(path: str | None, receiver, extra: dict | None = None) -> None:
     if not path:
         return
@@ -325,9 +382,53 @@ def _write_stats(path: str | None, receiver, extra: dict | None = None) -> None:
 
 
 # ---------------------------------------------------------------------- serve
+#: seconds stopping may take (closing the connections, draining NATS) before exiting anyway
+SERVE_STOP_BUDGET = 1.5
+
+
+def _nats_options(args):
+    """The NATS connection options of ``serve``, every file read once (exit 2 naming a
+    bad one)."""
+    from ..decoder.errors import InputError
+    from ..net.bus import NatsOptions
+
+    files = {"nkey_seed": args.nats_nkey, "creds": args.nats_creds, "ca": args.nats_ca, "cert": args.nats_cert,
+             "key": args.nats_key}
+    if not args.nats:
+        given = [f"--nats-{k}" for k, v in (("nkey", args.nats_nkey), ("creds", args.nats_creds),
+                                            ("ca", args.nats_ca), ("cert", args.nats_cert),
+                                            ("key", args.nats_key)) if v]
+        if given:
+            raise InputError(f"{', '.join(given)} go(es) with --nats URL", "serve")
+        return None
+    options = NatsOptions.parse(args.nats, **files)
+    for w in options.check():
+        tell(f"mpeg4face serve: warning: {w}")
+    return options
+
+
+def _log_to_stderr(prefix: str) -> None:
+    """The library's warnings (``mpeg4face.*`` loggers) as one line each on stderr."""
+    import logging
+    import sys
+
+    from ..decoder.errors import printable
+
+    class OneLine(logging.Formatter):
+        def format(self, record):
+            return prefix + printable(record.getMessage(), 2000)
+
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(OneLine())
+    root = logging.getLogger("mpeg4face")
+    root.handlers[:] = [handler]
+    root.setLevel(logging.WARNING)
+    root.propagate = False
+
+
 def cmd_serve(args) -> int:
     from ..decoder.errors import InputError
-    from ..net.bus import LocalBus, NatsBus
+    from ..net.bus import BusError, LocalBus, NatsBus
     from ..net.server import RoomServer
 
     host, port = _parse_listen(args.listen)
@@ -343,46 +444,67 @@ def cmd_serve(args) -> int:
             raise InputError(f"cannot use the certificate ({exc})", "--cert") from None
     elif args.key:
         raise InputError("--key needs --cert", "serve")
+    nats = _nats_options(args)
     token = _token(args)
     if host not in ("127.0.0.1", "localhost", "::1") and not token:
         tell(f"mpeg4face serve: warning: listening on {host} without --token: anyone who can reach it may join")
-    bus = NatsBus(args.nats) if args.nats else LocalBus()
+    bus = NatsBus(nats) if nats is not None else LocalBus()
+    _log_to_stderr("mpeg4face serve: ")
 
     async def main() -> int:
         import signal
 
-        export = None
-        if not args.no_viewer:
-            from ..gltf_export import head_glb as export
-        server = RoomServer(bus, token, export=export)
-        try:
-            actual = await server.start(host, port, ssl_ctx)
-        except OSError as exc:
-            raise InputError(f"cannot listen on {host}:{port} ({exc.strerror or exc})", "--listen") from None
-        except Exception as exc:                     # noqa: BLE001 - NATS unreachable, JetStream off
-            raise InputError(f"cannot use NATS at {args.nats} ({type(exc).__name__}: {exc}); is nats-server "
-                             "running with JetStream (nats-server -js)?", "--nats") from None
-        scheme = "wss" if ssl_ctx else "ws"
-        print(f"{scheme}://{host}:{actual}", flush=True)
-        tell(f"mpeg4face serve: listening on {scheme}://{host}:{actual} (server {server.id}; rooms "
-             + (f"shared on NATS {args.nats})" if args.nats else "in memory)"))
-        if server.viewer is not None:
-            web = "https" if ssl_ctx else "http"
-            tell(f"mpeg4face serve: the browser viewer of room ROOM is {web}://{host}:{actual}/ROOM"
-                 + ("#token=..." if token else ""))
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in (signal.SIGINT, signal.SIGTERM):  # from the start: a stop while NATS is still tried
             try:
                 loop.add_signal_handler(sig, stop.set)
             except (NotImplementedError, RuntimeError):
                 pass
+        export = None
+        if not args.no_viewer:
+            from ..gltf_export import head_glb as export
+        server = RoomServer(bus, token, export=export)
+        starting = asyncio.ensure_future(server.start(host, port, ssl_ctx))
+        stopping = asyncio.ensure_future(stop.wait())
+        await asyncio.wait({starting, stopping}, timeout=args.exit_after, return_when=asyncio.FIRST_COMPLETED)
+        if not starting.done():                      # stopped (or out of time) while NATS was being tried
+            starting.cancel()
+            stopping.cancel()
+            await asyncio.gather(starting, stopping, return_exceptions=True)
+            await _bounded(server.close(), SERVE_STOP_BUDGET)
+            tell("mpeg4face serve: stopped before NATS answered")
+            return EXIT_OK
         try:
-            await asyncio.wait_for(stop.wait(), args.exit_after)
+            actual = starting.result()
+        except OSError as exc:
+            stopping.cancel()
+            await _bounded(server.close(), SERVE_STOP_BUDGET)
+            raise InputError(f"cannot listen on {host}:{port} ({exc.strerror or exc})", "--listen") from None
+        except BusError:
+            stopping.cancel()
+            await _bounded(server.close(), SERVE_STOP_BUDGET)
+            raise
+        except Exception as exc:                     # noqa: BLE001 - NATS unusable
+            stopping.cancel()
+            await _bounded(server.close(), SERVE_STOP_BUDGET)
+            why = nats.redact(f"{type(exc).__name__}: {exc}") if nats is not None else str(exc)
+            raise InputError(f"cannot use NATS at {bus.url} ({why}); is nats-server running with JetStream "
+                             "(nats-server -js)?", "--nats") from None
+        scheme = "wss" if ssl_ctx else "ws"
+        print(f"{scheme}://{host}:{actual}", flush=True)
+        tell(f"mpeg4face serve: listening on {scheme}://{host}:{actual} (server {server.id}; rooms "
+             + (f"shared on NATS {bus.url})" if nats is not None else "in memory)"))
+        if server.viewer is not None:
+            web = "https" if ssl_ctx else "http"
+            tell(f"mpeg4face serve: the browser viewer of room ROOM is {web}://{host}:{actual}/ROOM"
+                 + ("#token=..." if token else ""))
+        try:
+            await asyncio.wait_for(stopping, args.exit_after)
         except asyncio.TimeoutError:
             pass
         summary = server.summary()
-        await server.close()
+        await _bounded(server.close(), SERVE_STOP_BUDGET)
         if args.stats:
             from ..decoder.atomic import atomic_output
 
@@ -391,6 +513,16 @@ def cmd_serve(args) -> int:
         return EXIT_OK
 
     return asyncio.run(main())
+
+
+async def _bounded(coro, seconds: float) -> None:
+    """Run ``coro`` for at most ``seconds`` (then it is cancelled): stopping never hangs."""
+    try:
+        await asyncio.wait_for(coro, seconds)
+    except (asyncio.TimeoutError, asyncio.CancelledError):
+        pass
+    except Exception:                                # noqa: BLE001 - closing anyway
+        pass
 
 
 # ---------------------------------------------------------------------- send
@@ -418,22 +550,27 @@ def cmd_send(args) -> int:
         meta.start = time.time() + args.start_delay
         client.header = proto.header(meta, blob)
         await _connected(client, task, args.connect_timeout)
+        status = _SendStatus(client, args.quiet)
+        status.connected()
         stop = asyncio.Event()
         if args.exit_after:
             asyncio.get_running_loop().call_later(args.exit_after, stop.set)
         sending = asyncio.ensure_future(send_stream(client, meta, seq, units, encoder, loop=args.loop,
                                                     fast=args.fast, stop=stop))
-        done, _ = await asyncio.wait({sending, task}, return_when=asyncio.FIRST_COMPLETED)
-        if task in done and not sending.done():
-            sending.cancel()
-            task.result()
-        report = sending.result()
+        try:
+            done, _ = await asyncio.wait({sending, task}, return_when=asyncio.FIRST_COMPLETED)
+            if task in done and not sending.done():
+                sending.cancel()
+                task.result()
+            report = sending.result()
+        finally:
+            status.close()
         await client.bye("done", task)
         seconds = max(report.frames / fps, 1e-9)
-        tell(f"mpeg4face send: {report.sent}/{report.frames} frames to {endpoint.url()}: planes "
-             f"{report.payload_bytes * 8 / seconds / 1000:.2f} kbit/s, with framing "
-             f"{report.wire_bytes * 8 / seconds / 1000:.2f} kbit/s, {report.intra} intra; "
-             f"{client.stats.connects} connection(s)")
+        status.summary(f"mpeg4face send: {report.sent}/{report.frames} frames to {endpoint.url()}: planes "
+                       f"{report.payload_bytes * 8 / seconds / 1000:.2f} kbit/s, with framing "
+                       f"{report.wire_bytes * 8 / seconds / 1000:.2f} kbit/s, {report.intra} intra; "
+                       f"{client.stats.connects} connection(s)")
         return EXIT_OK
 
     return asyncio.run(main())
@@ -530,10 +667,12 @@ def _send_vmc(args, endpoint) -> int:
         task = asyncio.ensure_future(client.run())
         meta.start = time.time() + args.start_delay
         client.header = proto.header(meta, blob)
-        tell(f"mpeg4face send: listening for VMC on {host}:{port}")
+        status = _SendStatus(client, args.quiet)
+        status.summary(f"mpeg4face send: listening for VMC on {host}:{port}")
         sent = total = 0
         try:
             await _connected(client, task, args.connect_timeout)
+            status.connected()
             client.on_intra_request = lambda: encoder.request_intra()
             base = time.monotonic() + args.start_delay
             deadline = base + args.exit_after if args.exit_after else None
@@ -550,9 +689,10 @@ def _send_vmc(args, endpoint) -> int:
             total, sent = total + n, sent + k
         finally:
             transport.close()
+            status.close()
         await client.bye("done", task)
-        tell(f"mpeg4face send: {sent}/{total} frames to {endpoint.url()} from VMC: {faces.faces} faces, "
-             f"{faces.values} values, {faces.ignored} ignored, {faces.malformed} malformed")
+        status.summary(f"mpeg4face send: {sent}/{total} frames to {endpoint.url()} from VMC: {faces.faces} faces, "
+                       f"{faces.values} values, {faces.ignored} ignored, {faces.malformed} malformed")
         return EXIT_OK
 
     return asyncio.run(main())
@@ -658,6 +798,8 @@ def _send_tracked(args, endpoint) -> int:
         pace["base"], pace["count"] = time.monotonic() + args.start_delay, 0
         client.header = proto.header(meta, blob)
         await _connected(client, task, args.connect_timeout)
+        status = _SendStatus(client, args.quiet)
+        status.connected()
         client.on_intra_request = lambda: encoder.request_intra()
         worker = threading.Thread(target=track_loop, name="mpeg4face-track", daemon=True)
         worker.start()
@@ -678,12 +820,14 @@ def _send_tracked(args, endpoint) -> int:
             total, sent = total + n, sent + k
         finally:
             stop_flag.set()
+            status.close()
         await client.bye("done", task)
         worker.join(timeout=2.0)
         lat = np.percentile(latencies, 95) * 1000 if latencies else float("nan")
-        tell(f"mpeg4face send: {sent}/{total} tracked frames to {endpoint.url()}; camera to network p95 "
-             f"{lat:.0f} ms; tracking {tracker.frames / max(tracker.seconds['landmarks'] + tracker.seconds['faps'], 1e-9):.0f} "
-             f"frames/s")
+        status.summary(f"mpeg4face send: {sent}/{total} tracked frames to {endpoint.url()}; camera to network p95 "
+                       f"{lat:.0f} ms; tracking "
+                       f"{tracker.frames / max(tracker.seconds['landmarks'] + tracker.seconds['faps'], 1e-9):.0f} "
+                       "frames/s")
         return EXIT_OK
 
     try:
@@ -735,12 +879,28 @@ def cmd_receive(args) -> int:
 
     async def start():
         task = asyncio.ensure_future(client.run())
-        await _connected(client, task, args.connect_timeout)
+        try:
+            await _connected(client, task, args.connect_timeout)
+        except BaseException:
+            task.cancel()
+            raise
         return task
 
     task = None
+    stopped = _StopSignals()
     try:
-        task = net.submit(start()).result()
+        starting = net.submit(start())
+        while not starting.done() and not stopped.is_set():
+            try:
+                task = starting.result(timeout=0.1)
+            except concurrent.futures.TimeoutError:
+                pass
+        if stopped.is_set() and not starting.done():
+            starting.cancel()
+            _write_stats(args.stats, receiver, {"room": endpoint.room, "connects": client.stats.connects,
+                                                "stopped_by": stopped.name})
+            return EXIT_OK
+        task = starting.result()
         started = time.monotonic()
         deadline = started + args.exit_after if args.exit_after else None
         chosen = [args.source]
@@ -753,6 +913,8 @@ def cmd_receive(args) -> int:
             return chosen[0]
 
         def finished() -> bool:
+            if stopped.is_set():
+                return True
             if deadline is not None and time.monotonic() >= deadline:
                 return True
             if deadline is None and chosen[0] is not None and not (args.window):
@@ -765,8 +927,13 @@ def cmd_receive(args) -> int:
 
             window = RoomWindow(size, args.samples, title=f"mpeg4face receive {endpoint.room}")
             try:
-                window.run(receiver, exit_after=args.exit_after, screenshot=args.screenshot)
+                if stopped.arm():                  # a signal now leaves the window's loop
+                    window.run(receiver, exit_after=args.exit_after, screenshot=args.screenshot)
+                stopped.calm()
+            except _Stopped:
+                pass
             finally:
+                stopped.calm()
                 window.close()
         elif args.video:
             _receive_video(args, receiver, size, target, finished)
@@ -774,24 +941,84 @@ def cmd_receive(args) -> int:
             while not finished():
                 target()
                 time.sleep(0.05)
+        stopped.calm()                             # from here on a signal waits for the files
+        extra = {"room": endpoint.room, "connects": client.stats.connects}
+        if stopped.is_set():
+            extra["stopped_by"] = stopped.name
         if args.record:
             name = target()
             if name is None:
+                _write_stats(args.stats, receiver, extra)
                 raise InputError("nobody sent anything to record", endpoint.url())
             from ..decoder.stream.fap_file import write_fap
 
             seq = receiver.recording(name)
             write_fap(args.record, seq)
             tell(f"mpeg4face receive: wrote {args.record}: {len(seq)} frames of {name}")
-        _write_stats(args.stats, receiver, {"room": endpoint.room, "connects": client.stats.connects})
+        _write_stats(args.stats, receiver, extra)
         for name, h in receiver.health().items():
             lat = f"{h.latency_p50_ms:.1f}/{h.latency_p95_ms:.1f} ms" if h.latency_p50_ms is not None else "-"
             tell(f"mpeg4face receive: {name}: {h.frames} frames, {h.lost} lost, {h.resyncs} resyncs, "
                  f"{h.bit_rate / 1000:.2f} kbit/s, latency p50/p95 {lat} ({h.state})")
         return EXIT_OK
     finally:
+        stopped.restore()
         net.close(client, task)
         receiver.close()
+
+
+class _Stopped(BaseException):
+    """SIGTERM or SIGINT, raised in the main thread to leave a window's loop."""
+
+
+class _StopSignals:
+    """SIGTERM and SIGINT set a flag (``receive`` then stops as at --exit-after and writes
+    its files); between :meth:`arm` and :meth:`calm` the first one also raises
+    :class:`_Stopped` in the main thread (to leave a loop that does not look at the
+    flag)."""
+
+    def __init__(self):
+        import signal
+
+        self.name = ""
+        self._flag = threading.Event()
+        self._raise = False
+        self._old = {}
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            try:
+                self._old[sig] = signal.signal(sig, self._handle)
+            except (ValueError, OSError):         # not the main thread
+                pass
+
+    def _handle(self, signum, frame) -> None:
+        import signal
+
+        first = not self._flag.is_set()
+        self.name = self.name or signal.Signals(signum).name
+        self._flag.set()
+        if first and self._raise:
+            self._raise = False
+            raise _Stopped()
+
+    def is_set(self) -> bool:
+        return self._flag.is_set()
+
+    def arm(self) -> bool:
+        """Raise :class:`_Stopped` at the next signal; False if one came already."""
+        self._raise = not self._flag.is_set()
+        return self._raise
+
+    def calm(self) -> None:
+        self._raise = False
+
+    def restore(self) -> None:
+        import signal
+
+        for sig, old in self._old.items():
+            try:
+                signal.signal(sig, old)
+            except (ValueError, OSError, TypeError):
+                pass
 
 
 def _receive_video(args, receiver, size, target, finished) -> None:
