@@ -83,19 +83,49 @@ def _read_file(path: str, what: str) -> bytes:
         raise BusError(f"cannot read the {what} ({exc.strerror or exc})", path) from None
 
 
+#: NKey prefixes (the first base32 character of a seed is S, the second its role)
+_NKEY_SEED, _NKEY_USER = 18 << 3, 20 << 3
+_NKEY_ROLES = {14 << 3: "operator", 0: "account", 20 << 3: "user", 13 << 3: "server", 2 << 3: "cluster"}
+
+
+def _crc16(data: bytes) -> int:
+    """CRC-16/XMODEM, as NKeys checksum their keys."""
+    crc = 0
+    for byte in data:
+        crc ^= byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else crc << 1
+            crc &= 0xFFFF
+    return crc
+
+
+def _seed_role(seed: bytes) -> str | None:
+    """The role of an NKey seed ('user', 'account', ...), or None if it is not one."""
+    import base64
+    import binascii
+
+    text = seed.strip().upper()
+    try:
+        raw = base64.b32decode(text + b"=" * (-len(text) % 8))
+    except (binascii.Error, ValueError):
+        return None
+    if len(raw) != 36 or _crc16(raw[:34]) != int.from_bytes(raw[34:], "little"):
+        return None
+    if raw[0] & 248 != _NKEY_SEED:
+        return None
+    return _NKEY_ROLES.get((raw[0] & 7) << 5 | (raw[1] & 248) >> 3)
+
+
 def _check_seed(seed: bytes, path: str, what: str) -> None:
-    try:
-        import nkeys
-    except ImportError:
-        raise BusError(f"a {what} needs the nkeys package (pip install nkeys)", path) from None
-    try:
-        kp = nkeys.from_seed(bytearray(seed))
-        public = kp.public_key
-        kp.wipe()
-    except Exception:                                # noqa: BLE001 - any malformed seed
-        raise BusError(f"not a valid {what} (an NKey user seed, SU...)", path) from None
-    if not public.startswith(b"U"):
-        raise BusError(f"not an NKey *user* seed (SU...; this one is for {public[:1].decode()} keys)", path)
+    import importlib.util
+
+    role = _seed_role(seed)
+    if role is None:
+        raise BusError(f"not a valid {what} (an NKey user seed, SU...)", path)
+    if role != "user":
+        raise BusError(f"not an NKey *user* seed (SU...): this one is an {role} seed", path)
+    if importlib.util.find_spec("nkeys") is None:
+        raise BusError(f"a {what} needs the nkeys package (pip install nkeys)", path)
 
 
 def _creds_section(text: bytes, begin: bytes) -> bytes | None:
@@ -275,6 +305,9 @@ class LocalBus:
     async def claim(self, room: str, name: str, key_hash: str, alive: bool) -> bool:
         return True
 
+    async def holder(self, room: str, name: str) -> str | None:
+        return None                                  # no other process holds anything
+
     async def release(self, room: str, name: str, key_hash: str) -> None:
         pass
 
@@ -317,6 +350,7 @@ class NatsBus:
         self.published = 0
         self.received = 0
         self.dropped = 0                                 # messages not published: NATS was away
+        self._dropped_before = 0
         self.reconnections = 0
 
     # ---------------------------------------------------------------- connecting
@@ -422,6 +456,7 @@ class NatsBus:
         if self._closing or self._down_since is not None:
             return
         self._down_since = time.monotonic()
+        self._dropped_before = self.dropped
         self._attempts = 0
         why = f" ({self.options.redact(self._last_error)})" if self._last_error else ""
         log.warning("NATS at %s: connection lost%s; the local rooms go on, reconnecting (%.1f s doubling to %.0f s "
@@ -431,8 +466,8 @@ class NatsBus:
         away = time.monotonic() - self._down_since if self._down_since is not None else 0.0
         self._down_since = None
         self.reconnections += 1
-        log.warning("NATS at %s: reconnected after %.1f s (%d attempt(s)); %d message(s) were not published",
-                    self.url, away, self._attempts, self.dropped)
+        log.warning("NATS at %s: reconnected after %.1f s (%d attempt(s)); %d message(s) were not published "
+                    "meanwhile", self.url, away, self._attempts, self.dropped - self._dropped_before)
         self._attempts = 0
         self._last_error = ""
         try:                                             # a restarted NATS lost the bucket (memory storage)
@@ -595,6 +630,13 @@ class NatsBus:
         except Exception:                            # noqa: BLE001 - none, or NATS away
             return None
         return doc if isinstance(doc, dict) else None
+
+    async def holder(self, room: str, name: str) -> str | None:
+        """The id of the serve process whose connection holds the name (its owner
+        entry), or None: free, or NATS away."""
+        doc = await self.owner(room, name)
+        server = doc.get("server") if doc is not None else None
+        return server if isinstance(server, str) else None
 
     async def release(self, room: str, name: str, key_hash: str) -> None:
         self.keep(room, name, b"", None)             # header, planes and owner go
