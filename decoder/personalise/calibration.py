@@ -307,8 +307,9 @@ def _nothing_in_common(count: int, fps, targets: np.ndarray, surface: Surface, s
         keep = np.zeros(len(gap), bool)
         keep[np.asarray(list(given), np.int64)] = True
         gap = np.where(keep, gap, -1.0)
-    far = [i for i in np.argsort(-gap) if gap[i] > MAX_FEATURE_POINT_GAP * size][:NAMED_POINTS]
-    where = (f"feature points {', '.join(fps.labels[i] for i in far)} lie far off it (the farthest "
+    order = [i for i in np.argsort(-gap) if gap[i] >= 0]
+    far = [i for i in order if gap[i] > MAX_FEATURE_POINT_GAP * size][:NAMED_POINTS] or order[:3]
+    where = (f"feature points {', '.join(fps.labels[i] for i in far)} lie farthest off it (the farthest "
              f"{gap[far[0]] / size:.3g} times the head's size away)" if far
              else "the mesh does not cover the head where its feature points put it")
     return (f"{count} vertices of the head land on the calibration mesh, so the fit has no points in common with "

@@ -299,9 +299,11 @@ class TableRig:
             if np.array_equal(M, _EYE4):
                 out[a:b] = p
             else:
-                # in float32, the output's precision (numpy's float64 (N, 3) x (3, 3) is slow)
-                np.matmul(p.astype(np.float32), M[:3, :3].T.astype(np.float32), out=out[a:b])
-                out[a:b] += M[:3, 3].astype(np.float32)
+                # in float32, the output's precision (numpy's float64 (N, 3) x (3, 3) is slow);
+                # an overflow is found by check_pose below
+                with np.errstate(over="ignore", invalid="ignore"):
+                    np.matmul(p.astype(np.float32), M[:3, :3].T.astype(np.float32), out=out[a:b])
+                    out[a:b] += M[:3, 3].astype(np.float32)
         check_pose(out, self.source)
         return Pose(out)
 

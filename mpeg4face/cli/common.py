@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 
@@ -42,9 +43,10 @@ def add_look(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bald", action="store_true", help="no hair, eyebrow or eyelash meshes (the painted brows only)")
 
 
-def look_for(args):
-    """The look (hair, brows, lashes) this command draws: the FDP's (JSON "look"),
-    overridden by ``--hair``, ``--hair-color``, ``--bald``."""
+def look_for(args, head=None):
+    """The look (hair, brows, lashes) this command draws: the FDP's (JSON "look", which
+    the personalised ``head`` wears), overridden by ``--hair``, ``--hair-color``,
+    ``--bald``."""
     from ..decoder.errors import InputError
     from ..decoder.face.proxies import BARE, look_from_spec
 
@@ -56,9 +58,46 @@ def look_for(args):
     if getattr(args, "hair_color", None):
         spec["hair_color"] = args.hair_color
     try:
-        return look_from_spec(spec, getattr(args, "fdp_look", None))      # the FDP's look, else the default
+        return look_from_spec(spec, getattr(head, "look", None))      # the FDP's look, else the default
     except ValueError as exc:
         raise InputError(str(exc), "--hair-color") from None
+
+
+def check_look(args) -> None:
+    """``--hair``, ``--hair-color`` checked before any work (:func:`look_for` without the
+    FDP's look)."""
+    look_for(args)
+
+
+def check_output_name(path: str, option: str, why: str) -> None:
+    """An :class:`InputError` unless ``path`` is a name that can be written into another
+    file (as an OBJ's ``mtllib``, an MTL's ``map_Kd``, an FDP's ``url``): no control
+    characters (a line break would start a line of its own)."""
+    from ..decoder.errors import InputError
+
+    name = os.path.basename(path)
+    if any(ord(c) < 0x20 or ord(c) == 0x7f for c in name):
+        raise InputError(f"{path!r}: {why}, and the name has a control character (a line break would start a "
+                         "line of its own there): choose another name", option)
+
+
+def check_utf8_name(path: str, option: str, why: str) -> None:
+    """An :class:`InputError` unless ``path``'s name is valid UTF-8 (``why``: where it
+    is written)."""
+    from ..decoder.errors import InputError
+
+    check_output_name(path, option, why)
+    try:
+        os.path.basename(path).encode("utf-8")
+    except UnicodeEncodeError:
+        raise InputError(f"{path!r}: {why} (UTF-8 text), and the name is not valid UTF-8: choose another name",
+                         option) from None
+
+
+def name_bytes(text: str) -> bytes:
+    """``text`` as UTF-8, the bytes of file names that are not valid UTF-8 kept as they
+    are (so that an OBJ's ``mtllib`` and an MTL's ``map_Kd`` name the very files)."""
+    return text.encode("utf-8", "surrogateescape")
 
 
 def head_and_rig(args, need_rig: bool = True):
@@ -74,7 +113,6 @@ def head_and_rig(args, need_rig: bool = True):
     from ..decoder.personalise.pipeline import personalise
 
     fdp = read_fdp(args.fdp)
-    args.fdp_look = fdp.look
     for w in fdp.warnings:
         tell(f"mpeg4face: warning: {args.fdp}: {w}")
     if fdp.fit is not None:
@@ -101,7 +139,7 @@ def head_and_rig(args, need_rig: bool = True):
         tell(f"mpeg4face: {args.fdp}: {note}")
     rig = None
     if need_rig:
-        rig = FaceRig(result.head, template=generic_rig())
+        rig = FaceRig(result.head, template=generic_rig(), source=args.fdp)
         rig.interpolation = fdp.fit
     return result.head, rig
 

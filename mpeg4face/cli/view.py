@@ -16,12 +16,16 @@ from .common import (
     add_size,
     add_stream_options,
     check_frame,
+    check_look,
     check_output,
+    check_output_name,
     check_png_name,
+    check_utf8_name,
     frame_values,
     head_and_rig,
     load_fap,
     look_for,
+    name_bytes,
     stream_values,
     tell,
 )
@@ -133,12 +137,13 @@ def add_commands(sub) -> None:
 def cmd_render(args) -> int:
     import os
 
-    from ..decoder.atomic import check_folder_writable, check_writable
+    from ..decoder.atomic import OutputSet, check_folder_writable, check_writable
     from ..decoder.errors import InputError, OutputError
     from ..render.image_io import save_png
     from ..render.offscreen import OffscreenRenderer, parse_size
 
     size = parse_size(args.size)
+    check_look(args)
     if args.video:
         return _render_video(args, size)
     if args.audio:
@@ -175,19 +180,18 @@ def cmd_render(args) -> int:
             values = frame_values(seq, args.frame, args.fap, args, rig)[None]
     else:
         head, _ = head_and_rig(args, need_rig=False)
-    renderer = OffscreenRenderer(size, samples=args.samples, head=head, look=look_for(args))
+    renderer = OffscreenRenderer(size, samples=args.samples, head=head, look=look_for(args, head))
     camera = renderer.camera(args.view)
-    if rig is None:
-        save_png(args.out, renderer.render(camera=camera))
-        return EXIT_OK
-    if args.all_frames:
-        try:
-            os.makedirs(args.out_dir, exist_ok=True)
-        except OSError as exc:
-            raise OutputError(f"{args.out_dir}: cannot create the folder ({exc.strerror})") from None
-        check_folder_writable(args.out_dir)
-    for i, img in enumerate(renderer.render_values(values, rig, camera)):
-        save_png(os.path.join(args.out_dir, f"frame_{i:05d}.png") if args.all_frames else args.out, img)
+    # every frame is written beside its name and put in place at the end: a command that
+    # fails (a pose that is not finite, a full disk) leaves nothing, not even the folder
+    with OutputSet() as out:
+        if rig is None:
+            save_png(out.path(args.out), renderer.render(camera=camera))
+            return EXIT_OK
+        if args.all_frames:
+            out.folder(args.out_dir)
+        for i, img in enumerate(renderer.render_values(values, rig, camera)):
+            save_png(out.path(os.path.join(args.out_dir, f"frame_{i:05d}.png") if args.all_frames else args.out), img)
     if args.all_frames:
         print(f"mpeg4face: wrote {len(values)} frames to {args.out_dir}", file=sys.stderr)
     return EXIT_OK
@@ -243,7 +247,7 @@ def _render_video(args, size) -> int:
     if n > MAX_STREAM_FRAMES:
         raise InputError(f"the stream spans {n:,} frames ({n / seq.fps / 3600:.1f} hours); a video is at most "
                          f"{MAX_STREAM_FRAMES:,} frames", args.fap)
-    renderer = OffscreenRenderer(size, samples=args.samples, head=head, look=look_for(args))
+    renderer = OffscreenRenderer(size, samples=args.samples, head=head, look=look_for(args, head))
     camera = renderer.camera(args.view)
     started = time.perf_counter()
     with VideoWriter(args.video, size, seq.fps, audio=args.audio) as video:
@@ -274,6 +278,7 @@ def cmd_play(args) -> int:
             check_writable(path)
     if args.screenshot:
         check_png_name(args.screenshot, "--screenshot")
+    check_look(args)
     wav = read_wav(args.audio) if args.audio else None
     seq = load_fap(args.fap)
     if len(seq) == 0:
@@ -290,7 +295,7 @@ def cmd_play(args) -> int:
     from ..render.window import PlayerWindow
 
     window = PlayerWindow(head, size, samples=args.samples, view=args.view,
-                          title=f"mpeg4face - {args.fap}", look=look_for(args))
+                          title=f"mpeg4face - {args.fap}", look=look_for(args, head))
     window.hud_visible = not args.no_overlay
     try:
         window.run(Playback.for_sequence(seq, clock, loop=args.loop),
@@ -307,11 +312,11 @@ def cmd_play(args) -> int:
 def cmd_export(args) -> int:
     import numpy as np
 
-    from ..decoder.atomic import atomic_output, check_writable
+    from ..decoder.atomic import OutputSet, check_writable
     from ..decoder.errors import InputError
-    from ..decoder.face.head import PART_NAMES
-    from ..decoder.fdp.obj import write_obj
 
+    # every option and input is checked before the long work, and every output is
+    # written beside its name and put in place only when all of them are complete
     if not args.out and not args.fdp_out:
         raise InputError("name an output: --out MESH.obj|HEAD.glb|HEAD.gltf and/or --fdp-out FACE.wrl", "export")
     gltf = bool(args.out) and args.out.lower().endswith((".glb", ".gltf"))
@@ -319,59 +324,85 @@ def cmd_export(args) -> int:
         raise InputError(f"{args.out!r}: the mesh is written as OBJ, or as glTF 2.0 (.glb, .gltf)", "--out")
     if args.out:
         check_writable(args.out)
+        if not gltf:                            # a textured head's OBJ names its MTL, the MTL its PNG
+            check_output_name(args.out, "--out", "the OBJ names its material file after it")
+            stem = os.path.splitext(args.out)[0]
+            check_writable(stem + ".png")
+            check_writable(stem + ".mtl")
     if args.fp_json:
         check_writable(args.fp_json)
     if args.fdp_out:
         check_output(args.fdp_out, ".wrl", "an FDP", "--fdp-out")
+        check_utf8_name(args.fdp_out, "--fdp-out", "the FDP names its texture after it")
+        check_writable(os.path.splitext(args.fdp_out)[0] + ".png")
         tol = args.fdp_tolerance
         if tol is not None and not (np.isfinite(tol) and 0.0001 <= tol <= 10):
             raise InputError(f"--fdp-tolerance {tol:g}: give 0.0001 .. 10 (%% of the head's height)", "--fdp-tolerance")
-    head, rig = head_and_rig(args, need_rig=bool(args.fap or args.fdp_out or gltf))
-    if args.fdp_out:
-        _export_fdp(args, head, rig)
-        if not args.out:
-            return EXIT_OK
-    if gltf:
-        return _export_gltf(args, head, rig)
-    positions = head.positions
-    what = f"head personalised by {args.fdp}" if args.fdp else "generic head (CC0 MakeHuman)"
-    note = f"mpeg4face {what}, neutral"
+    check_look(args)
+    seq = None
     if args.fap:
         seq = load_fap(args.fap)
+        if gltf:
+            if len(seq) == 0:
+                raise InputError("the FAP stream has no frames", args.fap)
+        elif args.out:
+            check_frame(seq, args.frame, args.fap)          # a bad --frame fails before the head is built
+    head, rig = head_and_rig(args, need_rig=bool(args.fap or args.fdp_out or gltf))
+    said = []                                  # what was written, said once all of it is in place
+    with OutputSet() as out:
+        if args.fdp_out:
+            said.append(_export_fdp(args, head, rig, out))
+        if gltf:
+            said.append(_export_gltf(args, head, rig, seq, out))
+        elif args.out:
+            _export_obj(args, head, rig, seq, out)
+    for line in said:
+        tell(line)
+    return EXIT_OK
+
+
+def _export_obj(args, head, rig, seq, out) -> None:
+    import numpy as np
+
+    from ..decoder.errors import printable
+    from ..decoder.face.head import PART_NAMES
+    from ..decoder.fdp.obj import ObjTexture, format_mtl, format_obj
+
+    positions = head.positions
+    # (the input names in the comment escaped: UTF-8 text whatever the names are)
+    what = f"head personalised by {printable(args.fdp)}" if args.fdp else "generic head (CC0 MakeHuman)"
+    note = f"mpeg4face {what}, neutral"
+    if seq is not None:
         positions = rig.pose(frame_values(seq, args.frame, args.fap, args, rig)).positions
-        note = f"mpeg4face {what}, frame {args.frame} of {args.fap}"
+        note = f"mpeg4face {what}, frame {args.frame} of {printable(args.fap)}"
     note += "\nunits: " + head.units + "; axes: +y up, +z out of the face, +x the face's left"
     groups = {p: head.part_ranges[p] for p in PART_NAMES}
+    texture = None
     if head.texture is not None:
-        # the texture atlas and its material next to the OBJ: <stem>.png, <stem>.mtl
-        from ..decoder.fdp.obj import ObjTexture, format_mtl
+        # the texture atlas and its material next to the OBJ: <stem>.png, <stem>.mtl,
+        # named by the bytes of their file names (which need not be UTF-8)
         from ..render.image_io import save_png
 
         stem = os.path.splitext(args.out)[0]
         png, mtl = stem + ".png", stem + ".mtl"
-        check_writable(png)
-        check_writable(mtl)
         tex = head.texture
         uv = np.c_[tex.uv[:, 0], 1.0 - tex.uv[:, 1]]
-        save_png(png, tex.atlas)
-        with atomic_output(mtl, "w") as fh:
-            fh.write(format_mtl("face", os.path.basename(png)))
-        write_obj(args.out, positions, head.triangles, groups, note,
-                  ObjTexture(uv, tex.triangles, os.path.basename(mtl)))
-    else:
-        write_obj(args.out, positions, head.triangles, groups, note)
+        save_png(out.path(png), tex.atlas)
+        with out.open(mtl, "wb") as fh:
+            fh.write(name_bytes(format_mtl("face", os.path.basename(png))))
+        texture = ObjTexture(uv, tex.triangles, os.path.basename(mtl))
+    with out.open(args.out, "wb") as fh:
+        fh.write(name_bytes(format_obj(positions, head.triangles, groups, note, texture)))
     if args.fp_json:
         fp = head.feature_points.as_dict(positions)
         doc = {"feature_points": {k: [round(float(c), 6) for c in v] for k, v in fp.items()},
                "fapu": {k: (v if k == "AU" else round(v, 9)) for k, v in head.fapu.units().items()}}
-        with atomic_output(args.fp_json, "w") as fh:
+        with out.open(args.fp_json, "w") as fh:
             json.dump(doc, fh, indent=1)
             fh.write("\n")
-    return EXIT_OK
 
 
-def _export_gltf(args, head, rig) -> int:
-    from ..decoder.atomic import atomic_output
+def _export_gltf(args, head, rig, seq, out) -> str:
     from ..decoder.errors import InputError
     from ..decoder.face.rig import FaceRig
     from ..gltf_export import build_gltf, gltf_bytes
@@ -380,25 +411,22 @@ def _export_gltf(args, head, rig) -> int:
         raise InputError(f"{args.fdp}: a substitute model has no FAP rig of this project to export as glTF",
                          "--out")
     values, fps = None, 25.0
-    if args.fap:
-        seq = load_fap(args.fap)
+    if seq is not None:
         values, fps = stream_values(seq, args, rig)[:, :68], seq.fps
-    look = look_for(args)                               # the glTF carries the hair, brows and lashes
+    look = look_for(args, head)                         # the glTF carries the hair, brows and lashes
     doc = build_gltf(head, rig, values, fps, look=look)
     data = gltf_bytes(doc, binary=args.out.lower().endswith(".glb"))
-    with atomic_output(args.out, "wb") as fh:
+    with out.open(args.out, "wb") as fh:
         fh.write(data)
     prim = doc.meshes[0].primitives[0]
-    tell(f"mpeg4face: wrote {args.out} ({len(data) / 1e6:.1f} MB: {len(prim.targets)} morph "
-         f"targets, {len(doc.skins[0].joints)} joints" + (f", an animation of {len(values)} frames" if values is not None
-                                                           else "") + ")")
-    return EXIT_OK
+    return (f"mpeg4face: wrote {args.out} ({len(data) / 1e6:.1f} MB: {len(prim.targets)} morph "
+            f"targets, {len(doc.skins[0].joints)} joints"
+            + (f", an animation of {len(values)} frames" if values is not None else "") + ")")
 
 
-def _export_fdp(args, head, rig) -> None:
+def _export_fdp(args, head, rig, out) -> str:
     import numpy as np
 
-    from ..decoder.atomic import atomic_output, check_writable
     from ..decoder.errors import InputError
     from ..decoder.face.rig import FaceRig
     from ..decoder.personalise.fdp_export import export_fdp
@@ -408,22 +436,20 @@ def _export_fdp(args, head, rig) -> None:
                          "the project's head (generic or personalised)", "--fdp-out")
     stem = os.path.splitext(args.fdp_out)[0]
     image = os.path.basename(stem) + ".png"
-    if head.texture is not None:
-        check_writable(stem + ".png")
     height = float(np.ptp(head.positions[:, 1]))
     tol = None if args.fdp_tolerance is None else args.fdp_tolerance / 100 * height
-    out = export_fdp(head, rig, image, tol)
-    if out.images:
+    result = export_fdp(head, rig, image, tol)
+    if result.images:
         from ..render.image_io import save_png
 
-        save_png(stem + ".png", out.images[image])
-    data = out.text.encode("utf-8")
-    with atomic_output(args.fdp_out, "wb") as fh:
+        save_png(out.path(stem + ".png"), result.images[image])
+    data = result.text.encode("utf-8")
+    with out.open(args.fdp_out, "wb") as fh:
         fh.write(data)
-    tell(f"mpeg4face: wrote {args.fdp_out} ({len(data) / 1e6:.1f} MB: {out.n_tables} Face Animation Tables, "
-         f"{out.n_displacements:,} displacements, each within {out.tolerance / height * 100:.3g} % of the head's "
-         f"height of the rig for its FAP alone; the FIT of the default interpolation rules)"
-         + (f" and {stem}.png" if out.images else ""))
+    return (f"mpeg4face: wrote {args.fdp_out} ({len(data) / 1e6:.1f} MB: {result.n_tables} Face Animation "
+            f"Tables, {result.n_displacements:,} displacements, each within "
+            f"{result.tolerance / height * 100:.3g} % of the head's height of the rig for its FAP alone; the FIT "
+            "of the default interpolation rules)" + (f" and {stem}.png" if result.images else ""))
 
 
 def model_summary(head=None) -> dict:
@@ -444,18 +470,25 @@ def model_summary(head=None) -> dict:
 
 
 def cmd_model(args) -> int:
-    head, _ = head_and_rig(args, need_rig=False)
+    from ..decoder.atomic import OutputSet, check_writable
+    from ..decoder.face.rig import check_pose
+
     if args.overlay:
-        from ..decoder.atomic import check_writable
-        from ..render.image_io import save_png
-        from ..render.offscreen import OffscreenRenderer, parse_size
-        from ..render.overlay import feature_point_sheet
+        from ..render.offscreen import parse_size
 
         size = parse_size(args.size)
         check_png_name(args.overlay, "--overlay")
         check_writable(args.overlay)
-        save_png(args.overlay, feature_point_sheet(OffscreenRenderer(size, head=head)))
+    head, _ = head_and_rig(args, need_rig=False)
+    check_pose(head.positions, args.fdp or "the generic head")      # what is drawn or printed is finite
     summary = model_summary(head)
+    if args.overlay:
+        from ..render.image_io import save_png
+        from ..render.offscreen import OffscreenRenderer
+        from ..render.overlay import feature_point_sheet
+
+        with OutputSet() as out:
+            save_png(out.path(args.overlay), feature_point_sheet(OffscreenRenderer(size, head=head)))
     if args.json:
         json.dump(summary, sys.stdout)
         sys.stdout.write("\n")
@@ -480,11 +513,15 @@ def cmd_gallery(args) -> int:
     from ..decoder.atomic import check_writable
 
     check_writable(args.out)
+    from ..decoder.atomic import OutputSet
+
     if args.identities is not None:
-        save_png(args.out, _identity_sheet(args))
-        return EXIT_OK
-    _, rig = head_and_rig(args)
-    save_png(args.out, render_gallery(rig, tile=args.tile))
+        sheet = _identity_sheet(args)
+    else:
+        _, rig = head_and_rig(args)
+        sheet = render_gallery(rig, tile=args.tile)
+    with OutputSet() as out:
+        save_png(out.path(args.out), sheet)
     return EXIT_OK
 
 
