@@ -84,8 +84,9 @@ MAX_DAMAGE_REPORTS = 100
 
 # ----------------------------------------------------------------- the network (docs/protocol.md)
 #: one WebSocket message (a session header with its FDP is the largest; websockets
-#: refuses a frame that declares more before reading it)
-MAX_MESSAGE_BYTES = 16 * MiB
+#: refuses a frame that declares more before reading it).  The server keeps one copy of
+#: each sender's header: this bounds its memory per participant (MAX_SERVER_PARTICIPANT_BYTES)
+MAX_MESSAGE_BYTES = 12 * MiB
 #: an FDP from the network once inflated (its parts then meet the file limits above)
 MAX_FDP_WIRE_BYTES = 48 * MiB
 #: one access unit (one FBA plane): a legal plane is at most a few hundred bytes

@@ -9,8 +9,12 @@
         view.health.latency_p95_ms
 
 Thread-safe: :meth:`feed` and the readers may be called from different threads (one
-lock; personalising a new participant's head runs in a worker thread, and the generic
-head stands in until it is ready, so nobody waits on it).  The renderer draws a view
+lock).  Personalising a new participant's head runs in a worker *process*
+(:mod:`.workers`: a hard time limit, a bounded address space, the network's pixel
+budget; the texture reduced to what a call draws; the face's measured memory within
+:data:`~.limits.MAX_RECEIVER_PARTICIPANT_BYTES`), so that neither the network thread
+nor the render loop waits on it, not even for the GIL; the generic head stands in until
+it is ready.  The renderer draws a view
 with :mod:`..render.embed` or :mod:`..render.room`.
 
 What the receiver does with a stream:
@@ -31,7 +35,6 @@ What the receiver does with a stream:
 from __future__ import annotations
 
 import collections
-import concurrent.futures
 import dataclasses
 import hashlib
 import struct
@@ -43,10 +46,12 @@ import numpy as np
 
 from .errors import InputError
 from .face.tables import FAP_COUNT
-from .limits import MAX_MESSAGE_BYTES, MAX_STREAM_FRAMES
+from .limits import (MAX_MESSAGE_BYTES, MAX_PERSONALISE_SECONDS, MAX_RECEIVER_PARTICIPANT_BYTES,
+                     MAX_RECEIVER_TEXTURE_SIDE, MAX_STREAM_FRAMES, MAX_WIRE_IMAGE_PIXELS)
 from .stream import protocol as proto
 from .stream.high_level import HighLevelDecoder
 from .stream.live import LiveDecoder
+from .workers import WorkerError, personalise_job, shared_pool
 
 __all__ = ["Receiver", "ParticipantView", "StreamHealth", "MessageSplitter", "LOST_AFTER", "NEUTRAL_RETURN"]
 
@@ -178,13 +183,16 @@ class Receiver:
     """Participants of a call, decoded from the server's messages (module notes)."""
 
     def __init__(self, head=None, interpolate: bool = True, delay: float = 0.0, clock=time.time,
-                 personalise: bool = True, background: bool = True, record=()):
+                 personalise: bool = True, background: bool = True, record=(),
+                 max_image_pixels: int | None = MAX_WIRE_IMAGE_PIXELS, pool=None):
         """``head``: the generic head (default: the package's); ``delay``: seconds of
         jitter buffer (0: the newest frame); ``clock``: Unix seconds (the senders'
         frame times are on the same scale); ``personalise``: build each participant's
         head from its FDP (else every participant uses ``head``); ``background``: in a
-        worker thread (else inside :meth:`feed`); ``record``: names (or True: everyone)
-        whose decoded frames are kept whole for :meth:`recording`."""
+        worker process (else inside :meth:`feed`); ``record``: names (or True: everyone)
+        whose decoded frames are kept whole for :meth:`recording`;
+        ``max_image_pixels``: the pixel budget of each image in an FDP; ``pool``: the
+        :class:`~.workers.WorkerPool` (default: the process's shared one)."""
         from .face.head import load_generic_head
         from .face.rig import generic_rig
 
@@ -206,7 +214,9 @@ class Receiver:
         self.errors: list[str] = []
         self.events: collections.deque = collections.deque(maxlen=256)    # (time, name, event, detail)
         self.rejected = 0                                                 # malformed messages
-        self._pool = concurrent.futures.ThreadPoolExecutor(1, "personalise") if background and personalise else None
+        self.max_image_pixels = max_image_pixels
+        self._custom_head = head is not None
+        self._pool = (pool if pool is not None else shared_pool()).start() if background and personalise else None
         self._heads: dict[str, tuple] = {}                                # FDP digest -> (head, rig)
         self._pending: set[str] = set()                                    # FDP digests being personalised
         self._splitter = MessageSplitter()
@@ -280,6 +290,10 @@ class Receiver:
             h = old.health
             p.health.frames, p.health.lost, p.health.resyncs, p.health.damaged = h.frames, h.lost, h.resyncs, h.damaged
             p.latency, p.presented, p.wire = old.latency, old.presented, old.wire
+            if old.meta.start == meta.start and old.meta.fps == meta.fps:
+                # the same session, resumed (its sender or this receiver reconnected): the
+                # frame numbers go on, so frames never shown across the break are counted
+                p.last_frame, p.last_seen, p.failed = old.last_frame, old.last_seen, old.failed
         p.last_data = now
         self._slots[msg.slot] = p
         self._by_name[meta.name] = p
@@ -289,10 +303,16 @@ class Receiver:
         self._forget_oldest()
         if digest and not ready and self.do_personalise and digest not in self._pending:
             self._pending.add(digest)           # one job per face, however often it is announced
+            args = (bytes(msg.payload), f"the FDP of {p.name}", self.max_image_pixels, MAX_RECEIVER_TEXTURE_SIDE,
+                    MAX_RECEIVER_PARTICIPANT_BYTES, self.head if self._custom_head else None)
             if self._pool is not None:
-                self._pool.submit(self._personalise, p, bytes(msg.payload), digest)
+                job = self._pool.submit(personalise_job, *args, timeout=MAX_PERSONALISE_SECONDS)
+                job.add_done_callback(lambda f, p=p, digest=digest: self._personalised(p, digest, f))
             else:
-                self._personalise(p, bytes(msg.payload), digest)
+                try:
+                    self._personalised(p, digest, personalise_job(*args))
+                except Exception as exc:        # noqa: BLE001 - a hostile FDP must never stop the call
+                    self._personalised(p, digest, exc)
 
     def _head_for(self, digest: str):
         got = self._heads.get(digest) if digest else None
@@ -307,35 +327,27 @@ class Receiver:
             self.rig = FaceRig(self.head)
         return self.rig
 
-    def _personalise(self, p: _Participant, blob: bytes, digest: str) -> None:
-        from .face.rig import FaceRig
-        from .fdp.wire import unpack_fdp
-        from .personalise.pipeline import personalise
-
-        try:
-            fdp = unpack_fdp(blob, f"the FDP of {p.name}")
-            if fdp.is_substitute:           # the sender's own face, animated by its own tables
-                from .personalise.substitute import substitute_model
-
-                head, rig = substitute_model(fdp, self.head)
-            else:
-                head = personalise(self.head, fdp).head
-                rig = FaceRig(head, template=self._generic_rig())
-                rig.interpolation = fdp.fit
-        except InputError as exc:
-            with self._lock:
-                self._pending.discard(digest)
-            with self._lock:
-                p.health.detail = f"FDP refused: {exc}"
-                self.events.append((self.clock(), p.name, "fdp-refused", str(exc)[:300]))
-            return
-        except Exception as exc:  # noqa: BLE001 - a hostile FDP must never stop the call
-            with self._lock:
-                self._pending.discard(digest)
-                p.health.detail = f"FDP could not be used: {type(exc).__name__}"
-            return
+    def _personalised(self, p: _Participant, digest: str, outcome) -> None:
+        """A personalisation's outcome (a future, ``(head, rig)``, or an exception):
+        the participant's own head, or why it keeps the generic one."""
+        if hasattr(outcome, "result"):
+            try:
+                outcome = outcome.result()
+            except BaseException as exc:        # noqa: BLE001 - cancelled, killed, refused: reported below
+                outcome = exc
         with self._lock:
             self._pending.discard(digest)
+            if isinstance(outcome, BaseException):
+                if isinstance(outcome, WorkerError):
+                    detail = f"FDP refused: its personalisation did not finish ({outcome})"
+                elif isinstance(outcome, InputError):
+                    detail = f"FDP refused: {outcome}"
+                else:
+                    detail = f"FDP could not be used: {type(outcome).__name__}"
+                p.health.detail = detail
+                self.events.append((self.clock(), p.name, "fdp-refused", detail[:300]))
+                return
+            head, rig = outcome
             self._heads[digest] = (head, rig)
             while len(self._heads) > 16:
                 self._heads.pop(next(iter(self._heads)))
@@ -585,5 +597,5 @@ class Receiver:
         return False
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
+        """Nothing to stop: the worker pool is the process's (its jobs for faces that
+        are no longer wanted finish and are dropped)."""

@@ -119,6 +119,7 @@ class _Worker:
                 job.future.set_result(self.do(job))
             except BaseException as exc:        # noqa: BLE001 - every failure goes to the job's future
                 job.future.set_exception(exc)
+            job = None                          # its arguments (an FDP blob) are not kept while idle
 
     def do(self, job: _Job):
         if self.proc is None or self.proc.poll() is not None:
@@ -303,10 +304,13 @@ def check_fdp_job(blob: bytes, source: str, max_pixels: int | None) -> str:
         return str(exc)
 
 
-def personalise_job(blob: bytes, source: str, max_pixels: int | None, max_texture_side: int, generic=None):
+def personalise_job(blob: bytes, source: str, max_pixels: int | None, max_texture_side: int,
+                    max_bytes: int | None = None, generic=None):
     """``(head, rig)`` for an FDP blob: the personalised head (its texture reduced to
     ``max_texture_side``) and its rig, or a substitute model and its table rig.
-    ``generic``: the generic head to start from (None: the package's)."""
+    ``max_bytes``: the memory budget of the pair (its arrays, measured), beyond which
+    the face is refused; ``generic``: the generic head to start from (None: the
+    package's)."""
     from .face.rig import FaceRig
     from .fdp.wire import unpack_fdp
     from .personalise.pipeline import personalise
@@ -324,7 +328,49 @@ def personalise_job(blob: bytes, source: str, max_pixels: int | None, max_textur
         rig = FaceRig(head, template=base_rig)
         rig.interpolation = fdp.fit
     reduce_texture(head, max_texture_side)
+    if max_bytes is not None:
+        used = footprint((head, rig))
+        if used > max_bytes:
+            raise InputError(f"the face takes {used / 2**20:,.0f} MB, more than a receiver's budget of "
+                             f"{max_bytes / 2**20:,.0f} MB per participant", source)
     return head, rig
+
+
+def footprint(obj, limit: int = 100_000) -> int:
+    """Bytes held by the numpy arrays (and bytes) reachable from ``obj`` through
+    containers, dataclasses and plain objects, each counted once."""
+    import numpy as np
+
+    seen: set = set()
+    total, stack, visited = 0, [obj], 0
+    while stack and visited < limit:
+        o = stack.pop()
+        if id(o) in seen or o is None or isinstance(o, (int, float, str, bool)):
+            continue
+        seen.add(id(o))
+        visited += 1
+        if isinstance(o, np.ndarray):
+            base = o.base if isinstance(o.base, np.ndarray) else None
+            if base is not None:
+                stack.append(base)
+            else:
+                total += o.nbytes
+        elif isinstance(o, (bytes, bytearray)):
+            total += len(o)
+        elif isinstance(o, dict):
+            stack.extend(o.values())
+        elif isinstance(o, (list, tuple, set, frozenset)):
+            stack.extend(o)
+        elif hasattr(o, "__dict__"):
+            stack.extend(vars(o).values())
+        elif hasattr(o, "__slots__"):
+            stack.extend(getattr(o, k, None) for k in o.__slots__)
+        else:
+            import scipy.sparse as sp
+
+            if sp.issparse(o):
+                stack.extend((getattr(o, "data", None), getattr(o, "indices", None), getattr(o, "indptr", None)))
+    return total
 
 
 def reduce_texture(head, side: int) -> None:

@@ -20,14 +20,26 @@ access units, the server relays them to everyone else in the room.
   is announced to the room.
 * Per connection: message size (WebSocket frames declaring more are refused before they
   are read), messages and bytes per second, session headers per minute; a session
-  header's FDP is checked with the file limits (in a worker thread) and refused for
-  that sender only.
+  header's FDP is checked with the file limits and the network's pixel budget in a
+  worker process (:mod:`..decoder.workers`: a hard time limit, a bounded address
+  space, nothing on the event loop) and refused for that sender only.  Every access
+  unit is decoded once here (a :class:`~..decoder.stream.live.LiveDecoder` per
+  sender): one that is not a well-formed FBA plane is dropped, never relayed.
+* What comes from the bus is checked exactly as what comes from a socket (the bus is
+  a trust boundary too, ``docs/protocol.md``): the same message limits and rates per
+  sender, the same FDP check, the same plane check, and name ownership: a header is
+  taken only from the process that holds the name on the bus, and a sender's planes,
+  keep-alives and bye only from the process its header came from.  A bad bus message
+  is dropped and counted (``bus_refused``) and harms nobody.
+* Failed tokens are throttled per address: after :data:`FREE_TOKEN_FAILURES`, each
+  further failure doubles the time that address must wait before it may try again.
+* Plain HTTP: GET and HEAD only (HEAD without a body); any other method is answered
+  405 with ``Allow``, before the request is parsed further.
 """
 from __future__ import annotations
 
 import asyncio
 import collections
-import concurrent.futures
 import hashlib
 import hmac
 import logging
@@ -37,10 +49,12 @@ import time
 from dataclasses import dataclass, field
 
 from ..decoder.errors import InputError
-from ..decoder.limits import (MAX_BYTES_PER_SECOND, MAX_HEADERS_PER_MINUTE, MAX_MESSAGE_BYTES,
+from ..decoder.limits import (MAX_BYTES_PER_SECOND, MAX_FDP_CHECK_SECONDS, MAX_HEADERS_PER_MINUTE, MAX_MESSAGE_BYTES,
                               MAX_MESSAGES_PER_SECOND, MAX_QUEUED_BYTES, MAX_QUEUED_MESSAGES, MAX_ROOM_CONNECTIONS,
-                              MAX_ROOM_SENDERS)
+                              MAX_ROOM_SENDERS, MAX_WIRE_IMAGE_PIXELS)
 from ..decoder.stream import protocol as proto
+from ..decoder.stream.live import LiveDecoder
+from ..decoder.workers import WorkerError, check_fdp_job, shared_pool
 from .bus import LocalBus
 
 log = logging.getLogger("mpeg4face.serve")
@@ -62,6 +76,19 @@ NO_SLOT = 255
 #: the kernel's send buffer per connection (bytes): bounds what a receiver that stops
 #: reading holds in the kernel, and lets its queue fill (and be cut) soon
 SOCKET_SEND_BUFFER = 256 * 1024
+#: failed tokens an address may send before it is throttled; then each failure doubles
+#: its wait, from TOKEN_BACKOFF_S up to MAX_TOKEN_BACKOFF_S; addresses remembered
+FREE_TOKEN_FAILURES = 3
+TOKEN_BACKOFF_S = 0.5
+MAX_TOKEN_BACKOFF_S = 60.0
+MAX_THROTTLED_ADDRESSES = 4096
+#: FDP digests of headers checked and accepted, kept so that a reconnection (or the
+#: same face from another server) is not checked again
+MAX_CHECKED_FDPS = 256
+#: messages from the bus kept for a sender whose header is still being checked
+MAX_PENDING_BUS_MESSAGES = 256
+#: the HTTP methods served (the page and the heads); any other is answered 405
+HTTP_METHODS = ("GET", "HEAD")
 
 
 class Busy(proto.ProtocolError):
@@ -96,6 +123,12 @@ class _Sender:
     last_data: float = 0.0          # monotonic
     conn: "_Connection | None" = None
     version: int = 0                # bumped with each new header
+    joined: bytes = b""             # the JOINED message for the sender's slot (the header is a view of it)
+    decoder: LiveDecoder = field(default_factory=LiveDecoder)   # every plane decoded once: well-formed or dropped
+    # a remote sender's rates, as a connection's (the bus is checked as a socket is)
+    messages: TokenBucket = field(default_factory=lambda: TokenBucket(MAX_MESSAGES_PER_SECOND,
+                                                                      2 * MAX_MESSAGES_PER_SECOND))
+    bytes_in: TokenBucket = field(default_factory=lambda: TokenBucket(MAX_BYTES_PER_SECOND, 2 * MAX_BYTES_PER_SECOND))
 
 
 class _Connection:
@@ -162,9 +195,13 @@ class _Connection:
 class RoomServer:
     """Rooms in memory, optionally shared with other processes through a bus."""
 
-    def __init__(self, bus=None, token: str | None = None, server_id: str | None = None, export=None):
+    def __init__(self, bus=None, token: str | None = None, server_id: str | None = None, export=None,
+                 max_image_pixels: int | None = MAX_WIRE_IMAGE_PIXELS, pool=None):
         """``export(head, rig) -> bytes`` (a head as a ``.glb``) turns on the browser
-        viewer (:mod:`.watch`): ``http://HOST:PORT/ROOM`` is a page showing the room."""
+        viewer (:mod:`.watch`): ``http://HOST:PORT/ROOM`` is a page showing the room.
+        ``max_image_pixels``: the pixel budget of each image in an FDP; ``pool``: the
+        :class:`~..decoder.workers.WorkerPool` that checks FDPs (default: the
+        process's shared one)."""
         self.bus = bus if bus is not None else LocalBus()
         self.token = token
         self.id = server_id or secrets.token_hex(4)
@@ -173,8 +210,12 @@ class RoomServer:
         self.slots: dict[str, dict[str, int]] = collections.defaultdict(dict)
         self.relay_latency: collections.deque = collections.deque(maxlen=100_000)
         self.stats = collections.Counter()
-        self._pool = concurrent.futures.ThreadPoolExecutor(2, "fdp-check")
-        self._check = asyncio.Semaphore(1)      # one FDP checked at a time (an image may take 200 MB)
+        self.max_image_pixels = max_image_pixels
+        self._pool = pool if pool is not None else shared_pool()
+        self._checked: collections.OrderedDict = collections.OrderedDict()  # FDP digests accepted
+        self._throttle: collections.OrderedDict = collections.OrderedDict()  # address -> [failures, until]
+        self._bus_headers: collections.OrderedDict = collections.OrderedDict()  # (room, name) -> header times
+        self._bus_pending: dict = {}            # (room, name) -> bus messages while its header is checked
         self._server = None
         self._tasks: set[asyncio.Task] = set()
         self._versions = 0                      # header versions, server-wide
@@ -192,19 +233,43 @@ class RoomServer:
     async def start(self, host: str = "127.0.0.1", port: int = 8765, ssl=None) -> int:
         from websockets.asyncio.server import serve
 
+        return_large_blocks()
+        self._pool.start()
         state = await self.bus.start(self.id, self._on_bus)
-        now = time.monotonic()
-        for (room, name), (header, gop) in state.items():
-            if name not in self.senders[room]:
-                self.senders[room][name] = _Sender(room, name, header, "kept", gop=list(gop), last_data=now)
-                self._slot(room, name)
+        await self._adopt_kept(state)
         self._server = await serve(self._handle, host, port, ssl=ssl, max_size=MAX_MESSAGE_BYTES, max_queue=4,
                                    compression=None, ping_interval=5, ping_timeout=10, close_timeout=2,
-                                   write_limit=256 * 1024, process_request=self._http)
+                                   write_limit=256 * 1024, process_request=self._http,
+                                   create_connection=_connection_class())
         self.port = self._server.sockets[0].getsockname()[1]
         self._spawn(self._watch())
-        self._pool.submit(_warm_fdp_reader)
         return self.port
+
+    async def _adopt_kept(self, state: dict) -> None:
+        """The bus's kept senders (header, planes since the last intra plane), checked
+        as if they had just arrived: a bad one is dropped."""
+        for (room, name), (header, gop) in state.items():
+            try:
+                proto.check_name(room)
+                proto.check_name(name)
+                msg = proto.parse_client(bytes([proto.HEADER]) + header, "bus (kept state)")
+                body = proto.header(msg.meta, msg.payload)[1:]
+            except (InputError, ValueError):
+                self.stats["bus_refused"] += 1
+                continue
+            if msg.meta.name != name or name in self.senders[room] or await self._fdp_problem(msg.payload, name):
+                self.stats["bus_refused"] += 1
+                continue
+            s = _Sender(room, name, body, "kept", last_data=time.monotonic())
+            for m in gop:
+                if not self._plane_ok(s, m):
+                    break
+                s.gop.append(m)
+                s.gop_bytes += len(m)
+            self.senders[room][name] = s
+            slot = self._slot(room, name)
+            if slot is not None:
+                self._bind_joined(s, slot)
 
     async def close(self) -> None:
         if self.viewer is not None:
@@ -215,7 +280,6 @@ class RoomServer:
             self._server.close()
             await self._server.wait_closed()
         await self.bus.close()
-        self._pool.shutdown(wait=False, cancel_futures=True)
 
     def _spawn(self, coro) -> asyncio.Task:
         t = asyncio.ensure_future(coro)
@@ -266,11 +330,13 @@ class RoomServer:
         from websockets.http11 import Response
 
         path, _, query = request.path.partition("?")
+        self.stats["http"] += 1
+        if request.method not in HTTP_METHODS:
+            return method_not_allowed()
         if self.viewer is None:
             status, ctype, body = 404, "text/plain; charset=utf-8", b"this server has no browser viewer\n"
         else:
             status, ctype, body = self.viewer.http(path, query)
-        self.stats["http"] += 1
         headers = Headers([("Date", formatdate(usegmt=True)), ("Connection", "close"),
                            ("Content-Length", str(len(body))), ("Content-Type", ctype),
                            ("Cache-Control", "no-store"), ("X-Content-Type-Options", "nosniff"),
@@ -278,7 +344,8 @@ class RoomServer:
         if self.viewer is not None and ctype.startswith("text/html"):
             headers["Content-Security-Policy"] = self.viewer.csp()
         reason = {200: "OK", 403: "Forbidden", 404: "Not Found"}.get(status, "Error")
-        return Response(status, reason, headers, body)
+        # HEAD: the GET's headers (its Content-Length included), no body
+        return Response(status, reason, headers, b"" if request.method == "HEAD" else body)
 
     # ---------------------------------------------------------------- rooms
     def _slot(self, room: str, name: str) -> int | None:
@@ -317,8 +384,8 @@ class RoomServer:
                 continue
             mark = (s.name, s.version)
             if mark not in c.headers_written:
-                c.queue.append((_joined(slot, s.header), 0.0, mark))
-                c.queued_bytes += len(s.header)
+                c.queue.append((self._bind_joined(s, slot), 0.0, mark))     # the same bytes for every joiner
+                c.queued_bytes += len(s.joined)
             for m in s.gop:
                 c.queue.append((proto.relayed_au(slot, m), 0.0, None))
                 c.queued_bytes += len(m)
@@ -336,9 +403,53 @@ class RoomServer:
         self.senders[room][s.name] = s
         if event:
             self._announce(room, proto.event(slot, s.name, event), skip=s.conn)
-        self._announce(room, _joined(slot, s.header), skip=s.conn, mark=(s.name, s.version))
+        self._announce(room, self._bind_joined(s, slot), skip=s.conn, mark=(s.name, s.version))
         for m in s.gop:
             self._announce(room, proto.relayed_au(slot, m), skip=s.conn)
+
+    @staticmethod
+    def _bind_joined(s: _Sender, slot: int) -> bytes:
+        """The sender's JOINED message for ``slot``, made once: the header the sender
+        keeps becomes a view of it, so a face costs the server one copy of its FDP
+        however many receivers join."""
+        if len(s.joined) < 2 or s.joined[1] != slot:
+            s.joined = _joined(slot, s.header)
+            s.header = memoryview(s.joined)[2:]
+        return s.joined
+
+    def _plane_ok(self, s: _Sender, message: bytes) -> bool:
+        """Decode an AU message's plane with the sender's decoder: False (counted) if it
+        is not a well-formed plane, or cannot be decoded yet (no intra plane before)."""
+        before = s.decoder.damaged
+        if s.decoder.decode(message[3:]) is not None:
+            return True
+        if s.decoder.damaged != before:
+            self.stats["au_refused"] += 1
+        return False
+
+    async def _fdp_problem(self, blob: bytes, name: str) -> str:
+        """'' if the FDP blob is a complete FDP within the limits, else why not; checked
+        in a worker process (never on this loop), once per distinct FDP."""
+        if not blob:
+            return ""
+        digest = hashlib.sha256(blob).digest()
+        if digest in self._checked:
+            self._checked.move_to_end(digest)
+            return ""
+        try:
+            problem = await asyncio.wrap_future(self._pool.submit(
+                check_fdp_job, bytes(blob), f"the FDP of {name}", self.max_image_pixels,
+                timeout=MAX_FDP_CHECK_SECONDS))
+        except WorkerError as exc:
+            self.stats["fdp_check_failed"] += 1
+            problem = f"its check did not finish: {exc}"
+        except InputError as exc:
+            problem = str(exc)
+        if not problem:
+            self._checked[digest] = True
+            while len(self._checked) > MAX_CHECKED_FDPS:
+                self._checked.popitem(last=False)
+        return problem
 
     def _remove(self, s: _Sender, event: str, detail: str = "") -> None:
         room = s.room
@@ -362,6 +473,8 @@ class RoomServer:
 
     def _access_unit(self, s: _Sender, message: bytes, stamp: float) -> None:
         s.last_data = time.monotonic()
+        if not self._plane_ok(s, message):
+            return                              # damaged, or nothing to predict from: nobody could show it
         if message[0] == proto.AU_RAP:
             s.gop, s.gop_bytes = [message], len(message)
         elif s.gop:
@@ -380,27 +493,105 @@ class RoomServer:
 
     # ---------------------------------------------------------------- other processes
     def _on_bus(self, room: str, name: str, origin: str, message: bytes) -> None:
+        """A message another process published: checked as a socket's would be (module
+        notes); what fails is dropped and counted in ``bus_refused``."""
+        if not self._bus_message(room, name, origin, message):
+            self.stats["bus_refused"] += 1
+
+    def _bus_message(self, room: str, name: str, origin: str, message: bytes) -> bool:
         try:
             proto.check_name(room)
             proto.check_name(name)
+            if len(origin) != 8 or any(ch not in "0123456789abcdef" for ch in origin) or origin == self.id:
+                return False
             msg = proto.parse_client(message, f"bus {origin}")
         except InputError:
-            return
-        s = self.senders.get(room, {}).get(name)
+            return False
+        key = (room, name)
+        pending = self._bus_pending.get(key)
+        if pending is not None and pending[0] == origin and msg.kind != proto.HEADER:
+            if len(pending[1]) >= MAX_PENDING_BUS_MESSAGES:
+                return False
+            pending[1].append(message)          # its header is being checked: applied after it
+            return True
         if msg.kind == proto.HEADER:
-            if s is not None and s.conn is not None:
-                # the sender reconnected to another process: this connection is stale
-                self.drop(s.conn, "replaced by a connection to another server")
-            new = _Sender(room, name, message[1:], origin, last_data=time.monotonic())
-            self._put_sender(new, "reconnected" if s is not None else None)
-        elif s is None:
-            return
-        elif msg.kind in (proto.AU, proto.AU_RAP):
+            return self._bus_header(room, name, origin, msg)
+        s = self.senders.get(room, {}).get(name)
+        if s is None or s.origin != origin:
+            return False                        # only the process a sender's header came from speaks for it
+        if not s.messages.take() or (msg.kind != proto.HEADER and not s.bytes_in.take(len(message))):
+            self.stats["rate_limited"] += 1
+            return False
+        if msg.kind in (proto.AU, proto.AU_RAP):
+            n = s.decoder.damaged
             self._access_unit(s, message, time.perf_counter())
-        elif msg.kind == proto.KEEPALIVE:
+            return s.decoder.damaged == n
+        if msg.kind == proto.KEEPALIVE:
             s.last_data = time.monotonic()
-        elif msg.kind == proto.BYE:
+            return True
+        if msg.kind == proto.BYE:
             self._remove(s, "left", msg.doc.get("reason", ""))
+            return True
+        return False                            # a hello (or anything else) has no business on the bus
+
+    def _bus_header(self, room: str, name: str, origin: str, msg: proto.Message) -> bool:
+        key = (room, name)
+        times = self._bus_headers.setdefault(key, collections.deque())
+        self._bus_headers.move_to_end(key)
+        while len(self._bus_headers) > MAX_THROTTLED_ADDRESSES:
+            self._bus_headers.popitem(last=False)
+        now = time.monotonic()
+        while times and times[0] < now - 60:
+            times.popleft()
+        if len(times) >= MAX_HEADERS_PER_MINUTE or key in self._bus_pending:
+            self.stats["rate_limited"] += 1
+            return False
+        times.append(now)
+        if msg.meta.name != name:
+            return False
+        try:
+            body = proto.header(msg.meta, msg.payload)[1:]
+        except ValueError:
+            return False
+        self._bus_pending[key] = (origin, [])
+        self._spawn(self._adopt_bus_header(room, name, origin, body, msg.payload))
+        return True
+
+    async def _adopt_bus_header(self, room: str, name: str, origin: str, body: bytes, blob: bytes) -> None:
+        """A header from the bus: taken if ``origin`` holds the name on the bus and its
+        FDP passes the check; then the messages that came meanwhile are applied."""
+        key = (room, name)
+        try:
+            owner = self.owners.get(key)
+            local = owner is not None and owner[0] is not None and not owner[0].closed
+            try:
+                holder = await asyncio.wait_for(self.bus.holder(room, name), BUS_TIMEOUT)
+            except Exception:                   # noqa: BLE001 - the bus cannot say: refuse (fail closed)
+                holder = None
+            if holder != origin:
+                self.stats["bus_refused"] += 1
+                self.stats["bus_name_refused"] += 1
+                return
+            problem = await self._fdp_problem(blob, name)
+            if problem:
+                self.stats["bus_refused"] += 1
+                self.stats["fdp_refused"] += 1
+                return
+            s = self.senders.get(room, {}).get(name)
+            if s is None and len(self.senders.get(room, {})) >= MAX_ROOM_SENDERS:
+                self.stats["bus_refused"] += 1
+                return
+            if local:
+                # the sender reconnected to another process (the bus says so): ours is stale
+                self.drop(owner[0], "replaced by a connection to another server")
+            elif s is not None and s.conn is not None:
+                self.drop(s.conn, "replaced by a connection to another server")
+            new = _Sender(room, name, body, origin, last_data=time.monotonic())
+            self._put_sender(new, "reconnected" if s is not None else None)
+        finally:
+            _, later = self._bus_pending.pop(key, (None, []))
+        for m in later:
+            self._on_bus(room, name, origin, m)
 
     # ---------------------------------------------------------------- connections
     def drop(self, c: _Connection, why: str) -> None:
@@ -456,10 +647,13 @@ class RoomServer:
         if msg.kind != proto.HELLO:
             raise proto.ProtocolError("the first message must be a hello")
         token = msg.doc.get("token")
-        if self.token is not None and not (isinstance(token, str) and
-                                           hmac.compare_digest(token.encode(), self.token.encode())):
-            self.stats["bad_token"] += 1
-            raise proto.ProtocolError("wrong or missing token")
+        if self.token is not None:
+            self.check_throttle(c.peer)
+            if not (isinstance(token, str) and hmac.compare_digest(token.encode(), self.token.encode())):
+                self.stats["bad_token"] += 1
+                self.token_failed(c.peer)
+                raise proto.ProtocolError("wrong or missing token")
+            self._throttle.pop(c.peer, None)
         c.receive = bool(msg.doc.get("receive", True))
         sending = bool(msg.doc.get("send", False))
         if sending and c.name is None:
@@ -485,6 +679,7 @@ class RoomServer:
                 if c.closed:
                     break
                 left = await self._message(c, data, sending)
+                data = None                     # a header's raw bytes are not kept while the peer is quiet
                 if left is not None:
                     break
         finally:
@@ -536,6 +731,28 @@ class RoomServer:
         if owner is not None and owner[1] == key_hash:
             del self.owners[(room, name)]
         self._spawn(self.bus.release_owner(room, name, key_hash))
+
+    def check_throttle(self, address: str) -> None:
+        """Refuse ``address`` while it waits after failed tokens (:class:`Busy`: the
+        refusal says when it may try again)."""
+        got = self._throttle.get(address)
+        if got is not None:
+            wait = got[1] - time.monotonic()
+            if wait > 0:
+                self.stats["throttled"] += 1
+                raise Busy(f"too many wrong tokens from this address: try again in {wait:.1f} s")
+
+    def token_failed(self, address: str) -> None:
+        """Count a failed token from ``address``: after FREE_TOKEN_FAILURES, each one
+        doubles its wait (the viewer's page hello counts too)."""
+        got = self._throttle.pop(address, None) or [0, 0.0]
+        got[0] += 1
+        if got[0] > FREE_TOKEN_FAILURES:
+            got[1] = time.monotonic() + min(MAX_TOKEN_BACKOFF_S,
+                                            TOKEN_BACKOFF_S * 2.0 ** (got[0] - FREE_TOKEN_FAILURES - 1))
+        self._throttle[address] = got
+        while len(self._throttle) > MAX_THROTTLED_ADDRESSES:
+            self._throttle.popitem(last=False)
 
     def _owns(self, c: _Connection) -> bool:
         owner = self.owners.get((c.room, c.name))
@@ -599,14 +816,12 @@ class RoomServer:
         except ValueError as exc:               # fields that do not survive being written again
             raise proto.ProtocolError(f"session header: {exc}") from None
         problem = ""
-        limit = getattr(self.bus, "max_message", None)
+        limit = self.bus.max_message
         if limit is not None and len(body) + 32 > limit:
             problem = (f"{len(body):,} bytes: more than this cluster's bus carries ({limit:,} bytes; raise "
                        "max_payload in the NATS server's configuration, or send a smaller texture)")
         elif msg.payload:
-            async with self._check:
-                problem = await asyncio.get_running_loop().run_in_executor(self._pool, _check_fdp, msg.payload,
-                                                                           f"the FDP of {c.name}")
+            problem = await self._fdp_problem(msg.payload, c.name)
             if not self._owns(c):               # replaced or gone while the FDP was checked
                 return
         if problem:
@@ -622,8 +837,9 @@ class RoomServer:
         old = self.senders[c.room].get(c.name)
         s = _Sender(c.room, c.name, body, self.id, c.key_hash, conn=c, last_data=now)
         self._put_sender(s, "reconnected" if old is not None else None)
-        self.bus.keep(c.room, c.name, body, [])
-        await self.bus.publish(c.room, c.name, bytes([proto.HEADER]) + body)
+        c.header = s.header                     # the view of the JOINED message, not a second copy
+        self.bus.keep(c.room, c.name, bytes(s.header), [])
+        await self.bus.publish(c.room, c.name, bytes([proto.HEADER]) + s.header)
 
     def summary(self) -> dict:
         lat = sorted(self.relay_latency)
@@ -653,21 +869,68 @@ def _joined(slot: int, header_body: bytes) -> bytes:
     return bytes([proto.JOINED, slot]) + header_body
 
 
-def _check_fdp(blob: bytes, source: str) -> str:
-    """'' if the FDP blob reads as a complete FDP within the limits, else why not."""
-    from ..decoder.fdp.wire import unpack_fdp
+#: allocations from this size up are mapped on their own and given back when freed
+LARGE_BLOCK_BYTES = 1 << 20
+
+
+def return_large_blocks() -> None:
+    """Have the C allocator map every block of LARGE_BLOCK_BYTES or more on its own
+    (``mallopt(M_MMAP_THRESHOLD)``), so that the transient copies of a large session
+    header go back to the system when freed: by default glibc raises that threshold
+    to the largest block freed, and a few 12 MB headers would then stay in the heap."""
+    import ctypes
+    import ctypes.util
 
     try:
-        unpack_fdp(blob, source)
-        return ""
-    except InputError as exc:
-        return str(exc)
-    except Exception as exc:                        # noqa: BLE001 - a hostile FDP never stops the server
-        return f"unreadable ({type(exc).__name__})"
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc.mallopt(-3, LARGE_BLOCK_BYTES)     # M_MMAP_THRESHOLD (glibc); elsewhere a no-op or absent
+    except (OSError, AttributeError):
+        pass
 
 
-def _warm_fdp_reader() -> None:
-    from ..decoder.fdp import wire  # noqa: F401 - imported once, before the first header needs it
+def method_not_allowed():
+    """The answer to an HTTP method this server does not serve."""
+    from email.utils import formatdate
+
+    from websockets.datastructures import Headers
+    from websockets.http11 import Response
+
+    body = b"method not allowed: GET or HEAD\n"
+    return Response(405, "Method Not Allowed", Headers([
+        ("Date", formatdate(usegmt=True)), ("Connection", "close"), ("Allow", ", ".join(HTTP_METHODS)),
+        ("Content-Length", str(len(body))), ("Content-Type", "text/plain; charset=utf-8")]), body)
+
+
+def _connection_class():
+    from websockets.asyncio.server import ServerConnection
+
+    class MethodCheckedConnection(ServerConnection):
+        """A connection that answers an HTTP method other than GET or HEAD with 405
+        from its request line, before websockets parses the rest (which closes the
+        connection without an answer when a request has a body, as a POST does)."""
+
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.request_start = b""
+            self.method_checked = False
+
+        def data_received(self, data: bytes) -> None:
+            if self.method_checked:
+                super().data_received(data)
+                return
+            self.request_start += data
+            method, space, _ = self.request_start[:16].partition(b" ")
+            if not space and len(self.request_start) < 16:
+                return                          # the rest of the method is still to come
+            self.method_checked = True
+            held, self.request_start = self.request_start, b""
+            if not space or method.decode("latin-1") not in HTTP_METHODS:
+                self.transport.write(method_not_allowed().serialize())
+                self.transport.close()
+                return
+            super().data_received(held)
+
+    return MethodCheckedConnection
 
 
 async def _close(ws, why: str, retry: bool = False) -> None:
