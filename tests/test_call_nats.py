@@ -190,3 +190,120 @@ def test_a_killed_serve_process_drops_nobody_for_more_than_a_second(nats_url):
         for s in (a, b, restarted):
             if s is not None:
                 s.stop()
+
+
+# ---------------------------------------------------------------------- the bus's credentials
+def _serve_cli(*args, timeout=30):
+    return subprocess.run([sys.executable, "-m", "mpeg4face", "serve", "--listen", "127.0.0.1:0", *args],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def _user_seed():
+    import nkeys
+
+    seed = nkeys.encode_seed(os.urandom(32), nkeys.PREFIX_BYTE_USER)
+    kp = nkeys.from_seed(bytearray(seed))
+    return seed, kp.public_key.decode()
+
+
+def _starts(nats, *args):
+    """serve --nats starts (prints its URL) with these options; stopped at once."""
+    s = Serve(nats, args=args)
+    s.stop()
+    assert s.proc.returncode == 0, s.proc.stderr.read()
+
+
+def test_serve_authenticates_to_nats_with_a_password_a_token_and_an_nkey(tmp_path):
+    seed, public = _user_seed()
+    config = ('authorization { users = [ { user: "svc", password: "pw-1234" }, { nkey: "%s" } ] }\n' % public)
+    server = NatsServer(tmp_path, config)
+    try:
+        _starts(f"nats://svc:pw-1234@127.0.0.1:{server.port}")
+        seed_file = tmp_path / "user.nk"
+        seed_file.write_bytes(seed + b"\n")
+        os.chmod(seed_file, 0o600)
+        _starts(server.url, "--nats-nkey", str(seed_file))
+        other, _ = _user_seed()                            # a seed the server does not know
+        wrong = tmp_path / "other.nk"
+        wrong.write_bytes(other)
+        os.chmod(wrong, 0o600)
+        r = _serve_cli("--nats", server.url, "--nats-nkey", str(wrong), "--exit-after", "20")
+        assert r.returncode == 2 and "refused" in r.stderr and "Traceback" not in r.stderr, r.stderr
+        assert other.decode() not in r.stderr
+    finally:
+        server.kill()
+    token_server = NatsServer(tmp_path, 'authorization { token: "tok-5678" }\n', port=free_port())
+    try:
+        _starts(f"nats://tok-5678@127.0.0.1:{token_server.port}")
+        r = _serve_cli("--nats", f"nats://bad-token@127.0.0.1:{token_server.port}", "--exit-after", "20")
+        assert r.returncode == 2 and "bad-token" not in r.stderr and "***@" in r.stderr, r.stderr
+    finally:
+        token_server.kill()
+
+
+def test_serve_reaches_nats_over_tls(tmp_path):
+    key, cert = tmp_path / "k.pem", tmp_path / "c.pem"
+    made = subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", str(key), "-out",
+                           str(cert), "-days", "1", "-subj", "/CN=localhost", "-addext",
+                           "subjectAltName=IP:127.0.0.1"], capture_output=True)
+    assert made.returncode == 0, made.stderr
+    server = NatsServer(tmp_path, 'tls { cert_file: "%s", key_file: "%s" }\n' % (cert, key))
+    try:
+        _starts(f"tls://127.0.0.1:{server.port}", "--nats-ca", str(cert))
+        # a certificate it does not trust: refused at once, with a clear error
+        r = _serve_cli("--nats", f"tls://127.0.0.1:{server.port}", "--exit-after", "20")
+        assert r.returncode == 2 and "refused" in r.stderr and "certificate" in r.stderr.lower(), r.stderr
+        assert "Traceback" not in r.stderr
+    finally:
+        server.kill()
+
+
+@pytest.mark.parametrize("option, content, words", [
+    ("--nats-nkey", None, "cannot read"),
+    ("--nats-nkey", b"SUAGARBAGE", "not a valid NKey seed file"),
+    ("--nats-creds", None, "cannot read"),
+    ("--nats-creds", b"-----BEGIN NATS USER JWT-----\nnot.a\n------END NATS USER JWT------\n", "no user JWT"),
+    ("--nats-ca", b"not a certificate\n", "certificate authority"),
+    ("--nats-cert", b"not a certificate\n", "client certificate"),
+])
+def test_bad_bus_credential_files_exit_2_naming_the_file(tmp_path, option, content, words):
+    path = tmp_path / "given.file"
+    if content is not None:
+        path.write_bytes(content)
+    r = _serve_cli("--nats", "nats://svc:pw-9@127.0.0.1:9", option, str(path))
+    assert r.returncode == 2, r.stderr
+    assert words in r.stderr and str(path) in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "pw-9" not in r.stderr, r.stderr
+
+
+def test_an_account_seed_is_not_a_user_seed(tmp_path):
+    import nkeys
+
+    path = tmp_path / "account.nk"
+    path.write_bytes(nkeys.encode_seed(os.urandom(32), nkeys.PREFIX_BYTE_ACCOUNT))
+    r = _serve_cli("--nats", "nats://127.0.0.1:9", "--nats-nkey", str(path))
+    assert r.returncode == 2 and "account seed" in r.stderr and str(path) in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--nats-nkey", "x.nk"], "go(es) with --nats"),
+    (["--nats", "http://127.0.0.1:4222"], "not a nats:// or tls:// URL"),
+    (["--nats", "nats://u:secret-77@127.0.0.1:99999"], "port"),
+    (["--nats", "nats://127.0.0.1:9", "--nats-key", "k.pem"], "--nats-cert"),
+])
+def test_bad_bus_options_exit_2(args, words):
+    r = _serve_cli(*args)
+    assert r.returncode == 2 and words in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert "secret-77" not in r.stderr
+
+
+def test_the_bus_password_never_appears_while_nats_is_away():
+    """Every line serve writes while its NATS is unreachable shows the URL redacted."""
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "mpeg4face", "serve", "--listen", "127.0.0.1:0", "--nats",
+                             f"nats://svc:very-secret-42@127.0.0.1:{port}", "--exit-after", "2.5"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0, err
+    assert "not reachable" in err and "***@127.0.0.1" in err, err
+    assert "very-secret-42" not in out + err and "svc:" not in err, err
