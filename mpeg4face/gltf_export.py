@@ -39,7 +39,7 @@ import numpy as np
 
 from .decoder.face import tables
 
-__all__ = ["JOINTS", "LINEAR_WEIGHT_SCALE", "build_gltf", "gltf_bytes", "head_glb"]
+__all__ = ["JOINTS", "LINEAR_WEIGHT_SCALE", "build_gltf", "gltf_bytes", "head_glb", "viewer_look"]
 
 #: a linear FAP's morph target is its displacement at this FAP value (FAP units)
 LINEAR_WEIGHT_SCALE = 1024.0
@@ -272,7 +272,11 @@ def _proxy_primitives(doc, g, view, accessor, head, look, morphs: list[dict], jo
         if p.kind not in kinds:
             png, top = _strand_png(p.kind)
             doc.images.append(g.Image(bufferView=view(png), mimeType="image/png"))
-            doc.samplers.append(g.Sampler(magFilter=g.LINEAR, minFilter=g.LINEAR_MIPMAP_LINEAR))
+            # no mipmaps: a mip level averages the strands' alpha with the gaps between
+            # them, below the cutoff at a face's size on screen, and brows and lashes
+            # vanish; sampled without, each pixel is a strand or a gap, as the renderer's
+            # procedural strands are
+            doc.samplers.append(g.Sampler(magFilter=g.LINEAR, minFilter=g.LINEAR))
             doc.textures.append(g.Texture(sampler=len(doc.samplers) - 1, source=len(doc.images) - 1))
             colour = [float(min(1.0, c * top)) for c in look.color_of(p, head.texture)]
             from .render.proxies import ALPHA_CUT, SHINE
@@ -324,12 +328,13 @@ def _proxy_primitives(doc, g, view, accessor, head, look, morphs: list[dict], jo
 
 
 def build_gltf(head, rig, values: np.ndarray | None = None, fps: float = 25.0, name: str = "mpeg4face head",
-               look=None):
+               look=None, arkit: bool = True):
     """A ``pygltflib.GLTF2`` of ``head`` and its :class:`~.decoder.face.rig.FaceRig`;
     with ``values`` ``(F, 68)`` (FAP units, as :func:`~.decoder.stream.high_level.resolve_sequence`
     gives them) an animation of them at ``fps``; with ``look`` (a
     :class:`~.decoder.face.proxies.Look`) its hair, eyebrows and eyelashes as more
-    primitives of the mesh (:func:`_proxy_primitives`)."""
+    primitives of the mesh (:func:`_proxy_primitives`); ``arkit=False`` leaves out
+    ARKit's blendshapes (for a player that drives the file by FAP values alone)."""
     import pygltflib as g
 
     from .decoder.personalise.bake import eye_uv, sample_rig, vertex_colors
@@ -342,7 +347,7 @@ def build_gltf(head, rig, values: np.ndarray | None = None, fps: float = 25.0, n
     # the second set: Apple ARKit's 52 blendshapes, each the rig's pose for its FAP vector
     # (tables.arkit_faps) less the rest pose, so ARKit-driven tools drive the head directly
     rest_positions = np.asarray(head.positions, np.float64)
-    for shape, row in zip(tables.ARKIT_NAMES, tables.arkit_faps()):
+    for shape, row in zip(tables.ARKIT_NAMES, tables.arkit_faps()) if arkit else ():
         target = (np.asarray(rig.pose(row).positions, np.float64) - rest_positions) if row.any() \
             else np.zeros_like(rest_positions)
         target[np.abs(target) < 1e-6] = 0.0
@@ -507,6 +512,19 @@ def gltf_bytes(doc, binary: bool = True) -> bytes:
     return json.dumps(text, separators=(",", ":")).encode()
 
 
+def viewer_look(head):
+    """The look a head wears in the viewer: its FDP's (``head.look``), else the default
+    :class:`~.decoder.face.proxies.Look`, as the room window draws it
+    (:mod:`.render.embed`); a substitute model's own mesh wears none
+    (:meth:`~.decoder.face.proxies.Look.fits`)."""
+    from .decoder.face.proxies import Look
+
+    return getattr(head, "look", None) or Look()
+
+
 def head_glb(head, rig) -> bytes:
-    """``head`` and its rig as a ``.glb`` without animation (what the browser viewer loads)."""
-    return gltf_bytes(build_gltf(head, rig, name="mpeg4face viewer"))
+    """``head`` and its rig as a ``.glb`` without animation (what the browser viewer
+    loads): the head in its look (:func:`viewer_look`: hair, brows and lashes as in the
+    room window), with the FAP targets and joints and without ARKit's blendshapes, which
+    the page does not drive (they would add a sixth to the file)."""
+    return gltf_bytes(build_gltf(head, rig, name="mpeg4face viewer", look=viewer_look(head), arkit=False))

@@ -55,8 +55,15 @@ FRAME = 1
 #: pages per room, and on the whole server
 MAX_ROOM_WATCHERS = 64
 MAX_WATCHERS = 256
-#: glTF heads kept (each a few MB), and built at once
-MAX_GLBS = 16
+#: glTF heads kept (each 2 to 5 MB), by count and by their bytes together
+MAX_GLBS = 32
+MAX_GLB_BYTES = 160 * 1024 * 1024
+#: seconds a watched room keeps its tap, Receiver and heads after its last page leaves
+#: (a page that comes back finds every face personalised and its glTF built)
+LINGER = 60.0
+#: rooms watched at once (with pages, or lingering after them): beyond it the room that
+#: has had no page the longest is dropped, and with none such a page is refused
+MAX_WATCHED_ROOMS = 32
 #: JSON events queued for one page beyond which it is closed as too slow
 MAX_EVENTS = 256
 #: a page's own messages: size (bytes), and how many a second
@@ -136,9 +143,10 @@ class _Page:
 class _Participant:
     def __init__(self, name: str, slot: int):
         self.name, self.slot = name, slot
-        self.key = None                 # the Receiver's head key last announced
-        self.glb: str | None = None     # its glTF's id, once built
-        self.rig = None
+        self.key = None                 # the Receiver's head key last dealt with
+        self.glb: str | None = None     # the id of the glTF announced
+        self.digest = ""                # ... the FDP digest it shows ('' for the generic head)
+        self.rig = None                 # the rig the Receiver decodes with (its clamp)
         self.building = False
         self.personalised = False       # the head announced is the participant's own
         self.frame = None               # the newest frame message
@@ -154,12 +162,15 @@ class _RoomWatch:
         self.people: dict[str, _Participant] = {}
         self.tap = None
         self.poller: asyncio.Task | None = None
+        self.idle_since = time.monotonic()             # when its last page left (monotonic seconds)
+        self.stopped = False
 
     def start(self) -> None:
         self.tap = self.gateway.server.tap(self.room, self.feed)
         self.poller = asyncio.ensure_future(self._poll())
 
     def stop(self) -> None:
+        self.stopped = True
         if self.tap is not None:
             self.gateway.server.untap(self.tap)
         if self.poller is not None:
@@ -173,6 +184,9 @@ class _RoomWatch:
     async def _poll(self) -> None:
         while True:
             await asyncio.sleep(POLL)
+            if not self.pages and time.monotonic() - self.idle_since >= LINGER:
+                self.gateway.forget(self)                  # cancels this task
+                return
             if self.tap is not None and not self.gateway.server.tap_alive(self.tap):
                 # dropped as too slow: a fresh tap catches up from the last intra planes
                 self.tap = self.gateway.server.tap(self.room, self.feed)
@@ -199,10 +213,10 @@ class _RoomWatch:
             got = self.rx.head_of(name)
             if got is None:
                 continue
-            head, rig, key = got
-            if key != p.key and not p.building:
-                p.key, p.building = key, True
-                asyncio.ensure_future(self._export(p, head, rig, key))
+            if p.glb is not None and self.pages and not self.gateway.has_glb(p.glb):
+                p.key = None                               # its file was dropped from the cache: again
+            if got[2] != p.key and not p.building:
+                self._choose(p, *got)
             frames = self.rx.take(name)
             if frames and p.rig is not None:
                 number, _, values = frames[-1]
@@ -212,29 +226,57 @@ class _RoomWatch:
                     if page.only in (None, name):
                         page.frame(p.slot, p.frame)
 
-    async def _export(self, p: _Participant, head, rig, key) -> None:
+    def _choose(self, p: _Participant, head, rig, key) -> None:
+        """The best file for ``p``'s current head: its own, built already (by any room,
+        any earlier page: the cache is by FDP digest), else a file of its own face built
+        before while this Receiver still has the generic head standing in, else the file
+        of the head it has, built now (the one shown meanwhile stays)."""
+        name = p.name
+        digest = self.rx.fdp_digest(name)
+        h = self.rx.health(name)
+        again = self.rx.head_of(name)
+        if again is None or again[2] != key:
+            return                                         # it changed meanwhile: next round
+        # the head read is personalised if the receiver said so with the same head key
+        # read before and after (a new head, personalised or after a rejoin, has a new key)
+        own = bool(h is not None and h.personalised)
+        p.rig = rig
+        want = glb_key(digest if own else "", head)
+        gid = self.gateway.cached(want)
+        if gid is None and not own and digest:
+            gid = self.gateway.cached_face(digest)
+            own = gid is not None
+        if gid is not None:
+            p.key = key
+            self._show(p, gid, own, digest if own else "")
+            return
+        p.key, p.building = key, True
+        asyncio.ensure_future(self._export(p, head, rig, want, own, digest if own else ""))
+
+    async def _export(self, p: _Participant, head, rig, want, own: bool, digest: str) -> None:
         try:
-            glb = await self.gateway.glb_for(head, rig)
+            gid = await self.gateway.glb_for(want, head, rig)
         except Exception as exc:                       # noqa: BLE001 - one face that cannot be exported
             log.warning("cannot export the head of %s to glTF: %s", p.name, exc)
-            glb = None
+            gid = None
         p.building = False
-        if self.people.get(p.name) is not p:
-            return
-        if glb is None:
+        if self.stopped or self.people.get(p.name) is not p:
+            return                                     # (the file stays cached for the next page)
+        if gid is None:
             for page in self.pages:
                 page.event({"type": "error", "name": p.name, "error": "this face cannot be shown in the browser"})
             return
-        # the head is the participant's own if it still is the current one and the
-        # receiver says the current one is personalised (read in that order: a head
-        # personalised meanwhile has a new key)
-        h = self.rx.health(p.name)
-        now = self.rx.head_of(p.name)
-        p.glb, p.rig = glb, rig
-        p.personalised = bool(h is not None and h.personalised and now is not None and now[2] == key)
+        self._show(p, gid, own, digest)
+        self.update()                                  # the head may have changed meanwhile
+
+    def _show(self, p: _Participant, gid: str, own: bool, digest: str) -> None:
+        if p.glb == gid:
+            return
+        if not own and p.personalised and self.gateway.has_glb(p.glb) and p.digest == self.rx.fdp_digest(p.name):
+            return                                     # never the generic head over the face's own
+        p.glb, p.personalised, p.digest = gid, own, digest
         for page in self.pages:
             self.introduce(page, p)
-        self.update()                                  # the head may have changed meanwhile
 
     def introduce(self, page: _Page, p: _Participant) -> None:
         if p.glb is None or page.only not in (None, p.name):
@@ -243,6 +285,13 @@ class _RoomWatch:
                     "personalised": p.personalised})
         if p.frame is not None:
             page.frame(p.slot, p.frame)
+
+
+def glb_key(digest: str, head) -> tuple:
+    """What a viewer's glTF of ``head`` is cached by: the FDP digest of a personalised head
+    ('' for the generic head, standing in or the participant's own) and the look it wears
+    (``head.look``: the FDP's, None for the default): the same key, the same file."""
+    return (digest, getattr(head, "look", None))
 
 
 class WatchGateway:
@@ -255,9 +304,10 @@ class WatchGateway:
         self.rooms: dict[str, _RoomWatch] = {}
         self.pages = 0
         self._pool = concurrent.futures.ThreadPoolExecutor(1, "gltf")
-        self._glbs: collections.OrderedDict = collections.OrderedDict()     # id -> bytes
-        self._by_head: dict[int, tuple] = {}           # id(head) -> (head, id) of built heads
-        self._building: dict[int, asyncio.Future] = {}
+        self._glbs: collections.OrderedDict = collections.OrderedDict()     # id -> (key, bytes), oldest first
+        self._ids: dict[tuple, str] = {}               # key (glb_key) -> id
+        self._bytes = 0
+        self._building: dict[tuple, asyncio.Future] = {}
         self._static = _static_files()
 
     def close(self) -> None:
@@ -266,32 +316,60 @@ class WatchGateway:
         self.rooms.clear()
         self._pool.shutdown(wait=False, cancel_futures=True)
 
+    def forget(self, w: _RoomWatch) -> None:
+        """Drop a watched room: its tap, Receiver and participants (its files stay cached)."""
+        w.stop()
+        if self.rooms.get(w.room) is w:
+            del self.rooms[w.room]
+
     # ---------------------------------------------------------------- glTF heads
-    async def glb_for(self, head, rig) -> str:
-        """The id of ``head``'s glTF (built once per head, kept for the last MAX_GLBS)."""
-        known = self._by_head.get(id(head))
-        if known is not None and known[0] is head and known[1] in self._glbs:
-            self._glbs.move_to_end(known[1])
-            return known[1]
-        pending = self._building.get(id(head))
-        if pending is None:
-            pending = asyncio.get_running_loop().run_in_executor(self._pool, self.export, head, rig)
-            self._building[id(head)] = pending
-            try:
-                data = await pending
-            finally:
-                self._building.pop(id(head), None)
-            gid = secrets.token_hex(16)
-            self._glbs[gid] = data
-            self._by_head[id(head)] = (head, gid)
-            while len(self._glbs) > MAX_GLBS:
-                old, _ = self._glbs.popitem(last=False)
-                for k, (_, g) in list(self._by_head.items()):
-                    if g == old:
-                        del self._by_head[k]
+    def has_glb(self, gid: str | None) -> bool:
+        return gid is not None and gid in self._glbs
+
+    def cached(self, key: tuple) -> str | None:
+        """The id of the file for ``key`` (:func:`glb_key`) if it is built."""
+        gid = self._ids.get(key)
+        if gid is None or gid not in self._glbs:
+            return None
+        self._glbs.move_to_end(gid)
+        return gid
+
+    def cached_face(self, digest: str) -> str | None:
+        """The newest file of the personalised face of FDP ``digest``, in whatever look."""
+        for gid in reversed(self._glbs):
+            if self._glbs[gid][0][0] == digest:
+                return self.cached(self._glbs[gid][0])
+        return None
+
+    async def glb_for(self, key: tuple, head, rig) -> str:
+        """The id of ``head``'s glTF, cached by ``key`` (:func:`glb_key`): built once (one at
+        a time, in the worker thread), kept for the last MAX_GLBS / MAX_GLB_BYTES."""
+        gid = self.cached(key)
+        if gid is not None:
             return gid
-        await pending
-        return self._by_head[id(head)][1]
+        pending = self._building.get(key)
+        if pending is not None:
+            await pending
+            gid = self.cached(key)
+            if gid is None:
+                raise RuntimeError("built, then dropped at once")
+            return gid
+        pending = asyncio.get_running_loop().run_in_executor(self._pool, self.export, head, rig)
+        self._building[key] = pending
+        try:
+            data = await pending
+        finally:
+            self._building.pop(key, None)
+        gid = secrets.token_hex(16)
+        self._glbs[gid] = (key, data)
+        self._ids[key] = gid
+        self._bytes += len(data)
+        while len(self._glbs) > 1 and (len(self._glbs) > MAX_GLBS or self._bytes > MAX_GLB_BYTES):
+            _, (old_key, old) = self._glbs.popitem(last=False)
+            self._bytes -= len(old)
+            if self._ids.get(old_key) is not None and self._ids[old_key] not in self._glbs:
+                del self._ids[old_key]
+        return gid
 
     # ---------------------------------------------------------------- HTTP
     def http(self, path: str, query: str) -> tuple[int, str, bytes]:
@@ -308,10 +386,10 @@ class WatchGateway:
         if parts[0] == ".glb" and len(parts) == 2 and parts[1].endswith(".glb"):
             if not self.token_ok(_query_value(query, "token")):
                 return 403, _STATIC_TYPES[""], b"wrong or missing token\n"
-            body = self._glbs.get(parts[1][:-4])
-            if body is None:
+            got = self._glbs.get(parts[1][:-4])
+            if got is None:
                 return 404, _STATIC_TYPES[""], b"no such head (gone, or not built yet)\n"
-            return 200, "model/gltf-binary", body
+            return 200, "model/gltf-binary", got[1]
         from ..decoder.stream import protocol as proto
 
         try:
@@ -355,6 +433,12 @@ class WatchGateway:
             await _refuse(ws, "the room has as many viewers as it takes", retry=True)
             return
         if w is None:
+            if len(self.rooms) >= MAX_WATCHED_ROOMS:
+                idle = [x for x in self.rooms.values() if not x.pages]
+                if not idle:
+                    await _refuse(ws, "the server watches as many rooms as it takes", retry=True)
+                    return
+                self.forget(min(idle, key=lambda x: x.idle_since))
             w = self.rooms[room] = _RoomWatch(self, room)
             w.start()
         page = _Page(ws, only)
@@ -384,9 +468,8 @@ class WatchGateway:
             writer.cancel()
             w.pages.discard(page)
             self.pages -= 1
-            if not w.pages and self.rooms.get(room) is w:
-                w.stop()
-                del self.rooms[room]
+            if not w.pages:
+                w.idle_since = time.monotonic()    # it lingers LINGER seconds (its poller drops it)
 
 
 class _Budget:

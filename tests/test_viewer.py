@@ -17,7 +17,7 @@ from mpeg4face.net import watch
 from mpeg4face.net.server import RoomServer
 
 from mpeg4face.browser import HeadlessBrowser, find_chromium
-from mpeg4face.gltf_export import head_glb
+from mpeg4face.gltf_export import head_glb, viewer_look
 
 SIZE = (512, 512)
 GREEN = np.array([0, 255, 0])
@@ -115,6 +115,7 @@ def test_the_page_shows_a_frame_as_the_project_renders_it(room, tmp_path):
         b.evaluate("new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
         shot = b.screenshot()
         points = b.evaluate("window.mpeg4face.featurePoints('astro')")
+        assert face["cards"] == 3, face                    # hair, brows and lashes came with the file
         assert not [c for c in b.console if c.startswith("exception")], b.console
     Image.fromarray(shot).save(tmp_path / "page.png")
     frame = face["frame"]
@@ -128,7 +129,8 @@ def test_the_page_shows_a_frame_as_the_project_renders_it(room, tmp_path):
     assert np.allclose(face["values"], values, atol=1e-3), "the page shows other values than were decoded"
     pose = rig.pose(values)
     camera = frame_head(head.positions)
-    r = OffscreenRenderer(SIZE, head=head)
+    # in the look the viewer's file carries (hair, brows, lashes), as the room window draws it
+    r = OffscreenRenderer(SIZE, head=head, look=viewer_look(head))
     ours = r.render(pose.positions, camera=camera)
     ours_mask = r.read_depth() < 1.0
     r.release()

@@ -57,7 +57,9 @@ renderer.setScissorTest(true);
 const loader = new GLTFLoader();
 
 const faces = new Map();          // slot -> Face
-const stats = { fps: 0, renders: 0, frames: 0, bytes: 0, connects: 0 };
+// connectedAt, welcomedAt: the page's clock (performance.now(), ms) at the last connection's
+// open and its welcome
+const stats = { fps: 0, renders: 0, frames: 0, bytes: 0, connects: 0, connectedAt: null, welcomedAt: null };
 
 // Lighting per vertex (a hemisphere and a key light from above the camera's right, in
 // view space), the albedo (vertex colours or the atlas) per pixel: with software WebGL the
@@ -71,10 +73,14 @@ uniform vec3 keyColor;
 uniform vec3 skyColor;
 uniform vec3 groundColor;
 varying vec3 vLight;
+varying vec3 vLightBack;
 varying vec2 vUv;
 #ifdef USE_COLOR
 varying vec3 vColor;
 #endif
+vec3 light(vec3 n) {
+	return mix(groundColor, skyColor, 0.5 + 0.5 * n.y) + keyColor * max(dot(n, keyDirection), 0.0);
+}
 void main() {
 	#include <beginnormal_vertex>
 	#include <skinbase_vertex>
@@ -84,7 +90,8 @@ void main() {
 	#include <skinning_vertex>
 	#include <project_vertex>
 	vec3 n = normalize(transformedNormal);
-	vLight = mix(groundColor, skyColor, 0.5 + 0.5 * n.y) + keyColor * max(dot(n, keyDirection), 0.0);
+	vLight = light(n);
+	vLightBack = light(-n);                 // the back of a two-sided card (brows, lashes)
 	vUv = uv;
 #ifdef USE_COLOR
 	vColor = color;
@@ -108,6 +115,36 @@ void main() {
 	gl_FragColor = vec4(albedo * vLight, 1.0);
 	#include <colorspace_fragment>
 }`;
+// Hair, brow and lash cards (the file's proxy primitives): the kind's colour times the
+// strand texture, lit as the face, in the project renderer's two passes without
+// multisampling (render/proxies.py): what is opaque enough (alpha at the material's cutoff
+// or more) is drawn opaque with depth written; then the soft fringe of the brows and
+// lashes (FRINGE) is blended over it, without writing depth. Hair is opaque throughout.
+const CARD_FRAGMENT_SHADER = `
+uniform sampler2D atlas;
+uniform vec3 tint;
+uniform float cutoff;
+varying vec3 vLight;
+varying vec3 vLightBack;
+varying vec2 vUv;
+void main() {
+	vec4 strand = texture2D(atlas, vUv);
+#ifdef FRINGE
+	if (strand.a >= cutoff || strand.a < 0.02) discard;
+	gl_FragColor = vec4(tint * strand.rgb * (gl_FrontFacing ? vLight : vLightBack), strand.a);
+#else
+	if (strand.a < cutoff) discard;
+	gl_FragColor = vec4(tint * strand.rgb * (gl_FrontFacing ? vLight : vLightBack), 1.0);
+#endif
+	#include <colorspace_fragment>
+}`;
+
+const LIGHTS = () => ({
+	keyDirection: { value: new THREE.Vector3(0.35, 0.45, 1.0).normalize() },
+	keyColor: { value: new THREE.Color(0.72, 0.7, 0.67) },
+	skyColor: { value: new THREE.Color(0.62, 0.62, 0.64) },
+	groundColor: { value: new THREE.Color(0.4, 0.37, 0.35) },
+});
 
 function faceMaterial(gltfMaterial) {
 	const map = gltfMaterial.map || null;
@@ -116,15 +153,129 @@ function faceMaterial(gltfMaterial) {
 		fragmentShader: FRAGMENT_SHADER,
 		vertexColors: !!gltfMaterial.vertexColors,
 		defines: map ? { USE_ATLAS: '' } : {},
-		uniforms: {
-			atlas: { value: map },
-			keyDirection: { value: new THREE.Vector3(0.35, 0.45, 1.0).normalize() },
-			keyColor: { value: new THREE.Color(0.72, 0.7, 0.67) },
-			skyColor: { value: new THREE.Color(0.62, 0.62, 0.64) },
-			groundColor: { value: new THREE.Color(0.4, 0.37, 0.35) },
-		},
+		uniforms: { atlas: { value: map }, ...LIGHTS() },
 		side: THREE.FrontSide,      // every part is a closed or outward-facing surface, as the project draws it
 	});
+}
+
+// a proxy's card material: single-sided hair, two-sided brows and lashes (as in the file);
+// fringe: the blended second pass
+function cardMaterial(gltfMaterial, fringe = false) {
+	return new THREE.ShaderMaterial({
+		vertexShader: VERTEX_SHADER,
+		fragmentShader: CARD_FRAGMENT_SHADER,
+		defines: fringe ? { FRINGE: '' } : {},
+		transparent: fringe,
+		depthWrite: !fringe,
+		uniforms: {
+			atlas: { value: gltfMaterial.map || null },
+			tint: { value: gltfMaterial.color.clone() },
+			cutoff: { value: gltfMaterial.alphaTest || 0.5 },
+			...LIGHTS(),
+		},
+		side: gltfMaterial.side === THREE.DoubleSide ? THREE.DoubleSide : THREE.FrontSide,
+	});
+}
+
+// ------------------------------------------------------------------ the file
+// The page reads the file's morph targets itself, as the sparse lists they are (which
+// vertices move, by how much), and hands three.js the file without them: three.js would
+// expand every target to the whole mesh (300 targets x every vertex of every primitive),
+// which is most of a load's time and memory, for targets the page applies on the CPU.
+const GLB_MAGIC = 0x46546c67;
+const CHUNK_JSON = 0x4e4f534a;
+const CHUNK_BIN = 0x004e4942;
+
+function splitGlb(buffer) {
+	const dv = new DataView(buffer);
+	if (buffer.byteLength < 20 || dv.getUint32(0, true) !== GLB_MAGIC) throw new Error('not a .glb');
+	let json = null;
+	let bin = new Uint8Array(0);
+	for (let offset = 12; offset + 8 <= buffer.byteLength;) {
+		const length = dv.getUint32(offset, true);
+		const type = dv.getUint32(offset + 4, true);
+		if (offset + 8 + length > buffer.byteLength) throw new Error('a truncated .glb');
+		if (type === CHUNK_JSON) json = JSON.parse(new TextDecoder().decode(new Uint8Array(buffer, offset + 8, length)));
+		else if (type === CHUNK_BIN) bin = new Uint8Array(buffer, offset + 8, length);
+		offset += 8 + length;
+	}
+	if (!json) throw new Error('a .glb without JSON');
+	return { json, bin };
+}
+
+function joinGlb(json, bin) {
+	let text = new TextEncoder().encode(JSON.stringify(json));
+	const padded = (n) => (n + 3) & ~3;
+	const jsonLength = padded(text.length);
+	const binLength = padded(bin.length);
+	const out = new ArrayBuffer(12 + 8 + jsonLength + (bin.length ? 8 + binLength : 0));
+	const dv = new DataView(out);
+	const bytes = new Uint8Array(out);
+	dv.setUint32(0, GLB_MAGIC, true);
+	dv.setUint32(4, 2, true);
+	dv.setUint32(8, out.byteLength, true);
+	dv.setUint32(12, jsonLength, true);
+	dv.setUint32(16, CHUNK_JSON, true);
+	bytes.set(text, 20);
+	bytes.fill(0x20, 20 + text.length, 20 + jsonLength);
+	if (bin.length) {
+		dv.setUint32(20 + jsonLength, binLength, true);
+		dv.setUint32(24 + jsonLength, CHUNK_BIN, true);
+		bytes.set(bin, 28 + jsonLength);
+	}
+	return out;
+}
+
+const COMPONENT = { 5121: Uint8Array, 5123: Uint16Array, 5125: Uint32Array, 5126: Float32Array };
+
+function typed(json, bin, view, byteOffset, ctype, count) {
+	const v = json.bufferViews[view];
+	const T = COMPONENT[ctype];
+	const start = (v.byteOffset || 0) + (byteOffset || 0);
+	if (start + count * T.BYTES_PER_ELEMENT > v.byteLength + (v.byteOffset || 0)) throw new Error('an accessor beyond its view');
+	return new T(bin.slice(start, start + count * T.BYTES_PER_ELEMENT).buffer);          // a copy: aligned
+}
+
+// one morph target (a VEC3 float accessor) as { index: the vertices it moves (x3: their
+// offsets into the position array), delta: their displacements }
+function sparseTarget(json, bin, k) {
+	const a = json.accessors[k];
+	let index;
+	let delta;
+	if (a.bufferView === undefined && a.sparse) {
+		const s = a.sparse;
+		const at = typed(json, bin, s.indices.bufferView, s.indices.byteOffset, s.indices.componentType, s.count);
+		index = Uint32Array.from(at, (i) => 3 * i);
+		delta = typed(json, bin, s.values.bufferView, s.values.byteOffset, 5126, 3 * s.count);
+	} else if (a.bufferView === undefined) {
+		index = new Uint32Array(0);
+		delta = new Float32Array(0);
+	} else {                                           // dense (another exporter's file)
+		const d = typed(json, bin, a.bufferView, a.byteOffset, 5126, 3 * a.count);
+		if (a.sparse) {
+			const s = a.sparse;
+			const at = typed(json, bin, s.indices.bufferView, s.indices.byteOffset, s.indices.componentType, s.count);
+			const vs = typed(json, bin, s.values.bufferView, s.values.byteOffset, 5126, 3 * s.count);
+			at.forEach((i, j) => d.set(vs.subarray(3 * j, 3 * j + 3), 3 * i));
+		}
+		const moved = [];
+		for (let i = 0; i < d.length; i += 3) if (d[i] !== 0 || d[i + 1] !== 0 || d[i + 2] !== 0) moved.push(i);
+		index = Uint32Array.from(moved);
+		delta = new Float32Array(index.length * 3);
+		index.forEach((i, j) => delta.set(d.subarray(i, i + 3), 3 * j));
+	}
+	return { index, delta };
+}
+
+// the file's head mesh: its primitives' targets, taken out of the file three.js gets
+async function parseHead(buffer) {
+	const { json, bin } = splitGlb(buffer);
+	const meshDef = json.meshes[0];
+	const targets = meshDef.primitives.map((p) => (p.targets || []).map((t) => sparseTarget(json, bin, t.POSITION)));
+	for (const p of meshDef.primitives) delete p.targets;
+	delete meshDef.weights;
+	const gltf = await loader.parseAsync(joinGlb(json, bin), '');
+	return { gltf, json, targets };
 }
 
 class Face {
@@ -133,6 +284,7 @@ class Face {
 		this.slot = slot;
 		this.url = null;
 		this.mesh = null;
+		this.parts = [];
 		this.values = new Float32Array(FAP_COUNT);
 		this.frame = null;
 		this.dirty = false;
@@ -140,70 +292,95 @@ class Face {
 		this.scene = new THREE.Scene();
 		this.camera = new THREE.PerspectiveCamera(FOV_Y_DEG, 1, 0.1, 100);
 		this.model = null;
+		// the page's own clock (performance.now(), ms) for tests and tools: when the
+		// participant was introduced, first drawn, first drawn with its own head; what
+		// the last file took to fetch and to parse, and its size
+		this.introducedAt = performance.now();
+		this.shownAt = null;
+		this.personalisedAt = null;
+		this.fetchMs = null;
+		this.parseMs = null;
+		this.glbBytes = null;
+		this.cards = 0;
 	}
 
 	async load(url) {
 		this.url = url;
-		const gltf = await loader.loadAsync(url + (token ? '?token=' + encodeURIComponent(token) : ''));
+		const t0 = performance.now();
+		const response = await fetch(url + (token ? '?token=' + encodeURIComponent(token) : ''), { cache: 'no-store' });
+		if (!response.ok) throw new Error(response.status + ' ' + response.statusText);
+		const buffer = await response.arrayBuffer();
 		if (this.url !== url) return;                  // a newer head was announced meanwhile
-		const json = gltf.parser.json;
+		const t1 = performance.now();
+		const { gltf, json, targets } = await parseHead(buffer);
+		if (this.url !== url) return;
 		const spec = json.meshes[0].extras.mpeg4face;
-		let mesh = null;
-		gltf.scene.traverse((o) => { if (o.isSkinnedMesh && !mesh) mesh = o; });
-		mesh.frustumCulled = false;
-		mesh.material = faceMaterial(mesh.material);
-		this.takeMorphs(mesh.geometry);
+		const meshes = [];
+		gltf.scene.traverse((o) => { if (o.isSkinnedMesh) meshes.push(o); });
+		const primitiveOf = (o, k) => {
+			const a = gltf.parser.associations.get(o);
+			return a && a.primitives !== undefined ? a.primitives : k;
+		};
+		const parts = meshes.map((mesh, k) => {
+			const kind = mesh.geometry.userData.kind || null;          // a proxy's kind (its primitive's extras)
+			mesh.frustumCulled = false;
+			if (kind && kind !== 'hair') {
+				// the fringe pass: the same geometry (morphed with it) and skeleton, drawn after
+				const fringe = new THREE.SkinnedMesh(mesh.geometry, cardMaterial(mesh.material, true));
+				fringe.frustumCulled = false;
+				fringe.renderOrder = 2;
+				mesh.parent.add(fringe);
+				fringe.bind(mesh.skeleton, mesh.bindMatrix);
+			}
+			mesh.material = kind ? cardMaterial(mesh.material) : faceMaterial(mesh.material);
+			mesh.renderOrder = kind ? 1 : 0;
+			const position = mesh.geometry.attributes.position;
+			position.setUsage(THREE.DynamicDrawUsage);
+			return { mesh, kind, position, base: Float32Array.from(position.array), sparse: targets[primitiveOf(mesh, k)] || [] };
+		});
+		const face = parts.find((p) => !p.kind) || parts[0];
 		const bones = {};
-		for (const b of mesh.skeleton.bones) bones[b.name] = b;
+		for (const b of face.mesh.skeleton.bones) bones[b.name] = b;
 		const position = json.accessors[json.meshes[0].primitives[0].attributes.POSITION];
 		if (this.model) this.scene.remove(this.model);
 		this.model = gltf.scene;
 		this.scene.add(gltf.scene);
-		this.mesh = mesh;
+		this.parts = parts;
+		this.mesh = face.mesh;
+		this.cards = parts.filter((p) => p.kind).length;
+		this.weights = new Float32Array(spec.targets.length);
 		this.spec = spec;
 		this.loadedUrl = url;
 		this.bones = bones;
 		this.box = [position.min, position.max];
+		this.fetchMs = t1 - t0;
+		this.parseMs = performance.now() - t1;
+		this.glbBytes = buffer.byteLength;
 		this.dirty = true;
 	}
 
 	// The morph targets are applied here, not in the vertex shader: a frame moves a few of
-	// the ~250 targets, each over a few hundred vertices, which is far less work than the
+	// the ~280 targets, each over a few hundred vertices, which is far less work than the
 	// shader's loop over every target for every vertex (with software WebGL, 4x the frame
 	// rate); skinning stays on the GPU.
-	takeMorphs(geometry) {
-		const position = geometry.attributes.position;
-		this.base = Float32Array.from(position.array);
-		this.sparse = (geometry.morphAttributes.position || []).map((attr) => {
-			const a = attr.array;
-			const moved = [];
-			for (let i = 0; i < a.length; i += 3) if (a[i] !== 0 || a[i + 1] !== 0 || a[i + 2] !== 0) moved.push(i);
-			const index = Uint32Array.from(moved);
-			const delta = new Float32Array(index.length * 3);
-			index.forEach((i, k) => { delta[3 * k] = a[i]; delta[3 * k + 1] = a[i + 1]; delta[3 * k + 2] = a[i + 2]; });
-			return { index, delta };
-		});
-		geometry.morphAttributes = {};
-		position.setUsage(THREE.DynamicDrawUsage);
-		this.position = position;
-		this.weights = new Float32Array(this.sparse.length);
-	}
-
 	morph() {
-		const out = this.position.array;
-		out.set(this.base);
-		for (let k = 0; k < this.sparse.length; k++) {
-			const w = this.weights[k];
-			if (w === 0) continue;
-			const { index, delta } = this.sparse[k];
-			for (let j = 0; j < index.length; j++) {
-				const i = index[j];
-				out[i] += w * delta[3 * j];
-				out[i + 1] += w * delta[3 * j + 1];
-				out[i + 2] += w * delta[3 * j + 2];
+		for (const part of this.parts) {
+			const out = part.position.array;
+			out.set(part.base);
+			const n = Math.min(part.sparse.length, this.weights.length);
+			for (let k = 0; k < n; k++) {
+				const w = this.weights[k];
+				if (w === 0) continue;
+				const { index, delta } = part.sparse[k];
+				for (let j = 0; j < index.length; j++) {
+					const i = index[j];
+					out[i] += w * delta[3 * j];
+					out[i + 1] += w * delta[3 * j + 1];
+					out[i + 2] += w * delta[3 * j + 2];
+				}
 			}
+			part.position.needsUpdate = true;
 		}
-		this.position.needsUpdate = true;
 	}
 
 	// weights and joints for this.values (clamped FAP units)
@@ -267,13 +444,16 @@ function connect() {
 	let fatal = false;
 	ws.onopen = () => {
 		stats.connects += 1;
+		stats.connectedAt = performance.now();
 		ws.send(JSON.stringify({ token, version: 1 }));
 		statusLine.textContent = 'connected';
 	};
 	ws.onmessage = (event) => {
 		if (typeof event.data === 'string') {
 			const m = JSON.parse(event.data);
-			if (m.type === 'participant') {
+			if (m.type === 'welcome') {
+				stats.welcomedAt = performance.now();
+			} else if (m.type === 'participant') {
 				let face = faces.get(m.slot);
 				if (face && face.name !== m.name) { faces.delete(m.slot); face = null; }
 				if (!face) { face = new Face(m.name, m.slot); faces.set(m.slot, face); }
@@ -377,6 +557,9 @@ function render() {
 		renderer.setViewport(x, y, w, h);
 		renderer.setScissor(x, y, w, h);
 		renderer.render(face.scene, face.camera);
+		const now = performance.now();
+		if (face.shownAt === null) face.shownAt = now;
+		if (face.personalisedAt === null && face.personalised && face.loadedUrl === face.url) face.personalisedAt = now;
 	});
 }
 
@@ -425,7 +608,9 @@ function featurePoints(name) {
 window.mpeg4face = {
 	stats,
 	faces: () => [...faces.values()].map((f) => ({ name: f.name, slot: f.slot, loaded: !!f.mesh, frame: f.frame, held: f.held,
-		personalised: !!f.personalised && f.loadedUrl === f.url, values: Array.from(f.values), viewport: f.viewport || null })),
+		personalised: !!f.personalised && f.loadedUrl === f.url, values: Array.from(f.values), viewport: f.viewport || null,
+		introducedAt: f.introducedAt, shownAt: f.shownAt, personalisedAt: f.personalisedAt, fetchMs: f.fetchMs,
+		parseMs: f.parseMs, glbBytes: f.glbBytes, cards: f.cards })),
 	featurePoints,
 	timeFrames,
 };
