@@ -255,10 +255,25 @@ def test_an_output_that_fails_at_the_end_takes_the_others_with_it(tmp_path):
     """--fdp-out is complete before the OBJ goes to a full device: neither is left."""
     out = tmp_path / "out"
     out.mkdir()
-    r = run_cli("export", "--fdp-out", str(out / "o.wrl"), "--out", "/dev/full", "--fp-json",
+    full = tmp_path / "full.obj"
+    full.symlink_to("/dev/full")
+    r = run_cli("export", "--fdp-out", str(out / "o.wrl"), "--out", str(full), "--fp-json",
                 str(out / "fp.json"), "--fdp-tolerance", "1", timeout=300)
-    _refused(r, "/dev/full")
+    _refused(r, "full.obj")
     assert _listing(out) == []
+    assert full.is_symlink()
+
+
+def test_render_all_frames_that_fails_midway_leaves_no_frames(tmp_path):
+    """A frame that cannot be written (its name is taken by a folder) fails the command:
+    the frames before it are not left, nor the folder the command created."""
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    (frames / "frame_00003.png").mkdir()
+    smile = os.path.join(SAMPLES, "smile.fap")
+    _refused(run_cli("render", "--all-frames", "--out-dir", str(frames), "--fap", smile, "--size", "64x64"),
+             "frame_00003.png")
+    assert _listing(frames) == ["frame_00003.png"]
 
 
 @pytest.mark.parametrize("command, words", [
