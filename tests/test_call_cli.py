@@ -146,3 +146,66 @@ def test_a_server_over_tls(tmp_path):
         proc.terminate()
         proc.wait(10)
 
+
+
+def test_send_tells_where_it_is_and_how_it_goes_unless_quiet(server, tmp_path):
+    import time
+
+    def send(*extra):
+        return subprocess.run([sys.executable, "-m", "mpeg4face", "send", f"{server}/r5/dora", "--token", "tok",
+                               "--fap", os.path.join(SAMPLES, "speech.fap"), "--loop", "--exit-after", "6", *extra],
+                              capture_output=True, text=True, timeout=60)
+
+    t0 = time.monotonic()
+    r = send()
+    assert r.returncode == 0, r.stderr
+    assert r.stdout == ""                                   # standard output stays clean
+    lines = r.stderr.strip().splitlines()
+    assert "connected to ws://127.0.0.1:" in lines[0] and "room r5" in lines[0] and "name dora" in lines[0], lines
+    assert "server " in lines[0] and "protocol 1" in lines[0], lines
+    status = [line for line in lines if "frames sent" in line]
+    assert len(status) == 1 and "kbit/s" in status[0] and "0 reconnection(s)" in status[0], lines
+    sent = int(status[0].split("send: ")[1].split()[0])
+    assert 100 <= sent <= 160, status                       # 25 frames/s for about 5 s
+    assert time.monotonic() - t0 < 30
+    q = send("--quiet")
+    assert q.returncode == 0 and q.stdout == "" and q.stderr == "", q.stderr
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_receive_killed_by_a_signal_writes_its_stats(server, tmp_path, sig):
+    import signal
+    import time
+
+    stats = tmp_path / "stats.json"
+    rx = _cli("receive", f"{server}/r6", "--token", "tok", "--stats", str(stats))
+    tx = _cli("send", f"{server}/r6/erin", "--token", "tok", "--fap", os.path.join(SAMPLES, "speech.fap"), "--loop",
+              "--quiet")
+    try:
+        assert "connected to" in rx.stderr.readline()
+        time.sleep(5.0)
+        rx.send_signal(getattr(signal, sig))
+        out, err = rx.communicate(timeout=10)
+    finally:
+        tx.terminate()
+        tx.wait(10)
+    assert rx.returncode == 0, err
+    assert "Traceback" not in err
+    doc = json.loads(stats.read_text())
+    assert doc["stopped_by"] == sig and doc["room"] == "r6"
+    erin = doc["participants"]["erin"]
+    assert erin["frames"] > 30 and erin["lost"] == 0 and erin["latency_all_p50_ms"] is not None, erin
+
+
+def test_receive_stopped_while_still_connecting_writes_its_stats(tmp_path):
+    import signal
+    import time
+
+    stats = tmp_path / "stats.json"
+    rx = _cli("receive", f"ws://127.0.0.1:{free_port()}/r", "--stats", str(stats), "--connect-timeout", "30")
+    time.sleep(2.0)
+    rx.send_signal(signal.SIGTERM)
+    out, err = rx.communicate(timeout=10)
+    assert rx.returncode == 0, err
+    doc = json.loads(stats.read_text())
+    assert doc["participants"] == {} and doc["connects"] == 0 and doc["stopped_by"] == "SIGTERM"

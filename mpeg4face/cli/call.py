@@ -853,6 +853,14 @@ def _check_ranges(args) -> None:
 
 # ---------------------------------------------------------------------- receive
 def cmd_receive(args) -> int:
+    stopped = _StopSignals()                       # SIGTERM / SIGINT from here on: stop and write the files
+    try:
+        return _receive(args, stopped)
+    finally:
+        stopped.restore()
+
+
+def _receive(args, stopped) -> int:
     from ..decoder.atomic import check_writable
     from ..decoder.errors import InputError
     from ..decoder.receiver import Receiver
@@ -887,7 +895,6 @@ def cmd_receive(args) -> int:
         return task
 
     task = None
-    stopped = _StopSignals()
     try:
         starting = net.submit(start())
         while not starting.done() and not stopped.is_set():
@@ -901,6 +908,9 @@ def cmd_receive(args) -> int:
                                                 "stopped_by": stopped.name})
             return EXIT_OK
         task = starting.result()
+        w = client.welcome or {}
+        tell(f"mpeg4face receive: connected to {endpoint.base}: room {w.get('room', endpoint.room)}, server "
+             f"{w.get('server', '?')}")
         started = time.monotonic()
         deadline = started + args.exit_after if args.exit_after else None
         chosen = [args.source]
@@ -962,7 +972,6 @@ def cmd_receive(args) -> int:
                  f"{h.bit_rate / 1000:.2f} kbit/s, latency p50/p95 {lat} ({h.state})")
         return EXIT_OK
     finally:
-        stopped.restore()
         net.close(client, task)
         receiver.close()
 
