@@ -24,8 +24,10 @@ def add_commands(sub) -> None:
     p = sub.add_parser("serve", help="run a room server for live calls (WebSocket; rooms in memory or on NATS)",
                        description="Relay FDP + FBA streams between the participants of rooms. By default one "
                        "process keeps the rooms in memory; with --nats, any number of serve processes share "
-                       "them through a NATS server with JetStream (nats-server -js), so a participant may join "
-                       "any of them and a process may be restarted without dropping the call.")
+                       "them through a NATS server with JetStream, so a participant may join any of them and a "
+                       "process may be restarted without dropping the call. Run NATS bound to 127.0.0.1 or a private "
+                       "network, with authorization (nats-server -js -a 127.0.0.1 -c nats.conf; docs/protocol.md, "
+                       "'Running NATS' and 'Trust model').")
     p.add_argument("--listen", default=DEFAULT_LISTEN, metavar="HOST:PORT",
                    help=f"address to listen on (default {DEFAULT_LISTEN}: this machine only; 0.0.0.0:PORT for "
                    "the LAN; port 0 picks a free one, printed on standard output)")
@@ -490,7 +492,7 @@ def cmd_serve(args) -> int:
             await _bounded(server.close(), SERVE_STOP_BUDGET)
             why = nats.redact(f"{type(exc).__name__}: {exc}") if nats is not None else str(exc)
             raise InputError(f"cannot use NATS at {bus.url} ({why}); is nats-server running with JetStream "
-                             "(nats-server -js)?", "--nats") from None
+                             "(nats-server -js -a 127.0.0.1 -c nats.conf)?", "--nats") from None
         scheme = "wss" if ssl_ctx else "ws"
         print(f"{scheme}://{host}:{actual}", flush=True)
         tell(f"mpeg4face serve: listening on {scheme}://{host}:{actual} (server {server.id}; rooms "
