@@ -58,6 +58,11 @@ class ParticipantRenderer:
         fbo.clear(0.0, 0.0, 0.0, 1.0, depth=1.0, viewport=(x, y, w, h))
         scene.draw(camera or home, (w, h), EyeState(*view.pose.pupil_scale), backdrop=backdrop, origin=(x, y))
 
+    def has_scene(self, view) -> bool:
+        """Whether ``view``'s head is ready here (else the next draw builds its GL objects)."""
+        got = self._scenes.get(view.name)
+        return got is not None and got[0] == view.key
+
     def names(self) -> list[str]:
         """The participants that have GPU resources here."""
         return list(self._scenes)

@@ -99,3 +99,41 @@ class RenderTarget:
                         att.release()
                 fbo.release()
             setattr(self, name, None)
+
+
+class TileTarget:
+    """One tile of a picture made of tiles (the room): drawn into a framebuffer of its
+    own (multisampled with ``samples``), resolved into a single-sample colour texture
+    that the picture samples (scaled, when the tile is drawn at less than its size on
+    screen).  Only a tile whose content changed is drawn and resolved again."""
+
+    def __init__(self, ctx: moderngl.Context, size: tuple[int, int], samples: int = 0):
+        self.ctx = ctx
+        self.size = (max(1, int(size[0])), max(1, int(size[1])))
+        self.samples = min(samples, ctx.max_samples) if samples > 1 else 0
+        self.texture = ctx.texture(self.size, 4)
+        self.texture.repeat_x = self.texture.repeat_y = False
+        self._depth = ctx.depth_renderbuffer(self.size, samples=self.samples)
+        if self.samples:
+            self._colour = ctx.renderbuffer(self.size, 4, samples=self.samples)
+            self.framebuffer = ctx.framebuffer(color_attachments=[self._colour], depth_attachment=self._depth)
+            self.resolved = ctx.framebuffer(color_attachments=[self.texture])
+        else:
+            self._colour = None
+            self.framebuffer = self.resolved = ctx.framebuffer(color_attachments=[self.texture],
+                                                               depth_attachment=self._depth)
+        check_gl_error(ctx, "creating a tile target")
+
+    def resolve(self) -> None:
+        """After drawing into :attr:`framebuffer`: the samples into :attr:`texture`."""
+        if self.samples:
+            self.ctx.copy_framebuffer(self.resolved, self.framebuffer)
+
+    def release(self) -> None:
+        self.ctx.detect_framebuffer(0).use()          # never leave a deleted name bound
+        if self.resolved is not self.framebuffer:
+            self.resolved.release()
+        self.framebuffer.release()
+        for obj in (self._colour, self._depth, self.texture):
+            if obj is not None:
+                obj.release()
