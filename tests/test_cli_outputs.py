@@ -184,9 +184,17 @@ def test_the_receiver_refuses_such_an_fdp_by_name(tmp_path, head):
     from mpeg4face.decoder.fdp.wire import pack_fdp, unpack_fdp
     from mpeg4face.decoder.personalise.pipeline import personalise
 
+    from mpeg4face.decoder.receiver import Receiver
+    from mpeg4face.decoder.stream import protocol as proto
+
     blob = pack_fdp(read_fdp(_calibration_fdp(tmp_path, head)))
-    with pytest.raises(InputError, match="3.5"):       # what Receiver reports as "FDP refused: ..."
+    with pytest.raises(InputError, match="3.5"):
         personalise(head, unpack_fdp(blob, "the FDP of bob"))
+    t0 = 1.8e9
+    rx = Receiver(clock=lambda: t0, personalise=True, background=False)
+    rx.feed(proto.joined(0, proto.SessionMeta("bob", 25.0, 1, 25, t0, "s"), blob))
+    detail = rx.health("bob").detail
+    assert detail.startswith("FDP refused:") and "3.5" in detail, detail
 
 
 def test_no_points_in_common_with_the_calibration_mesh_is_a_clear_error(head, monkeypatch):
