@@ -47,12 +47,15 @@ from ..limits import MAX_COORDINATE, MAX_FDP_FILE_BYTES, MAX_LINE_CHARS, MAX_NES
 from ..reading import read_input_file
 from . import fat, vrml
 
-__all__ = ["ABSENT_BELOW", "MIN_POINTS", "FaceDefinition", "load_references", "parse_fdp", "read_fdp"]
+__all__ = ["ABSENT_BELOW", "MAX_TEXT_FDP_LINES", "MIN_POINTS", "FaceDefinition", "load_references", "parse_fdp", "read_fdp"]
 
 #: A coordinate below this marks an absent point (the Visage convention).
 ABSENT_BELOW = -9999.0
 #: Fewer usable points than this cannot define a similarity transform and a shape.
 MIN_POINTS = 4
+#: lines of the feature-point text form (84 points, a header, Visage's lip-contour
+#: sections: a few hundred)
+MAX_TEXT_FDP_LINES = 100_000
 
 
 @dataclass
@@ -210,6 +213,16 @@ def _read_scene_graph(fdp: FaceDefinition, path: str) -> None:
     if fdp.tables_json is not None:
         fdp.face_tables = fat.tables_from_json(fdp.tables_json, defs, fdp.scene_nodes, fdp.source)
         fdp.tables_text = fat.format_tables(fdp.face_tables)
+        _check_scene(fdp)
+
+
+def _check_scene(fdp: FaceDefinition) -> None:
+    """A substitute model's meshes are read once here, so that a bad one is refused when
+    the FDP is read (file or network), not when it is first posed: every face set, its
+    indices, and every vertex within MAX_COORDINATE in its own frame and after its
+    Transforms (whose translations and scales are bounded too)."""
+    if fdp.is_substitute:
+        vrml.face_set_instances(fdp.scene_nodes, fdp.source)
 
 
 def parse_fdp(text: str, source: str = "<string>") -> FaceDefinition:
@@ -224,10 +237,15 @@ def parse_fdp(text: str, source: str = "<string>") -> FaceDefinition:
                              "feature-point text (label x y z) or as JSON", source, 1)
         raise InputError("an XML file is not one of the FDP forms (the MPEG-4 FDP node, feature-point text, "
                          "JSON)", source, 1)
+    tokens = None
+    if not stripped.startswith("{") and "FDP" in text:
+        tokens = vrml.tokenize(text, source)        # the FDP node form: an FDP node in the scene text?
+        if not vrml.node_starts(tokens, "FDP"):
+            tokens = None
     if stripped.startswith("{"):
         fdp = _parse_json(text, source)
-    elif re.search(r"\bFDP\s*\{", vrml.strip_comments(text)):
-        fdp = _parse_vrml(text, source)
+    elif tokens is not None:
+        fdp = _parse_vrml(tokens, source)
     else:
         fdp = _parse_text(text, source)
     _validate(fdp)
@@ -240,9 +258,9 @@ def _number(tok: str, what: str) -> float:
     try:
         v = float(tok)
     except ValueError:
-        raise ValueError(f"{what} {tok!r} is not a number") from None
+        raise ValueError(f"{what} {vrml.shown(tok)} is not a number") from None
     if not math.isfinite(v):
-        raise ValueError(f"{what} {tok!r} is not finite")
+        raise ValueError(f"{what} {vrml.shown(tok)} is not finite")
     return v
 
 
@@ -419,7 +437,11 @@ def _parse_text(text: str, source: str) -> FaceDefinition:
     warnings: list[str] = []
     skip = 0
     first = True
-    lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+    text = text.replace("\r\n", "\n").replace("\r", "\n")
+    if text.count("\n") >= MAX_TEXT_FDP_LINES:
+        raise InputError(f"more than {MAX_TEXT_FDP_LINES:,} lines: not a feature-point text (84 points and a few "
+                         "sections)", source, MAX_TEXT_FDP_LINES + 1)
+    lines = text.split("\n")
     for lineno, raw in enumerate(lines, 1):
         if len(raw) > MAX_LINE_CHARS:
             raise InputError(f"line of {len(raw):,} characters; at most {MAX_LINE_CHARS:,} are accepted", source,
@@ -467,8 +489,8 @@ def _parse_text(text: str, source: str) -> FaceDefinition:
 # --------------------------------------------------------------------------- VRML / BIFS-text
 
 class _Tokens:
-    def __init__(self, text: str, source: str):
-        self.toks = vrml.tokenize(text, source)
+    def __init__(self, toks: list, source: str):
+        self.toks = toks
         self.i = 0
         self.source = source
 
@@ -488,7 +510,7 @@ class _Tokens:
     def expect(self, tok):
         got = self.next()
         if got != tok:
-            raise InputError(f"expected {tok!r}, got {got!r}", self.source, self.toks[self.i - 1][1])
+            raise InputError(f"expected {vrml.shown(tok)}, got {vrml.shown(got)}", self.source, self.toks[self.i - 1][1])
 
     def skip_value(self):
         """Skip one field value: a node (``DEF name`` first, or ``USE name``), a
@@ -518,15 +540,13 @@ class _Tokens:
             self.skip_value()
 
 
-def _parse_vrml(text: str, source: str) -> FaceDefinition:
-    tk = _Tokens(text, source)
+def _parse_vrml(tokens: list, source: str) -> FaceDefinition:
+    tk = _Tokens(tokens, source)
     # find the FDP node
-    while tk.peek() is not None and not (tk.peek() == "FDP" and tk.toks[tk.i + 1][0] == "{"
-                                         if tk.i + 1 < len(tk.toks) else False):
-        tk.next()
-    if tk.peek() is None:
+    found = vrml.node_starts(tokens, "FDP")
+    if not found:
         raise InputError("no FDP node found", source)
-    tk.next()
+    tk.i = found[0] + 1
     tk.expect("{")
     coords, tex = None, None
     scene_tokens = table_tokens = None
@@ -548,7 +568,7 @@ def _parse_vrml(text: str, source: str) -> FaceDefinition:
             if node == "USE":
                 raise InputError(f"{name} USE ... is not supported: write the {want} node there", source, line)
             if node != want:
-                raise InputError(f"{name} must be a {want} node, got {node!r}", source, line)
+                raise InputError(f"{name} must be a {want} node, got {vrml.shown(node)}", source, line)
             tk.expect("{")
             values = None
             while True:
@@ -590,7 +610,7 @@ def _parse_vrml(text: str, source: str) -> FaceDefinition:
         elif name == "useOrthoTexture":
             val = tk.next()
             if val not in ("TRUE", "FALSE"):
-                raise InputError(f"useOrthoTexture must be TRUE or FALSE, got {val!r}", source, line)
+                raise InputError(f"useOrthoTexture must be TRUE or FALSE, got {vrml.shown(val)}", source, line)
             fdp.use_ortho_texture = val == "TRUE"
         elif name == "faceSceneGraph":
             start = tk.i
@@ -603,7 +623,7 @@ def _parse_vrml(text: str, source: str) -> FaceDefinition:
         elif re.match(r"^[A-Za-z_][A-Za-z0-9_]*$", name):
             tk.skip_value()                      # other fields (featurePointsList, ...)
         else:
-            raise InputError(f"unexpected {name!r} in the FDP node", source, line)
+            raise InputError(f"unexpected {vrml.shown(name)} in the FDP node", source, line)
     defs: dict = {}
     if scene_tokens is not None:
         # the scene graph first, whatever the order of the fields: the tables USE its DEFs
@@ -618,6 +638,7 @@ def _parse_vrml(text: str, source: str) -> FaceDefinition:
         value = vrml.parse_nodes(table_tokens, source, dict(defs))
         fdp.face_tables = fat.read_tables(value, fdp.scene_nodes, source)
         fdp.scene_defs = dict(defs)
+        _check_scene(fdp)
     fdp.fit = _find_fit(tk, source)
     labels = tables.feature_point_labels()
     if coords is None:
@@ -635,7 +656,7 @@ def _parse_vrml(text: str, source: str) -> FaceDefinition:
 def _find_fit(tk: _Tokens, source: str):
     """The document's ``FIT`` node (in a ``Face`` node, or anywhere), or None."""
     toks = tk.toks
-    found = [i for i in range(len(toks) - 1) if toks[i][0] == "FIT" and toks[i + 1][0] == "{"]
+    found = vrml.node_starts(toks, "FIT")
     if not found:
         return None
     if len(found) > 1:

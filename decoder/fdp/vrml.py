@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import operator
 import re
 from dataclasses import dataclass, field
 
@@ -22,6 +23,7 @@ import numpy as np
 from ..errors import InputError
 from ..face.mesh import fan_triangles
 from ..limits import (
+    MAX_COORDINATE,
     MAX_MESH_TRIANGLES,
     MAX_MESH_VERTICES,
     MAX_NESTING,
@@ -35,11 +37,14 @@ __all__ = [
     "TriangleMesh",
     "compose_transform",
     "face_set_instances",
+    "find_tokens",
     "first_image_url",
     "has_face_set",
     "image_urls",
+    "node_starts",
     "parse_nodes",
     "rotation_matrix",
+    "shown",
     "tokenize",
     "transform_fields",
     "transform_matrix",
@@ -47,50 +52,183 @@ __all__ = [
     "walk_nodes",
 ]
 
-# A string: the loop unrolled (one way to match, no backtracking state per character),
-# and one that is never closed runs to the end of the text: linear time on any text.
-_STR = r'"[^"\\]*(?:\\[\s\S][^"\\]*)*(?:"|\\?\Z)'
-_TOKEN = re.compile(_STR + r'|[{}\[\]]|[^\s,{}\[\]"]+')
-# the same, with line ends as tokens of their own (for the line numbers)
-_TOKEN_OR_LINE = re.compile(_STR + r'|[{}\[\]]|\n|[^\s,{}\[\]"]+')
-_STRING = re.compile(_STR)
-_STRING_OR_COMMENT = re.compile(_STR + r"|#[^\n]*")
+# A string: the loop unrolled and possessive (one way to match, no backtracking state per
+# character), and one that is never closed runs to the end of the text: linear time on
+# any text.
+_STR = r'"[^"\\]*+(?:\\[\s\S][^"\\]*+)*+(?:"|\\?\Z)'
+_STR_BYTES = re.compile(_STR.encode())
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
 # unambiguous (one way to match a run of digits): linear time on any token
 _NUMBER = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?|0[xX][0-9a-fA-F]+")
 
+#: strings of one document, with the comments that hold a quote (a face scene graph has a
+#: few texture URLs and names); each costs a step of the tokenizer's only Python loop
+MAX_VRML_STRINGS = 100_000
+#: the magnitude of a Transform's scale factor (a millionfold: micrometres to metres);
+#: with coordinates and translations bounded by MAX_COORDINATE, every vertex of the
+#: scene graph is then checked in its root frame too (at most MAX_COORDINATE, far from
+#: float32's 3.4e38, which a pose is drawn in)
+MAX_TRANSFORM_SCALE = 1e6
+#: '#' characters of one document (comment marks: a scene graph has a few comments; each
+#: costs numpy work in proportion)
+MAX_VRML_HASHES = 1_000_000
+
+# byte classes (bytes.translate): 0 a token character, 1 a separator (ASCII whitespace,
+# comma), 2 a bracket (a token by itself).  Bytes >= 0x80 (UTF-8) are token characters
+_CLASSES = bytes(1 if c in b" \t\n\r\f\v," else 2 if c in b"{}[]" else 0 for c in range(256))
+
+
+def _strip(data: bytes, source: str) -> tuple[bytes, list[tuple[int, int]]]:
+    """VRML text (its UTF-8 bytes) without its comments (line ends kept), and where its
+    strings are in it.  Linear time: one step in Python per string (at most
+    :data:`MAX_VRML_STRINGS`), the rest in C (``bytes.find``, regular expressions)."""
+    spans: list[tuple[int, int]] = []
+    p = 0
+    steps = 0
+    find, rfind = data.find, data.rfind
+    while True:
+        q = find(b'"', p)
+        if q < 0:
+            break
+        steps += 1
+        if steps > MAX_VRML_STRINGS:
+            raise InputError(f"more than {MAX_VRML_STRINGS:,} strings (and comments holding a quote)", source,
+                             data.count(b"\n", 0, q) + 1)
+        line_start = max(p, rfind(b"\n", p, q) + 1)
+        if find(b"#", line_start, q) >= 0:          # the quote is inside a comment: skip the line
+            e = find(b"\n", q)
+            if e < 0:
+                break
+            p = e
+            continue
+        e = _STR_BYTES.match(data, q).end()
+        spans.append((q, e))
+        p = e
+    if b"#" not in data:
+        return data, spans
+    # comments in numpy: from the first hash outside the strings on a line to its end
+    # (after a comment's hash no string begins on its line)
+    hashes = data.count(b"#")
+    if hashes > MAX_VRML_HASHES:
+        raise InputError(f"more than {MAX_VRML_HASHES:,} '#' characters (comment marks)", source)
+    u8 = np.frombuffer(data, np.uint8)
+    n = len(u8)
+    hp = np.flatnonzero(u8 == 35)
+    if spans:
+        bounds = np.fromiter((x for span in spans for x in span), np.int64, 2 * len(spans))
+        k = np.searchsorted(bounds, hp, side="right")
+        hp = hp[k % 2 == 0]                          # an odd count of bounds before it: inside a string
+    if not len(hp):
+        return data, spans
+    if len(hp) <= 10_000:                            # a few: each comment's end found in C
+        cs, ce, end = [], [], -1
+        for h in hp.tolist():
+            if h >= end:
+                end = find(b"\n", h)
+                end = n if end < 0 else end
+                cs.append(h)
+                ce.append(end)
+        cs, ce = np.asarray(cs, np.int64), np.asarray(ce, np.int64)
+    else:
+        newlines = np.flatnonzero(u8 == 10)
+        line = np.searchsorted(newlines, hp)
+        first = np.r_[True, line[1:] != line[:-1]]
+        cs = hp[first]
+        ce = np.r_[newlines, n][line[first]]
+    cuts = np.empty(2 * len(cs) + 2, np.int64)
+    cuts[0], cuts[-1] = 0, n
+    cuts[1:-1:2], cuts[2:-1:2] = cs, ce
+    keep = np.repeat(np.arange(len(cuts) - 1) % 2 == 0, np.diff(cuts))
+    if spans:
+        removed = np.r_[0, np.cumsum(ce - cs)]
+        starts = bounds[0::2]
+        shift = removed[np.searchsorted(ce, starts, side="right")]
+        spans = list(zip((starts - shift).tolist(), (bounds[1::2] - shift).tolist()))
+    return u8[keep].tobytes(), spans
+
 
 def strip_comments(text: str) -> str:
-    """Remove ``#`` comments (outside strings); keeps the line structure."""
-    return _STRING_OR_COMMENT.sub(lambda m: m.group(0) if m.group(0).startswith('"') else "", text)
+    """Remove ``#`` comments (outside strings); keeps the line structure.  Linear time."""
+    if "#" not in text:
+        return text
+    return _strip(text.encode("utf-8", "surrogatepass"), "<string>")[0].decode("utf-8", "surrogatepass")
 
 
 def tokenize(text: str, source: str = "<string>") -> list[tuple[str, int]]:
     """``(token, line)`` pairs of VRML text (comments and commas dropped); linear time.
-    More than :data:`~..limits.MAX_VRML_TOKENS` tokens is an error."""
-    clean = strip_comments(text)
-    out: list[tuple[str, int]] = []
-    if '"' not in clean or not any("\n" in m for m in _STRING.findall(clean)):
-        # no string spans a line: each line on its own (in C, however long the lines)
-        for lineno, text_line in enumerate(clean.split("\n"), 1):
-            toks = _TOKEN.findall(text_line)
-            if toks:
-                out.extend(zip(toks, itertools.repeat(lineno, len(toks))))
-                if len(out) > MAX_VRML_TOKENS:
-                    raise InputError(f"more than {MAX_VRML_TOKENS:,} tokens", source, lineno)
+    More than :data:`~..limits.MAX_VRML_TOKENS` tokens is an error, found before any
+    token is made: where tokens begin and end is found in numpy (a string, whose end
+    :func:`_strip` found, is one token), then each is one slice.  Line numbers are
+    exact, including strings that span lines."""
+    data = text.encode("utf-8", "surrogatepass")
+    clean, spans = _strip(data, source)
+    cls = np.frombuffer(clean.translate(_CLASSES), np.uint8)     # 0 token character, 1 separator, 2 bracket
+    if spans:
+        cls = cls.copy()
+        for q, e in spans:                   # a string is one token: a bracket-like byte, then blanks
+            cls[q] = 2
+            cls[q + 1:e] = 1
+    word = cls == 0
+    first = word.copy()
+    first[1:] &= ~word[:-1]
+    first |= cls == 2
+    at = np.flatnonzero(first)
+    if len(at) > MAX_VRML_TOKENS:
+        k = int(at[MAX_VRML_TOKENS])
+        raise InputError(f"more than {MAX_VRML_TOKENS:,} tokens", source, clean.count(b"\n", 0, k) + 1)
+    if not len(at):
+        return []
+    # where each token ends: a run of token characters at its last, a bracket after itself
+    ends = at + 1
+    last = word.copy()
+    last[:-1] &= ~word[1:]
+    ends[word[at]] = np.flatnonzero(last) + 1
+    if spans:
+        ends[np.searchsorted(at, [q for q, _ in spans])] = [e for _, e in spans]
+    starts, ends = at.tolist(), ends.tolist()
+    if clean.isascii():
+        chars = clean.decode("ascii")
+        toks = [chars[i:j] for i, j in zip(starts, ends)]
+    else:                                    # (tokens begin and end at ASCII bytes: whole characters)
+        toks = [clean[i:j].decode("utf-8", "surrogatepass") for i, j in zip(starts, ends)]
+    return list(zip(toks, _token_lines(clean, at)))
+
+
+def _token_lines(clean: bytes, at: np.ndarray) -> list[int]:
+    """The line of each token that starts at ``at`` (sorted byte offsets of ``clean``)."""
+    if len(at) <= 10_000:                    # a few tokens: count the line ends between them (in C)
+        out, line, prev = [], 1, 0
+        count = clean.count
+        for a in at.tolist():
+            line += count(b"\n", prev, a)
+            out.append(line)
+            prev = a
         return out
-    found = _TOKEN_OR_LINE.findall(clean)
-    if len(found) > MAX_VRML_TOKENS + found.count("\n"):
-        raise InputError(f"more than {MAX_VRML_TOKENS:,} tokens", source)
-    line = 1
-    for tok in found:
-        if tok == "\n":
-            line += 1
-            continue
-        out.append((tok, line))
-        if tok[0] == '"':
-            line += tok.count("\n")
-    return out
+    # many: the line ends before each token, counted over tokens and line ends only
+    newline = np.frombuffer(clean, np.uint8) == 10
+    starts = np.zeros(len(clean), bool)
+    starts[at] = True
+    ev = np.flatnonzero(starts | newline)
+    return (np.cumsum(newline[ev]) + 1)[~newline[ev]].tolist()
+
+
+def shown(tok) -> str:
+    """A token as an error message quotes it: ``repr``, cut to 60 characters (a token may
+    be megabytes long; the message is cut before it is escaped)."""
+    tok = str(tok)
+    return repr(tok if len(tok) <= 60 else tok[:57] + "...")
+
+
+def find_tokens(tokens: list[tuple[str, int]], word: str) -> list[int]:
+    """The indices of the tokens equal to ``word`` (in C: a scan of millions of tokens
+    costs milliseconds)."""
+    return list(itertools.compress(itertools.count(), map(word.__eq__, map(operator.itemgetter(0), tokens))))
+
+
+def node_starts(tokens: list[tuple[str, int]], word: str) -> list[int]:
+    """The indices of the tokens ``word`` that a ``{`` follows (nodes of type ``word``)."""
+    n = len(tokens)
+    return [i for i in find_tokens(tokens, word) if i + 1 < n and tokens[i + 1][0] == "{"]
 
 
 def is_number(tok: str) -> bool:
@@ -149,7 +287,7 @@ class _Parser:
 
     def __init__(self, tokens, source):
         self.t = tokens
-        self.s = [t for t, _ in tokens]        # the token strings
+        self.s = list(map(operator.itemgetter(0), tokens))   # the token strings
         self.n = len(self.s)
         self.s.append(None)                    # peek() past the end gives None
         self.i = 0
@@ -157,6 +295,7 @@ class _Parser:
         self.defs: dict[str, Node] = {}
         self._open: set[str] = set()          # DEFs whose node is still being read
         self.depth = 0                        # nodes and lists open around the position
+        self.nodes = 0                        # nodes read (each one instances at least once)
 
     def enter(self, line):
         self.depth += 1
@@ -192,9 +331,9 @@ class _Parser:
             self.i += 1
             name = self.next()
             if name not in self.defs:
-                self.error(f"USE {name!r} before its DEF", line)
+                self.error(f"USE {shown(name)} before its DEF", line)
             if name in self._open:
-                self.error(f"USE {name!r} inside its own DEF (a cycle)", line)
+                self.error(f"USE {shown(name)} inside its own DEF (a cycle)", line)
             return self.defs[name]
         name = None
         if tok == "DEF":
@@ -202,12 +341,15 @@ class _Parser:
             name = self.next()
             tok = self.peek()
         if tok is None or not _NAME.match(tok):
-            self.error(f"expected a node, got {tok!r}")
+            self.error(f"expected a node, got {shown(tok)}")
         self.i += 1
         if self.peek() != "{":
-            self.error(f"expected '{{' after {tok}, got {self.peek()!r}")
+            self.error(f"expected '{{' after {shown(tok)}, got {shown(self.peek())}")
         self.i += 1
         self.enter(line)
+        self.nodes += 1
+        if self.nodes > MAX_VRML_INSTANCES:
+            self.error(f"more than {MAX_VRML_INSTANCES:,} nodes", line)
         node = Node(tok, {}, line, name)
         fields = node.fields
         if name:
@@ -219,11 +361,11 @@ class _Parser:
                 self.i += 1
                 break
             if f is None:
-                self.error(f"the {tok} node that starts at line {line} is not closed")
+                self.error(f"the {shown(tok)} node that starts at line {line} is not closed")
             if f in ("ROUTE", "PROTO", "EXTERNPROTO"):
                 self.error(f"{f} is not supported in a face scene graph")
             if not _NAME.match(f):
-                self.error(f"expected a field name in {tok}, got {f!r}")
+                self.error(f"expected a field name in {shown(tok)}, got {shown(f)}")
             self.i += 1
             fields[f] = self.value()
         self._open.discard(name)
@@ -283,7 +425,7 @@ class _Parser:
         if _NUMBER.fullmatch(tok):
             return self._number(tok)
         if tok in ("{", "}", "["):
-            self.error(f"unexpected {tok!r} in a list")
+            self.error(f"unexpected {shown(tok)} in a list")
         return _scalar(tok)
 
     def _numbers(self, out: list) -> bool:
@@ -306,7 +448,7 @@ class _Parser:
         except OverflowError:                   # a hexadecimal number of hundreds of digits
             v = math.inf
         if not math.isfinite(v):
-            self.error(f"number {tok!r} is not finite")
+            self.error(f"number {shown(tok)} is not finite")
         return v
 
 
@@ -321,18 +463,29 @@ def _scalar(tok: str):
 
 
 def parse_nodes(tokens: list[tuple[str, int]], source: str, defs: dict | None = None) -> list[Node]:
-    """Every top-level node of ``tokens`` (a ``#VRML`` header is a comment).  ``defs``:
-    the DEF names seen so far (shared between calls: a later part of a document may
-    ``USE`` a node of an earlier one), filled in."""
+    """Every top-level node of ``tokens`` (a ``#VRML`` header is a comment): a sequence
+    of nodes, or one bare MFNode list of them (``[ ... ]``, as a ``faceSceneGraph`` or
+    ``faceDefTables`` value is written).  A bracket elsewhere between nodes (a stray
+    ``]``, a second list) is an error naming its line: the scene text of a file and of
+    the network is one grammar.  ``defs``: the DEF names seen so far (shared between
+    calls: a later part of a document may ``USE`` a node of an earlier one), filled in."""
     p = _Parser(tokens, source)
     if defs is not None:
         p.defs = defs
     nodes = []
+    listed = p.peek() == "["                    # a bare MFNode list (faceSceneGraph [ ... ])
+    if listed:
+        p.next()
     while p.peek() is not None:
         tok = p.peek()
-        if tok in ("[", "]"):                   # a bare MFNode list (faceSceneGraph [ ... ])
+        if tok == "]" and listed:
             p.next()
-            continue
+            if p.peek() is not None:
+                p.error(f"unexpected {shown(p.peek())} after the list of nodes that ends at line {p.t[p.i - 1][1]}")
+            return nodes
+        if tok in ("[", "]"):
+            p.error(f"unexpected {shown(tok)} between nodes" + (" (no '[' opens it)" if tok == "]" else
+                                                            " (one list of nodes at most)"))
         try:
             n = p.node()
         except InputError:
@@ -341,6 +494,8 @@ def parse_nodes(tokens: list[tuple[str, int]], source: str, defs: dict | None = 
             p.error(f"value {exc} is not finite")
         if n is not None:
             nodes.append(n)
+    if listed:
+        p.error("the list of nodes ('[') is not closed")
     return nodes
 
 
@@ -481,6 +636,17 @@ def face_set_instances(nodes: list[Node], source: str) -> list[FaceSetInstance]:
 
     for n in nodes:
         walk(n, (), None, None)
+    for inst in out:
+        if inst.transforms and len(inst.mesh.positions):
+            M = np.eye(4)
+            for t in inst.transforms:
+                M = M @ transform_matrix(t, source)
+            world = np.abs(inst.mesh.positions @ M[:3, :3].T + M[:3, 3]).max(axis=1)
+            if not np.all(world <= MAX_COORDINATE):     # (NaN too)
+                k = int(np.argmax(~(world <= MAX_COORDINATE)))
+                raise InputError(f"point {k} of the IndexedFaceSet{f' {inst.node.name}' if inst.node.name else ''} "
+                                 f"is beyond +-{MAX_COORDINATE:g} after its Transforms (lines "
+                                 f"{', '.join(str(t.line) for t in inst.transforms)})", source, inst.node.line)
     return out
 
 
@@ -574,12 +740,20 @@ def _rotation(axis_angle) -> np.ndarray:
 
 def transform_fields(node: Node, source) -> dict[str, np.ndarray]:
     """A ``Transform``'s fields (defaults filled in): ``translation``, ``center``,
-    ``scale`` (3,), ``rotation``, ``scaleOrientation`` (4,: axis, angle in radians)."""
-    return {"translation": _vec(node, "translation", 3, [0, 0, 0], source),
-            "center": _vec(node, "center", 3, [0, 0, 0], source),
-            "rotation": _vec(node, "rotation", 4, [0, 0, 1, 0], source),
-            "scaleOrientation": _vec(node, "scaleOrientation", 4, [0, 0, 1, 0], source),
-            "scale": _vec(node, "scale", 3, [1, 1, 1], source)}
+    ``scale`` (3,), ``rotation``, ``scaleOrientation`` (4,: axis, angle in radians).
+    Translations and centres are at most MAX_COORDINATE in magnitude, scale factors at
+    most :data:`MAX_TRANSFORM_SCALE`."""
+    f = {"translation": _vec(node, "translation", 3, [0, 0, 0], source),
+         "center": _vec(node, "center", 3, [0, 0, 0], source),
+         "rotation": _vec(node, "rotation", 4, [0, 0, 1, 0], source),
+         "scaleOrientation": _vec(node, "scaleOrientation", 4, [0, 0, 1, 0], source),
+         "scale": _vec(node, "scale", 3, [1, 1, 1], source)}
+    for key, bound in (("translation", MAX_COORDINATE), ("center", MAX_COORDINATE), ("scale", MAX_TRANSFORM_SCALE),
+                       ("rotation", MAX_COORDINATE), ("scaleOrientation", MAX_COORDINATE)):
+        if np.abs(f[key]).max() > bound:
+            raise InputError(f"{node.type}.{key} {' '.join(f'{v:g}' for v in f[key])} is beyond +-{bound:g}",
+                             source, node.line)
+    return f
 
 
 def compose_transform(translation, center, rotation, scale_orientation, scale, rotation_matrix=None) -> np.ndarray:
@@ -623,7 +797,12 @@ def _points(node, key, n, owner, source) -> np.ndarray:
         raise InputError(f"{sub.type}.point must hold numbers", source, sub.line)
     if len(pts) % n:
         raise InputError(f"{sub.type}.point holds {len(pts)} numbers, not a multiple of {n}", source, sub.line)
-    return np.asarray(pts, float).reshape(-1, n)
+    out = np.asarray(pts, float).reshape(-1, n)
+    if len(out) and np.abs(out).max() > MAX_COORDINATE:
+        k = int(np.argmax(np.abs(out).max(axis=1)))
+        raise InputError(f"{sub.type}.point {k} ({' '.join(f'{v:g}' for v in out[k])}) has a coordinate beyond "
+                         f"+-{MAX_COORDINATE:g}", source, sub.line)
+    return out
 
 
 def _index_list(owner, key, source) -> np.ndarray | None:
