@@ -471,10 +471,11 @@ class RoomServer:
         self.stats[event] += 1
         self._tidy(room)
 
-    def _access_unit(self, s: _Sender, message: bytes, stamp: float) -> None:
+    def _access_unit(self, s: _Sender, message: bytes, stamp: float) -> bool:
+        """Keep and relay one of ``s``'s planes; False if it was dropped."""
         s.last_data = time.monotonic()
         if not self._plane_ok(s, message):
-            return                              # damaged, or nothing to predict from: nobody could show it
+            return False                        # damaged, or nothing to predict from: nobody could show it
         if message[0] == proto.AU_RAP:
             s.gop, s.gop_bytes = [message], len(message)
         elif s.gop:
@@ -486,10 +487,11 @@ class RoomServer:
                 s.gop.append(message)
                 s.gop_bytes += len(message)
         else:
-            return                              # no intra plane yet: nobody could decode it
+            return False                        # no intra plane yet: nobody could decode it
         slot = self.slots[s.room].get(s.name)
         if slot is not None:
             self._announce(s.room, proto.relayed_au(slot, message), skip=s.conn, stamp=stamp)
+        return True
 
     # ---------------------------------------------------------------- other processes
     def _on_bus(self, room: str, name: str, origin: str, message: bytes) -> None:
@@ -523,9 +525,7 @@ class RoomServer:
             self.stats["rate_limited"] += 1
             return False
         if msg.kind in (proto.AU, proto.AU_RAP):
-            n = s.decoder.damaged
-            self._access_unit(s, message, time.perf_counter())
-            return s.decoder.damaged == n
+            return self._access_unit(s, message, time.perf_counter())
         if msg.kind == proto.KEEPALIVE:
             s.last_data = time.monotonic()
             return True
