@@ -124,7 +124,8 @@ class _Sender:
     conn: "_Connection | None" = None
     version: int = 0                # bumped with each new header
     joined: bytes = b""             # the JOINED message for the sender's slot (the header is a view of it)
-    decoder: LiveDecoder = field(default_factory=LiveDecoder)   # every plane decoded once: well-formed or dropped
+    # every plane decoded once: a damaged one is dropped, the others go on
+    decoder: LiveDecoder = field(default_factory=lambda: LiveDecoder("relay", drop_damaged=True))
     # a remote sender's rates, as a connection's (the bus is checked as a socket is)
     messages: TokenBucket = field(default_factory=lambda: TokenBucket(MAX_MESSAGES_PER_SECOND,
                                                                       2 * MAX_MESSAGES_PER_SECOND))

@@ -294,10 +294,11 @@ def test_a_damaged_plane_is_never_relayed():
             await ws.send(u)
             if i % 4 == 3:                        # a plane-shaped frame of noise, random access or not
                 await ws.send(proto.au(i, bytes(rng.integers(0, 256, 9, dtype=np.uint8)), bool(i % 8 == 3)))
-        assert await until(lambda: ear.rx.health("mal") is not None and ear.rx.health("mal").frames >= 20)
+        # every real plane arrives (the noise is dropped without losing the prediction state)
+        assert await until(lambda: ear.rx.health("mal") is not None and ear.rx.health("mal").frames >= 40)
         await asyncio.sleep(0.3)
         h = ear.rx.health("mal")
-        assert h.damaged == 0, h
+        assert h.damaged == 0 and h.lost == 0, h
         assert srv.stats["au_refused"] >= 5
         await ws.close()
         await ear.close()

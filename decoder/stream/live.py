@@ -434,8 +434,13 @@ class LiveDecoder:
     after a loss or a late join) is counted in :attr:`damaged` / :attr:`waiting` and the
     decoder waits for the next random-access point."""
 
-    def __init__(self, source: str = "<live>"):
+    def __init__(self, source: str = "<live>", drop_damaged: bool = False):
+        """``drop_damaged``: a damaged AU is dropped as if it had never arrived, the
+        prediction state kept (for a relay, which never passes such an AU on: its
+        receivers never see it either); by default the decoder waits for the next
+        random-access point, as a receiver must."""
         self.source = source
+        self.drop_damaged = drop_damaged
         self._st = PlaneState()
         self._need_intra = True
         self.planes = 0
@@ -479,6 +484,10 @@ class LiveDecoder:
                 raise r.error(f"an inter plane for frame {frame} follows frame {before}: planes are missing")
         except BitstreamError as err:
             st.restore(saved)
+            if self.drop_damaged:
+                self.damaged += 1
+                self.last_error = str(err)
+                return None
             st.mask = None
             return self._fail(str(err))
         st.journal = None
