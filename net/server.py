@@ -498,10 +498,12 @@ class RoomServer:
     def _on_bus(self, room: str, name: str, origin: str, message: bytes) -> None:
         """A message another process published: checked as a socket's would be (module
         notes); what fails is dropped and counted in ``bus_refused``."""
-        if not self._bus_message(room, name, origin, message):
+        if not self.bus_message(room, name, origin, message):
             self.stats["bus_refused"] += 1
 
-    def _bus_message(self, room: str, name: str, origin: str, message: bytes) -> bool:
+    def bus_message(self, room: str, name: str, origin: str, message: bytes) -> bool:
+        """Handle one message from the bus (``origin``: the 8-hex-digit id of the process
+        that published it); False if it was dropped.  Call it on the server's loop."""
         try:
             proto.check_name(room)
             proto.check_name(name)
