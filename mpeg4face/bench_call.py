@@ -8,7 +8,11 @@
   receiving everyone else (N x (N-1) x 25 deliveries/s), from a load generator in this
   process: deliveries/s achieved and relay latency (send to receive) p50/p95, for
   growing N; then the same rooms split over two ``serve`` processes;
-* receiver memory over an accelerated 30-minute call of three participants.
+* receiver memory over an accelerated 30-minute call of three participants;
+* the room window at its defaults (960x720, 4x MSAA) under Xvfb, showing three ``send``
+  processes through ``serve``: the sender's frame time to pixels, p50/p95, with the
+  window's latency budget on (it lowers MSAA, then the tiles' resolution) and off, in
+  the same run.
 """
 from __future__ import annotations
 
@@ -135,6 +139,123 @@ def latency_rows(seconds: float = 10.0, samples: int = 4, size: int = 320, sourc
     rows.append(_row("live call: with the 4-byte AU header (server to receiver; WebSocket framing adds 2 bytes)",
                      h.bit_rate / 1000, "kbit/s"))
     rows.append(_row("live call: frames lost", float(h.lost), "", "0"))
+    return rows
+
+
+# ---------------------------------------------------------------------- the room window
+ROOM_PEOPLE = (("ann", "person.wrl"), ("bea", "person_partial.json"), ("cal", "astronaut.json"))
+
+
+def _x_display():
+    """A DISPLAY for a window: the user's, or a private Xvfb: ``(display, process)``
+    (``(None, None)`` without either)."""
+    if os.environ.get("DISPLAY"):
+        return os.environ["DISPLAY"], None
+    exe = shutil.which("Xvfb")
+    if not exe:
+        return None, None
+    r, w = os.pipe()
+    proc = subprocess.Popen([exe, "-displayfd", str(w), "-screen", "0", "1280x1024x24", "-nolisten", "tcp"],
+                            pass_fds=(w,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    os.close(w)
+    with os.fdopen(r) as fh:
+        number = fh.readline().strip()
+    if not number:
+        proc.kill()
+        proc.wait()
+        return None, None
+    return f":{number}", proc
+
+
+def room_rows(seconds: float = 10.0, warm: float = 4.0, rounds: int = 2) -> list[dict]:
+    """The room window at its default size and multisampling (960x720, 4x) under Xvfb,
+    in this process with its receiver, as ``room`` runs it, showing three ``send``
+    processes through a ``serve``: the sender's frame time to pixels over ``seconds``
+    (after ``warm`` seconds: the heads built, the budget settled), the window's budget
+    off and on, alternating, ``rounds`` times each."""
+    from .decoder.receiver import Receiver
+    from .net.client import CallClient, Endpoint
+
+    display, xvfb = _x_display()
+    if display is None:
+        return [{"metric": "room window", "median": "n/a (no display, no Xvfb)", "unit": "", "target": "", "runs": 0}]
+    old_display = os.environ.get("DISPLAY")
+    os.environ["DISPLAY"] = display
+    server, url = _serve()
+    senders = []
+    loop = asyncio.new_event_loop()
+    threading.Thread(target=loop.run_forever, daemon=True).start()
+    receiver = Receiver()
+    client = CallClient(Endpoint.parse(f"{url}/room"), on_message=receiver.feed)
+    task = asyncio.run_coroutine_threadsafe(client.run(), loop)
+    results = {False: [], True: []}                  # budget on? -> per round: latencies, status
+    try:
+        from .render.room import DEFAULT_BUDGET_MS, RoomWindow
+
+        total = rounds * 2 * (seconds + warm) + 60
+        for name, fdp in ROOM_PEOPLE:
+            senders.append(subprocess.Popen(
+                [sys.executable, "-m", "mpeg4face", "send", f"{url}/room/{name}", "--fdp", os.path.join(SAMPLES, fdp),
+                 "--fap", _speech_path(), "--loop", "--exit-after", str(total)],
+                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+        end = time.monotonic() + 30
+        while len(receiver.names()) < len(ROOM_PEOPLE) and time.monotonic() < end:
+            time.sleep(0.05)
+        receiver.wait_personalised(30)
+        for _ in range(rounds):
+            for adaptive in (False, True):
+                window = RoomWindow(budget_ms=DEFAULT_BUDGET_MS if adaptive else None)
+                try:
+                    window.run(receiver, exit_after=warm)
+                    before = {n: len(receiver.latency_samples(n)[1]) for n, _ in ROOM_PEOPLE}
+                    status = window.run(receiver, exit_after=seconds)
+                    got = []
+                    for n, _ in ROOM_PEOPLE:
+                        p = receiver.latency_samples(n)[1]
+                        got += p[before[n]:] if before[n] <= len(p) else []
+                    results[adaptive].append((got, status))
+                finally:
+                    window.close()
+    finally:
+        loop.call_soon_threadsafe(client.stop)
+        try:
+            task.result(timeout=3)
+        except Exception:                              # noqa: BLE001 - closing
+            pass
+        for proc in senders:
+            _stop(proc)
+        _stop(server)
+        receiver.close()
+        if old_display is None:
+            os.environ.pop("DISPLAY", None)
+        else:
+            os.environ["DISPLAY"] = old_display
+        if xvfb is not None:
+            xvfb.terminate()
+            xvfb.wait()
+    rows = []
+    for adaptive in (False, True):
+        runs = results[adaptive]
+        lat = [x for got, _ in runs for x in got]
+        label = (f"room window 960x720, 3 tiles (Xvfb), latency budget on ({DEFAULT_BUDGET_MS:g} ms frames)"
+                 if adaptive else "room window 960x720, 3 tiles (Xvfb), latency budget off (4x MSAA throughout)")
+        if not lat:
+            rows.append({"metric": label, "median": "n/a (nothing shown)", "unit": "", "target": "", "runs": 0})
+            continue
+        per_run = [float(np.percentile(got, 95)) for got, _ in runs if got]
+        rows.append(_row(f"{label}: sender frame time to pixels, p50", float(np.median(lat)), "ms"))
+        rows.append(_row(f"{label}: sender frame time to pixels, p95", float(np.median(per_run)), "ms",
+                         "<= 60 ms" if adaptive else "", per_run))
+        shown = [sum(st["frames_shown"].values()) / max(len(st["frames_shown"]), 1) / st["seconds"] for _, st in runs]
+        rows.append(_row(f"{label}: frames shown per tile per second (25 sent)", float(np.median(shown)), "/s", "",
+                         shown))
+        frame = [st["quality"]["frame_ms_p50"] for _, st in runs if st["quality"]["frame_ms_p50"] is not None]
+        if frame:
+            rows.append(_row(f"{label}: frame time (views to swap), p50", float(np.median(frame)), "ms", "", frame))
+        if adaptive:
+            q = runs[-1][1]["quality"]
+            rows.append(_row(f"{label}: quality level at the end (0 = 4x MSAA, full resolution; now {q['text']})",
+                             float(q["level"]), "", ""))
     return rows
 
 
@@ -338,9 +459,11 @@ def soak_rows(minutes: float = 30.0) -> list[dict]:
 def call_rows(quick: bool = False) -> list[dict]:
     """Every live-call row; ``quick``: short runs that only show the rows work (tests)."""
     if quick:
-        return latency_rows(4.0) + relay_rows((4,), 3.0, processes=(1,)) + soak_rows(1.0)
+        return latency_rows(4.0) + room_rows(3.0, 2.5, rounds=1) + relay_rows((4,), 3.0, processes=(1,)) + \
+            soak_rows(1.0)
     rows = latency_rows(10.0)
     rows += latency_rows(10.0, samples=0)
+    rows += room_rows(10.0)
     rows += relay_rows((4, 10, 16, 20, 24))
     rows += soak_rows(30.0)
     return rows

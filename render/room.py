@@ -497,6 +497,7 @@ class RoomWindow:
         while True:
             glfw.poll_events()
             t0 = time.perf_counter()
+            drew = False
             size = glfw.get_framebuffer_size(self.window)
             if tuple(size) != self.canvas.size and min(size) > 0:
                 self.canvas.resize(size)
@@ -517,6 +518,7 @@ class RoomWindow:
                         receiver.presented(name, frame, now)
                         shown_counts[name] = shown_counts.get(name, 0) + 1
                     frames += 1
+                    drew = True
                     drawn = self.canvas.stats
                     if drawn.tiles_drawn and not drawn.heads_built:
                         ms = (t1 - t0) * 1000.0
@@ -528,7 +530,8 @@ class RoomWindow:
             if glfw.window_should_close(self.window) or (exit_after is not None and elapsed >= exit_after) \
                     or (stop is not None and stop()):
                 break
-            time.sleep(0.001)
+            if not drew:
+                time.sleep(0.001)                       # (after a frame: look again at once)
         b = self.budget
         recent = self.frame_ms[-250:]
         status = {"presented": frames, "seconds": time.perf_counter() - start, "tiles": len(views),

@@ -230,8 +230,10 @@ def test_a_room_window_adapts_by_itself(xvfb, monkeypatch, tmp_path):
     def feed():                                          # three senders at 25 fps
         k = 0
         while not done.is_set():
+            u = units[k % len(units)]
+            u = u[:1] + (k & 0xFFFF).to_bytes(2, "big") + u[3:]          # frame k, looped
             for slot in range(3):
-                rx.feed(proto.relayed_au(slot, units[k % len(units)]))
+                rx.feed(proto.relayed_au(slot, u))
             k += 1
             time.sleep(max(0.0, start + k / 25.0 - time.time()))
 

@@ -56,6 +56,11 @@ def test_the_room_window_shows_three_talking_heads(xvfb, three_senders, tmp_path
     assert all(st["states"][n] == "live" for n in st["names"])
     # talking: each face was redrawn with new frames many times
     assert all(st["frames_shown"][n] > 15 for n in st["names"]), st["frames_shown"]
+    # the window's latency budget says where it stands (the level it draws at, and why it moved)
+    q = st["quality"]
+    assert q["adaptive"] and q["budget_ms"] > 0 and q["frame_ms_p50"] > 0
+    assert q["text"].endswith("resolution") and 0 <= q["level"] < q["levels"]
+    assert all(c["why"] in ("over budget", "room to spare") for c in q["changes"])
     img = load_png(shot)
     assert img.shape == (480, 640, 3)
     for cx, cy in ((160, 140), (480, 140), (160, 380)):        # the three tiles' face centres
