@@ -16,6 +16,13 @@ def _cli(*args):
                             stderr=subprocess.PIPE, text=True)
 
 
+def _connected(*receivers):
+    """Wait until each `receive` process says it is connected (its first stderr line)."""
+    for rx in receivers:
+        line = rx.stderr.readline()
+        assert "connected to" in line, line + rx.stderr.read()
+
+
 @pytest.fixture()
 def server():
     proc = _cli("serve", "--listen", "127.0.0.1:0", "--token", "tok", "--exit-after", "100")
@@ -34,8 +41,7 @@ def test_send_and_receive_record_and_render_a_call(server, tmp_path):
     rx = _cli("receive", f"{server}/room1", "--token", "tok", "--record", str(rec), "--stats", str(stats))
     rv = _cli("receive", f"{server}/room1", "--token", "tok", "--from", "alice", "--video", str(video),
               "--size", "128x128")
-    import time
-    time.sleep(1.5)
+    _connected(rx, rv)
     tx = run_cli("send", f"{server}/room1/alice", "--token", "tok", "--fdp", os.path.join(SAMPLES, "person.wrl"),
                  "--fap", os.path.join(SAMPLES, "speech.fap"), "--as-fast-as-possible")
     assert tx.returncode == 0, tx.stderr
@@ -62,8 +68,7 @@ def test_an_fba_file_is_sent_plane_by_plane_as_it_is(server, tmp_path):
     fba.write_bytes(data)
     rec = tmp_path / "got.fap"
     rx = _cli("receive", f"{server}/r2", "--token", "tok", "--record", str(rec))
-    import time
-    time.sleep(1.5)
+    _connected(rx)
     tx = run_cli("send", f"{server}/r2/bob", "--token", "tok", "--fba", str(fba), "--as-fast-as-possible")
     assert tx.returncode == 0, tx.stderr
     out, err = rx.communicate(timeout=60)
@@ -79,8 +84,7 @@ def test_send_max_error_codes_a_file_with_the_rate_control(server, tmp_path):
 
     rec = tmp_path / "got.fap"
     rx = _cli("receive", f"{server}/r3", "--token", "tok", "--record", str(rec))
-    import time
-    time.sleep(1.5)
+    _connected(rx)
     tx = run_cli("send", f"{server}/r3/carol", "--token", "tok", "--fap", os.path.join(SAMPLES, "speech.fap"),
                  "--max-error", "0.1", "--as-fast-as-possible")
     assert tx.returncode == 0, tx.stderr
@@ -131,8 +135,7 @@ def test_a_server_over_tls(tmp_path):
         assert url.startswith("wss://"), proc.stderr.read()
         rec = tmp_path / "got.fap"
         rx = _cli("receive", f"{url}/r", "--cafile", str(cert), "--record", str(rec))
-        import time
-        time.sleep(1.5)
+        _connected(rx)
         tx = run_cli("send", f"{url}/r/alice", "--cafile", str(cert), "--fap", os.path.join(SAMPLES, "smile.fap"),
                      "--as-fast-as-possible")
         assert tx.returncode == 0, tx.stderr
@@ -182,7 +185,7 @@ def test_receive_killed_by_a_signal_writes_its_stats(server, tmp_path, sig):
     tx = _cli("send", f"{server}/r6/erin", "--token", "tok", "--fap", os.path.join(SAMPLES, "speech.fap"), "--loop",
               "--quiet")
     try:
-        assert "connected to" in rx.stderr.readline()
+        _connected(rx)
         time.sleep(5.0)
         rx.send_signal(getattr(signal, sig))
         out, err = rx.communicate(timeout=10)
