@@ -258,7 +258,7 @@ def test_export_of_a_substitute_vertex_of_1e100_exits_2_with_one_line(tmp_path):
     out = tmp_path / "a.obj"
     r = run_cli("export", "--fdp", str(tmp_path / "a.wrl"), "--out", str(out))
     assert r.returncode == 2, r.stderr
-    assert "beyond" in r.stderr and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert "Coordinate.point 3" in r.stderr and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not out.exists()
 
 
@@ -473,4 +473,64 @@ def test_vrml_surface_runs_are_refused_in_linear_time():
         t0 = time.process_time()
         with pytest.raises(InputError):
             parse_surface(data, "run.wrl", ".wrl")
+        assert time.process_time() - t0 < 1.5, unit
+
+
+# --------------------------------------------------------------------- 5. Xface's XML FDP, in any encoding, after any prolog
+_XFACE = ('<xfdp>\n  <!--XFaceEd generated-->\n  <head><fapu ENS0="51" ES0="69" IRISD0="16" MNS0="30" MW0="50"/></head>\n'
+          '  <fdp affects="alice.wrl_3" index="2395" name="2.1"></fdp>\n</xfdp>\n')
+_DECL = '<?xml version="1.0" encoding="UTF-8" standalone="no" ?>\n'
+
+
+@pytest.mark.parametrize("name, data", [
+    ("utf16le-bom", b"\xff\xfe" + (_DECL + _XFACE).encode("utf-16-le")),
+    ("utf16be-bom", b"\xfe\xff" + (_DECL + _XFACE).encode("utf-16-be")),
+    ("utf16le", (_DECL + _XFACE).encode("utf-16-le")),
+    ("utf32-bom", b"\xff\xfe\x00\x00" + (_DECL + _XFACE).encode("utf-32-le")),
+    ("utf8-bom", b"\xef\xbb\xbf" + (_DECL + _XFACE).encode()),
+    ("comment", (_DECL + "<!--" + "x" * 70_000 + "-->\n" + _XFACE).encode()),
+    ("doctype", (_DECL + '<!DOCTYPE xfdp [\n' + '<!ENTITY e "v">\n' * 5000 + ']>\n' + _XFACE).encode()),
+    ("prolog", (_DECL + "<?pi x?>\n<!-- a -->\n" * 3000 + _XFACE).encode()),
+    ("utf16-comment", b"\xff\xfe" + (_DECL + "<!--" + "<face>" * 20_000 + "-->" + _XFACE).encode("utf-16-le")),
+])
+def test_an_xface_fdp_is_refused_with_the_xface_reason(tmp_path, name, data):
+    from mpeg4face.decoder.errors import InputError
+    from mpeg4face.decoder.fdp.definition import read_fdp
+
+    path = tmp_path / f"{name}.fdp"
+    path.write_bytes(data)
+    with pytest.raises(InputError, match="Xface's XML FDP") as e:
+        read_fdp(path)
+    assert e.value.source == str(path)
+
+
+def test_other_xml_keeps_its_reason_and_other_forms_read_in_utf16(tmp_path):
+    import json
+
+    from mpeg4face.decoder.errors import InputError
+    from mpeg4face.decoder.fdp.definition import parse_fdp, read_fdp
+
+    with pytest.raises(InputError, match="not one of the FDP forms"):
+        parse_fdp(_DECL + "<!-- <xfdp> in a comment -->\n<face><xfdp-like/></face>", "other.xml")
+    path = tmp_path / "face.json"
+    path.write_bytes(b"\xff\xfe" + json.dumps({"feature_points": _feature_points()}).encode("utf-16-le"))
+    assert len(read_fdp(path).points) == 30
+    path.write_bytes(b"\xff\xfe" + "{\x00".encode("utf-16-le"))
+    with pytest.raises(InputError, match="binary"):
+        read_fdp(path)
+    path.write_bytes(b"\xff\xfe{\x00\x00\xd8")                    # a lone surrogate: not UTF-16
+    with pytest.raises(InputError, match="UTF-16"):
+        read_fdp(path)
+
+
+def test_an_xml_prolog_at_the_size_limit_is_refused_in_linear_time():
+    from mpeg4face.decoder.errors import InputError
+    from mpeg4face.decoder.fdp.definition import parse_fdp
+    from mpeg4face.decoder.limits import MAX_FDP_FILE_BYTES
+
+    for unit, reason in (("<!---->", "Xface"), ("<?p?>", "Xface"), (" ", "Xface"), ("<!--", "not one of")):
+        text = _DECL + unit * ((MAX_FDP_FILE_BYTES - 400) // len(unit)) + (_XFACE if reason == "Xface" else "")
+        t0 = time.process_time()
+        with pytest.raises(InputError, match=reason):
+            parse_fdp(text, "x.fdp")
         assert time.process_time() - t0 < 1.5, unit

@@ -47,7 +47,8 @@ from ..limits import MAX_COORDINATE, MAX_FDP_FILE_BYTES, MAX_LINE_CHARS, MAX_NES
 from ..reading import read_input_file
 from . import fat, vrml
 
-__all__ = ["ABSENT_BELOW", "MAX_TEXT_FDP_LINES", "MIN_POINTS", "FaceDefinition", "load_references", "parse_fdp", "read_fdp"]
+__all__ = ["ABSENT_BELOW", "MAX_TEXT_FDP_LINES", "MAX_XML_PROLOG_ITEMS", "MIN_POINTS", "FaceDefinition",
+           "decode_fdp_text", "load_references", "parse_fdp", "read_fdp"]
 
 #: A coordinate below this marks an absent point (the Visage convention).
 ABSENT_BELOW = -9999.0
@@ -154,10 +155,7 @@ def read_fdp(path: str | os.PathLike) -> FaceDefinition:
     that the result is complete: personalisation opens no file."""
     path = os.fspath(path)
     data = read_input_file(path, "FDP file", MAX_FDP_FILE_BYTES)
-    if b"\x00" in data:
-        raise InputError("not a text FDP file (binary data)", path)
-    text = data.decode("utf-8", errors="replace")
-    fdp = parse_fdp(text, path)
+    fdp = parse_fdp(decode_fdp_text(data, path), path)
     base = os.path.dirname(os.path.abspath(path))
     fdp.base_dir = base
     for attr in ("texture_image", "calibration_mesh"):
@@ -216,6 +214,78 @@ def _read_scene_graph(fdp: FaceDefinition, path: str) -> None:
         _check_scene(fdp)
 
 
+#: byte-order marks (UTF-32 before UTF-16: FF FE 00 00 begins with FF FE), and the first
+#: bytes of an XML document in UTF-16 without one (``<?`` or ``<x``)
+_BOMS = ((b"\xff\xfe\x00\x00", "utf-32-le"), (b"\x00\x00\xfe\xff", "utf-32-be"), (b"\xff\xfe", "utf-16-le"),
+         (b"\xfe\xff", "utf-16-be"), (b"\xef\xbb\xbf", "utf-8"))
+
+
+def decode_fdp_text(data: bytes, source: str) -> str:
+    """An FDP file's text: UTF-8 (invalid bytes replaced), or UTF-16 / UTF-32 when a
+    byte-order mark says so (or, for UTF-16, an XML document's first ``<`` does).  NUL
+    characters are refused: the file is binary."""
+    encoding, skip = "utf-8", 0
+    for bom, name in _BOMS:
+        if data.startswith(bom):
+            encoding, skip = name, len(bom)
+            break
+    else:
+        if data[:2] == b"<\x00" and data[3:4] == b"\x00":
+            encoding = "utf-16-le"
+        elif data[:2] == b"\x00<" and data[2:3] == b"\x00":
+            encoding = "utf-16-be"
+    if encoding == "utf-8":
+        if b"\x00" in data:
+            raise InputError("not a text FDP file (binary data)", source)
+        return data[skip:].decode("utf-8", errors="replace")
+    try:
+        text = data[skip:].decode(encoding)
+    except UnicodeDecodeError as exc:
+        raise InputError(f"not valid {encoding.upper()} text (byte {exc.start + skip})", source) from None
+    if "\x00" in text:
+        raise InputError("not a text FDP file (binary data)", source)
+    return text
+
+
+#: comments, processing instructions and declarations looked at before an XML
+#: document's root element (beyond them, any "<xfdp" tells an Xface FDP)
+MAX_XML_PROLOG_ITEMS = 1_000
+_XFDP = re.compile(r"<xfdp[\s/>]")
+_XML_SPACE = re.compile(r"[ \t\r\n\ufeff]*")
+_XML_NAME = re.compile(r"<([A-Za-z_:][\w.:-]*)")
+
+
+def _xml_root(text: str) -> str | None:
+    """The name of an XML document's root element, after its prolog (XML declaration,
+    comments, processing instructions, a DOCTYPE with its internal subset, whitespace);
+    None when it cannot be told within :data:`MAX_XML_PROLOG_ITEMS` items.  Linear: each
+    item is skipped by one search in C."""
+    i, n = 0, len(text)
+    for _ in range(MAX_XML_PROLOG_ITEMS):
+        i = _XML_SPACE.match(text, i).end()
+        if not text.startswith("<", i):
+            return None
+        if text.startswith("<!--", i):
+            j = text.find("-->", i + 4)
+            i = -1 if j < 0 else j + 3
+        elif text.startswith("<?", i):
+            j = text.find("?>", i + 2)
+            i = -1 if j < 0 else j + 2
+        elif text.startswith("<!", i):
+            gt = text.find(">", i)
+            sq = text.find("[", i, gt if gt >= 0 else n)
+            if sq >= 0:                              # a DOCTYPE's internal subset: [ ... ]>
+                j = text.find("]", sq)
+                gt = -1 if j < 0 else text.find(">", j)
+            i = -1 if gt < 0 else gt + 1
+        else:
+            m = _XML_NAME.match(text, i)
+            return m.group(1) if m else None
+        if i < 0:
+            return None
+    return None
+
+
 def _check_scene(fdp: FaceDefinition) -> None:
     """A substitute model's meshes are read once here, so that a bad one is refused when
     the FDP is read (file or network), not when it is first posed: every face set, its
@@ -231,7 +301,8 @@ def parse_fdp(text: str, source: str = "<string>") -> FaceDefinition:
     text = text.removeprefix("\ufeff")          # a byte-order mark
     stripped = text.lstrip()
     if stripped.startswith("<"):
-        if "<xfdp" in stripped[:65536]:
+        root = _xml_root(stripped)
+        if root == "xfdp" or (root is None and _XFDP.search(stripped)):
             raise InputError("this is Xface's XML FDP (<xfdp>), whose feature points are vertex indices into "
                              "Xface's own mesh: not supported; give the points as an MPEG-4 FDP node, as "
                              "feature-point text (label x y z) or as JSON", source, 1)
