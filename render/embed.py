@@ -41,11 +41,12 @@ class ParticipantRenderer:
         return got[1], got[2]
 
     def draw(self, view, viewport: tuple[int, int, int, int], camera: Camera | None = None,
-             backdrop: bool = True, framebuffer: moderngl.Framebuffer | None = None) -> None:
+             backdrop: bool = True, framebuffer: moderngl.Framebuffer | None = None, clear: bool = True) -> None:
         """Draw ``view`` (a :class:`~mpeg4face.decoder.receiver.ParticipantView`) into
         ``framebuffer`` (default: the bound one) at ``viewport`` = (x, y, width,
         height) pixels from the bottom-left; ``camera`` defaults to a front view framing
-        the participant's head."""
+        the participant's head.  ``clear=False``: the caller has cleared the viewport's
+        depth (with the backdrop, every pixel of the viewport is drawn anyway)."""
         scene, home = self.scene(view)
         entry = self._scenes[view.name]
         pose_key = (view.frame, id(view.pose))
@@ -55,7 +56,8 @@ class ParticipantRenderer:
         fbo = framebuffer or self.ctx.fbo
         fbo.use()
         x, y, w, h = (int(v) for v in viewport)
-        fbo.clear(0.0, 0.0, 0.0, 1.0, depth=1.0, viewport=(x, y, w, h))
+        if clear:
+            fbo.clear(0.0, 0.0, 0.0, 1.0, depth=1.0, viewport=(x, y, w, h))
         scene.draw(camera or home, (w, h), EyeState(*view.pose.pupil_scale), backdrop=backdrop, origin=(x, y))
 
     def has_scene(self, view) -> bool:

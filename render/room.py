@@ -311,14 +311,21 @@ class RoomCanvas:
             (moderngl.LINEAR, moderngl.LINEAR)
         return got
 
-    def _draw_tile(self, view, rect) -> None:
-        """Draw ``view`` into its place ``rect`` (its border pixel left out) in the page."""
+    def _draw_tile(self, view, rect, first: bool) -> None:
+        """Draw ``view`` into its place ``rect`` (its border pixel left out) in the page;
+        ``first``: the first tile drawn for this picture."""
         x, y, tw, th = rect[0] + 1, rect[1] + 1, max(1, rect[2] - 2), max(1, rect[3] - 2)
         if not self.samples and self.scale >= 1.0:
             old = self._targets.pop(view.name, None)
             if old is not None:
                 old.release()
-            self.faces.draw(view, (x, y, tw, th), framebuffer=self.page)
+            if first:
+                # the page's depth, once for every tile drawn now: the backdrop draws each
+                # pixel of a tile's colour (cheaper than a clear per tile on software GL)
+                self.page.color_mask = (False, False, False, False)
+                self.page.clear(depth=1.0)
+                self.page.color_mask = (True, True, True, True)
+            self.faces.draw(view, (x, y, tw, th), framebuffer=self.page, clear=False)
             return
         target = self._target(view.name, (max(1, round(tw * self.scale)), max(1, round(th * self.scale))))
         self.faces.draw(view, (0, 0, *target.size), framebuffer=target.framebuffer)
@@ -364,7 +371,7 @@ class RoomCanvas:
             if self._content.get(name) != content:
                 view = by_name[name]
                 stats.heads_built += int(not self.faces.has_scene(view))
-                self._draw_tile(view, rect)
+                self._draw_tile(view, rect, first=not stats.tiles_drawn)
                 self._content[name] = content
                 stats.tiles_drawn += 1
         present = {name for name, _, _ in tiles}
