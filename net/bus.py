@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from ..decoder.errors import InputError
+from ..decoder.stream import protocol as proto
 
 log = logging.getLogger("mpeg4face.serve")
 
@@ -339,6 +340,10 @@ class NatsBus:
         self._wake = asyncio.Event()
         self._up = asyncio.Event()                       # connected (cleared while reconnecting)
         self._writer: asyncio.Task | None = None
+        self._resuming: asyncio.Task | None = None
+        #: names this process's connections hold: (room, name) -> key hash
+        self._claims: dict[tuple[str, str], str] = {}
+        self._max_payload = 0
         self._pending: list | None = []                  # messages that arrived while loading
         self._closing = False
         self._attempts = 0                               # reconnection attempts since the connection was lost
@@ -470,10 +475,37 @@ class NatsBus:
                     "meanwhile", self.url, away, self._attempts, self.dropped - self._dropped_before)
         self._attempts = 0
         self._last_error = ""
-        try:                                             # a restarted NATS lost the bucket (memory storage)
+        if self._resuming is not None:
+            self._resuming.cancel()
+        self._resuming = asyncio.ensure_future(self._resume())
+
+    async def _resume(self) -> None:
+        """After a reconnection: the bucket again (a restarted NATS lost it: memory
+        storage), this process's names claimed again where nobody else took them, its
+        senders' headers published again (the other processes forgot them while they
+        heard nothing), and the kept state written again."""
+        try:
             await asyncio.wait_for(self._bucket(), CONNECT_TIMEOUT)
+        except asyncio.CancelledError:
+            raise
         except Exception as exc:                         # noqa: BLE001 - retried by the state writes
             self._warn("bucket", "NATS at %s: the key-value bucket: %s", self.url, self.options.redact(_why(exc)))
+        for (room, name), key_hash in list(self._claims.items()):
+            try:
+                if await self.owner(room, name) is None:
+                    await self._kv.create(f"{room}.{name}.owner",
+                                          json.dumps({"key": key_hash, "server": self._id}).encode())
+            except asyncio.CancelledError:
+                raise
+            except Exception:                            # noqa: BLE001 - taken meanwhile: the other one has it
+                pass
+        for (room, name), (header, _) in list(self._written.items()):
+            if header and (room, name) in self._claims and self.connected:
+                try:
+                    await self._nc.publish(f"{SUBJECT}.{room}.{name}",
+                                           b"\x08" + self._id.encode() + bytes([proto.HEADER]) + header)
+                except Exception:                        # noqa: BLE001 - away again: the next reconnection
+                    pass
         for key, value in self._written.items():          # written again (the newest change wins)
             old = self._dirty.get(key)
             self._dirty[key] = value if old is None else (old[0] if old[0] is not None else value[0],
@@ -585,6 +617,11 @@ class NatsBus:
                 except asyncio.CancelledError:
                     raise
                 except Exception as exc:             # noqa: BLE001 - NATS away: tried again
+                    if type(exc).__name__ == "MaxPayloadError":     # never fits: not tried again
+                        self._warn("payload", "NATS at %s: the kept state of %s in %s is larger than NATS "
+                                   "carries; late joiners on other processes wait for its next header",
+                                   self.url, name, room)
+                        continue
                     newer = self._dirty.get((room, name))
                     if newer is None:
                         self._dirty[(room, name)] = (header, gop)
@@ -597,7 +634,14 @@ class NatsBus:
     # ---------------------------------------------------------------- names
     async def claim(self, room: str, name: str, key_hash: str, alive: bool) -> bool:
         if not self.connected:
-            return True                              # NATS away: this process decides
+            self._claims[(room, name)] = key_hash    # NATS away: this process decides (claimed on reconnection)
+            return True
+        ok = await self._claim(room, name, key_hash, alive)
+        if ok:
+            self._claims[(room, name)] = key_hash
+        return ok
+
+    async def _claim(self, room: str, name: str, key_hash: str, alive: bool) -> bool:
         key = f"{room}.{name}.owner"
         value = json.dumps({"key": key_hash, "server": self._id}).encode()
         try:
@@ -639,10 +683,17 @@ class NatsBus:
         return server if isinstance(server, str) else None
 
     async def release(self, room: str, name: str, key_hash: str) -> None:
-        self.keep(room, name, b"", None)             # header, planes and owner go
+        """Forget a sender everywhere (header, planes and owner), unless it is another
+        process's and NATS is away: then it timed out here only because nothing was
+        heard, and its own process, still there, speaks for it on reconnection."""
+        ours = self._claims.pop((room, name), None) is not None
+        if ours or self.connected:
+            self.keep(room, name, b"", None)
 
     async def release_owner(self, room: str, name: str, key_hash: str) -> None:
         """Free the name if this key holds it (a connection that never sent a face)."""
+        if self._claims.get((room, name)) == key_hash:
+            del self._claims[(room, name)]
         if not self.connected:
             return
         try:
@@ -654,21 +705,23 @@ class NatsBus:
 
     @property
     def max_message(self) -> int | None:
-        """The largest message NATS carries (its max_payload), less our 9-byte prefix."""
-        if self._nc is None or not self._nc.is_connected:
-            return None
-        return int(self._nc.max_payload) - 9
+        """The largest message NATS carries (its max_payload), less our 9-byte prefix
+        (the last one known while NATS is away)."""
+        if self._nc is not None and self._nc.is_connected:
+            self._max_payload = int(self._nc.max_payload)
+        return self._max_payload - 9 if self._max_payload else None
 
     async def close(self) -> None:
         """Stop: drain if connected (at most CLOSE_TIMEOUT seconds), else just close;
         never waits for NATS to come back."""
         self._closing = True
-        if self._writer is not None:
-            self._writer.cancel()
-            try:
-                await self._writer
-            except BaseException:                    # noqa: BLE001 - cancelled
-                pass
+        for task in (self._writer, self._resuming):
+            if task is not None:
+                task.cancel()
+                try:
+                    await task
+                except BaseException:                # noqa: BLE001 - cancelled
+                    pass
         nc = self._nc
         if nc is None:
             return

@@ -307,3 +307,53 @@ def test_the_bus_password_never_appears_while_nats_is_away():
     assert proc.returncode == 0, err
     assert "not reachable" in err and "***@127.0.0.1" in err, err
     assert "very-secret-42" not in out + err and "svc:" not in err, err
+
+
+def test_a_call_across_processes_resumes_when_nats_comes_back(tmp_path):
+    """NATS killed for 3 s (long enough for the other process to time the sender out),
+    then restarted empty on its port: the sender's process claims its name again and
+    publishes its header again, and the receiver on the other process sees the face
+    again within a few seconds; meanwhile each process's own room went on."""
+    nats = NatsServer(tmp_path)
+    port = nats.port
+    a, b = Serve(nats.url), Serve(nats.url)
+    try:
+        async def main():
+            nonlocal nats
+            seq = speech()
+            alice = await Sender(a.url, "r", "alice", seq).start(loop=True)
+            far = Listener(b.url, "r")                 # on the other process
+            near = Listener(a.url, "r")                # on the sender's
+            arr_far, arr_near = Arrivals(far), Arrivals(near)
+            await far.connected()
+            await near.connected()
+            assert await until(lambda: len(arr_far.times.get("alice", ())) > 20, timeout=10)
+            loop = asyncio.get_running_loop()
+            await loop.run_in_executor(None, nats.kill)
+            down = time.monotonic()
+            await asyncio.sleep(3.0)
+            nats = await loop.run_in_executor(None, lambda: NatsServer(tmp_path, port=port))
+            back = time.monotonic()
+            # the sender's own process never stopped relaying
+            near_t = np.array(arr_near.times["alice"])
+            assert _max_gap(near_t[near_t > down - 0.5]) < 0.5
+            # the other process hears alice again: the reconnection back-off (at most 3.2 s
+            # after a 3 s outage), then her header again and her next intra plane
+            assert await until(lambda: any(t > back for t in arr_far.times.get("alice", ())), timeout=10), \
+                "the far receiver never saw alice again"
+            resumed = min(t for t in arr_far.times["alice"] if t > back)
+            assert resumed - back < 6.0, resumed - back
+            await asyncio.sleep(1.0)
+            late = Listener(b.url, "r")                # a late joiner on the far process sees her at once
+            await late.connected()
+            assert await until(lambda: late.rx.view("alice") is not None and late.rx.view("alice").frame is not None,
+                               timeout=1.5)
+            alice.sending.cancel()
+            await alice.client.bye("done", alice.task)
+            for x in (far, near, late):
+                await x.close()
+        run(main())
+    finally:
+        a.stop()
+        b.stop()
+        nats.kill()
