@@ -49,7 +49,7 @@ def _fap_text(fap: int, value: int, frames: int = 1) -> str:
 SCALE = 1e11
 
 
-def _overflowing_fdp(head) -> str:
+def _overflowing_fdp(head, scale_def: str = "1000", scaled: str = "ABC") -> str:
     """A substitute model within every reading bound (coordinates 1e11, a scaleDef of
     1000) whose tables, through its FAPUs (about 5e7 at this scale) and a FAP value of
     500, scale three nested transforms to 1e40: beyond float32."""
@@ -63,8 +63,9 @@ def _overflowing_fdp(head) -> str:
       Shape {{ geometry DEF Quad IndexedFaceSet {{ coord Coordinate {{ point [ {quad} ] }}
                                                 coordIndex [ 0 1 2 3 -1 ] }} }} ] }} ] }} ] }}
   ]"""
-    moves = ", ".join(f"FaceDefTransform {{ faceSceneGraphNode USE {n} fieldId 2 scaleDef 1000 1000 1000 }}"
-                      for n in "ABC")
+    moves = ", ".join(f"FaceDefTransform {{ faceSceneGraphNode USE {n} fieldId 2 scaleDef {scale_def} {scale_def} "
+                      f"{scale_def} }}"
+                      for n in scaled)
     table = f"FaceDefTables {{ fapID 31 faceDefTransform [ {moves} ] }}"
     return (f"#VRML V2.0 utf8\nFDP {{\n  featurePointsCoord Coordinate {{ point [ {points} ] }}\n{scene}\n"
             f"  faceDefTables [\n{table}\n  ]\n}}\n")
@@ -89,6 +90,21 @@ def test_a_substitute_model_whose_tables_overflow_float32_is_refused(head, overf
     with pytest.raises(InputError, match="Face Animation Tables") as exc:
         substitute_model(parse_fdp(fdp.read_text(), str(fdp)), head)
     assert "big.wrl" in str(exc.value)
+
+
+def test_a_large_model_that_stays_in_range_is_animated(head):
+    """The same model with one transform scaled, a few times over at FAP value 500 (and
+    5e4 times at the table rig's clamp, 1e7): accepted, and its poses are finite (the
+    bound does not refuse a model for being large)."""
+    from mpeg4face.decoder.fdp.definition import parse_fdp
+    from mpeg4face.decoder.personalise.substitute import substitute_model
+
+    _, rig = substitute_model(parse_fdp(_overflowing_fdp(head, "1e-10", "A"), "big.wrl"), head)
+    v = np.zeros(68)
+    v[30] = 500
+    p0, p1 = rig.pose(np.zeros(68)).positions, rig.pose(v).positions
+    assert np.isfinite(p1).all() and np.abs(p0).max() == pytest.approx(SCALE, rel=1e-6)
+    assert np.abs(p1).max() > 2 * np.abs(p0).max()
 
 
 @pytest.mark.parametrize("command", [

@@ -56,12 +56,14 @@ __all__ = ["FaceRig", "Pose", "generic_rig", "fap_vector", "check_pose", "reach_
            "MAX_POSE_COORDINATE"]
 
 #: the largest magnitude a vertex coordinate of a pose may reach (model units), for every
-#: head and every rig (also a substitute model's).  A thousand times the largest
-#: coordinate a reader accepts (``limits.MAX_COORDINATE``): far beyond any real motion,
-#: and far inside float32 (3.4e38), so that a pose is finite and its squares and cross
-#: products (normals) stay finite in float64.  A rig whose largest reachable displacement
-#: within its FAP ranges goes beyond it is refused when it is built.
-MAX_POSE_COORDINATE = 1e15
+#: head and every rig (also a substitute model's).  A million times the largest
+#: coordinate a reader accepts (``limits.MAX_COORDINATE``): far beyond any real motion
+#: (a head of that size moved by FAP values up to the table rig's clamp stays within it),
+#: and far inside float32, whose largest value (3.4e38) even the squares of such
+#: coordinates stay below.  A rig whose largest reachable displacement (FAP values
+#: within the rig's clamps) goes beyond it is refused when it is built; a pose beyond it
+#: is never returned.
+MAX_POSE_COORDINATE = 1e18
 
 JAW_FAPS = (3, 14, 15)
 EYELID_FAPS = (19, 20, 21, 22)
