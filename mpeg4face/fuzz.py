@@ -94,8 +94,22 @@ def _corpus(parser: str) -> list[bytes]:
         for name, v in (("jawOpen", 0.6), ("EyeBlinkLeft", 1.0), ("mouthSmileRight", 0.3)):
             bundle.add_content(msg("/VMC/Ext/Blend/Val", name, v))
         bundle.add_content(msg("/VMC/Ext/Blend/Apply"))
-        return [msg("/VMC/Ext/Blend/Val", "jawOpen", 0.5).dgram, msg("/VMC/Ext/Blend/Apply").dgram,
-                bundle.build().dgram]
+        import struct
+
+        nested = bundle.build()
+        for _ in range(3):
+            outer = OscBundleBuilder(IMMEDIATELY)
+            outer.add_content(nested)
+            nested = outer.build()
+        apply = msg("/VMC/Ext/Blend/Apply").dgram
+        return [msg("/VMC/Ext/Blend/Val", "jawOpen", 0.5).dgram, apply, bundle.build().dgram, nested.dgram,
+                # the reproducers' family: a bundle element of -4 bytes (it hung python-osc's
+                # parser), of 0, of an odd size, of more than is left
+                b"#bundle\x00" + b"\x00" * 8 + struct.pack(">i", -4),
+                b"#bundle\x00" + b"\x00" * 8 + struct.pack(">i", len(apply)) + apply + struct.pack(">i", 0),
+                b"#bundle\x00" + b"\x00" * 8 + struct.pack(">i", len(apply) - 2) + apply,
+                b"#bundle\x00" + b"\x00" * 8 + struct.pack(">i", 1 << 20) + apply,
+                b"#bundle\x00" + b"\x00" * 8 + (struct.pack(">i", 4) + b"/\x00\x00\x00") * 300]
     if parser == "arkit-csv":
         path = os.path.join(samples, "arkit_sample.csv")
         with open(path, "rb") as fh:
@@ -153,6 +167,24 @@ def _corpus(parser: str) -> list[bytes]:
         out.append(json.dumps(doc).encode())
         out.append(format_fdp_vrml(fdp).replace("  useOrthoTexture FALSE\n", "  faceSceneGraph [ " + _small_scene()
                                                 + " ]\n  useOrthoTexture FALSE\n").replace("s.png", "face.png").encode())
+        # a JSON substitute model and its scene graph file (after SCENE_SPLIT), with a stray
+        # "]" between two nodes (read from files it was accepted; over the wire, refused)
+        doc = json.loads(format_fdp_json(fdp))
+        doc["face_scene_graph"] = "scene.wrl"
+        doc["face_def_tables"] = [{"fap": 3, "meshes": [{"node": "QM", "interval_borders": [-100, 0, 100],
+                                                         "coord_index": [0, 1], "displacements": [[0, 1, 0]] * 4}]},
+                                  {"fap": 49, "transforms": [{"node": "B", "field": "rotation",
+                                                              "rotation": [0, 1, 0, 1]}]}]
+        scene = _SUBSTITUTE[_SUBSTITUTE.index("[") + 1:_SUBSTITUTE.index("faceDefTables")].rsplit("]", 1)[0]
+        out.append(json.dumps(doc).encode() + SCENE_SPLIT + b"#VRML V2.0 utf8\n" + scene.encode())
+        out.append(json.dumps(doc).encode() + SCENE_SPLIT + b"#VRML V2.0 utf8\n"
+                   + scene.replace("DEF B Transform", "] DEF B Transform").encode())
+        out.append(json.dumps(doc).encode() + SCENE_SPLIT + b"#VRML V2.0 utf8\n[ " + scene.encode() + b" ]")
+        # Xface's XML FDP in UTF-16, and after a long comment (refused with its own reason)
+        xface = ('<?xml version="1.0" encoding="UTF-16"?>\n<xfdp>\n <head><fapu ENS0="51" ES0="69" IRISD0="16" '
+                 'MNS0="30" MW0="50"/></head>\n <fdp affects="alice.wrl_3" index="2395" name="2.1"></fdp>\n</xfdp>\n')
+        out.append(b"\xff\xfe" + xface.encode("utf-16-le"))
+        out.append(xface.replace("\n<xfdp>", "\n<!--" + "x" * 70_000 + "-->\n<xfdp>").encode())
     elif parser == "fdp-vrml":
         out = [format_fdp_vrml(fdp).encode()]
         for name in ("person.wrl", "astronaut.wrl"):
@@ -163,11 +195,22 @@ def _corpus(parser: str) -> list[bytes]:
         out.append(format_fdp_vrml(fdp).replace("  useOrthoTexture FALSE\n", "  faceSceneGraph [ " + _small_scene()
                                                 + " ]\n  useOrthoTexture FALSE\n").encode())
         out.append(format_fdp_vrml(fdp).replace("  useOrthoTexture FALSE\n", _SUBSTITUTE).encode() + _FIT)
+        # the reproducers' families: a substitute vertex far out (1e100 was accepted and
+        # overflowed the float32 pose; 1e11 is within the bound), Transforms that scale and
+        # move it far, a stray "]" in the scene graph, a run of quotes
+        for old_text, new_text in (("-1 1 0 ]", "-1 1 1e100 ]"), ("-1 1 0 ]", "-1 1 1e11 ]"),
+                                   ("translation 0 0 -2", "translation 0 0 -2e12 scale 1e6 1e6 1e6"),
+                                   ("DEF B Transform", "] DEF B Transform"),
+                                   ("DEF B Transform", '"' * 100_000 + " DEF B Transform")):
+            out.append(format_fdp_vrml(fdp).replace("  useOrthoTexture FALSE\n",
+                                                    _SUBSTITUTE.replace(old_text, new_text, 1)).encode())
     elif parser == "obj":
         out = [_tetra_obj(), _tetra_obj(uv=True), b"o x\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf -4 -3 -2\nf 1//1 2//1 4//1\n"
                b"g y\nf 2 3 4\nf 1 4 3\n"]
     elif parser == "vrml-surface":
-        out = [("#VRML V2.0 utf8\n" + _small_scene()).encode()]
+        out = [("#VRML V2.0 utf8\n" + _small_scene()).encode(), ("#VRML V2.0 utf8\n[ " + _small_scene() + " ]").encode(),
+               ("#VRML V2.0 utf8\n" + _small_scene().replace("Group {", "] Group {")).encode(),
+               ("#VRML V2.0 utf8\n" + _small_scene().replace("0 0 1 ]", "0 0 1e100 ]")).encode()]
     return out
 
 
@@ -265,6 +308,7 @@ _TOKENS = {
             b"faceDefTables [", b"FaceDefTables {", b"fapID 2", b"highLevelSelect 99", b"FaceDefMesh {",
             b"faceSceneGraphNode USE QM", b"intervalBorders [ 0 1e9 ]", b"displacements [", b"FaceDefTransform {",
             b"fieldId 2", b"rotationDef 0 0 0 1e30", b"FIT {", b"Graph [ 0 0 ]", b"numeratorExp [ 15 15", b"-1 -1",
+            b"<!--", b"-->", b"<!DOCTYPE xfdp [", b"]>", b"\xff\xfe<\x00", b"1e100", b"scale 1e6 1e6 1e6",
             b"\"look\"", b"\"hair\"", b"\"hair_color\"", b"\"short02\"", b"\"none\"", b"\"#a05a2c\"", b"\"#zz\""],
     "net": [bytes([k]) for k in (1, 2, 4, 5, 0x11, 0x12, 0x13, 0x14, 0x15, 0x20, 0x21, 0x30, 0x31)]
            + [b"\x00\x00\x00\x05", b"\xff\xff\xff\xff", b"\x00\x00\x10\x00", b'{"version": 1}', b'"fps": 1e999',
@@ -547,6 +591,7 @@ def _check_fit(fit, rng) -> None:
 
 
 def _fdp(data, rng):
+    from .decoder.fdp import vrml
     from .decoder.fdp.definition import parse_fdp
 
     fdp = parse_fdp(data.decode("utf-8", errors="replace"), "fuzz.fdp")
@@ -557,6 +602,8 @@ def _fdp(data, rng):
         _check_fit(fdp.fit, rng)
     if fdp.is_substitute:
         _check_substitute(fdp, rng)
+        if not fdp.texture_coords and not vrml.image_urls(fdp.scene_nodes):    # (no image to send)
+            _check_wire(fdp)
         return
     surface = fdp.calibration_surface() if fdp.scene_nodes else None
     if surface is not None and not np.all(np.isfinite(surface.positions)):
@@ -564,6 +611,9 @@ def _fdp(data, rng):
 
 
 _FILES: dict = {}
+#: in an fdp-files input, what follows this is the scene graph file ("scene.wrl") that a
+#: JSON substitute model names
+SCENE_SPLIT = b"\n#--- scene.wrl ---\n"
 
 
 def _fdp_files(data, rng):
@@ -583,6 +633,9 @@ def _fdp_files(data, rng):
         with open(os.path.join(folder, "m.mtl"), "w") as fh:
             fh.write("newmtl a\nmap_Kd face.png\n")
         Image.new("RGB", (16, 16), (180, 120, 100)).save(os.path.join(folder, "face.png"))
+    data, _, scene = data.partition(SCENE_SPLIT)
+    with open(os.path.join(folder, "scene.wrl"), "wb") as fh:
+        fh.write(scene)
     ext = ".json" if data.lstrip()[:1] == b"{" else ".wrl"
     path = os.path.join(folder, "fuzz" + ext)
     with open(path, "wb") as fh:
@@ -591,6 +644,21 @@ def _fdp_files(data, rng):
     labels, pts = fdp.array()
     if not np.all(np.isfinite(pts)):
         raise Failure("feature points that are not finite")
+    _check_wire(fdp)
+
+
+def _check_wire(fdp) -> None:
+    """What the files gave crosses the network: the wire reads back what the file path
+    accepted (one grammar), with the same feature points."""
+    from .decoder.errors import InputError
+    from .decoder.fdp.wire import pack_fdp, unpack_fdp
+
+    try:
+        back = unpack_fdp(pack_fdp(fdp), "fuzz FDP (sent)", max_pixels=None)
+    except InputError as exc:
+        raise Failure(f"an FDP read from files is refused over the wire: {exc}") from None
+    if back.labels() != fdp.labels() or back.is_substitute != fdp.is_substitute:
+        raise Failure("an FDP read from files comes back over the wire with other points or another kind")
 
 
 def _surface(kind):
@@ -706,6 +774,18 @@ def fuzz_parser(parser: str, n: int, seed: int, save_dir: str | None = None) -> 
         # a one-off start-up cost (loading FaceMesh's models: about a second; the
         # generic head: half a second) is not the input's: pay it before the clock runs
         _TARGETS[parser](corpus[0], random.Random(0))
+    if parser.startswith("fdp"):
+        # the first substitute model loads the generic head and the rig's modules (half
+        # a second), and the first wire check its modules: not an input's cost either
+        from .decoder.errors import InputError
+
+        for data in corpus:
+            if b"aceDefTables" in data or b"face_def_tables" in data or data[5:6] == b"\x05":
+                try:
+                    _TARGETS[parser](data, random.Random(0))
+                except InputError:
+                    pass
+                break
     started = time.perf_counter()
     for i in range(n):
         data = corpus[i % len(corpus)] if i < len(corpus) else mutate(rng.choice(corpus), rng, parser, corpus)

@@ -178,6 +178,17 @@ def tokenize(text: str, source: str = "<string>") -> list[tuple[str, int]]:
         raise InputError(f"more than {MAX_VRML_TOKENS:,} tokens", source, clean.count(b"\n", 0, k) + 1)
     if not len(at):
         return []
+    # nesting, over the brackets only (a run of a million "[" is refused before its tokens
+    # are made; the parser bounds it again, through USE too)
+    kinds = np.frombuffer(clean, np.uint8)[at]
+    step = (kinds == 91).astype(np.int32) + (kinds == 123) - (kinds == 93) - (kinds == 125)
+    if spans:
+        step[np.searchsorted(at, [q for q, _ in spans])] = 0
+    depth = np.cumsum(step)
+    if len(depth) and depth.max() > MAX_NESTING:
+        k = int(at[int(np.argmax(depth > MAX_NESTING))])
+        raise InputError(f"nodes and lists are nested more than {MAX_NESTING} deep", source,
+                         clean.count(b"\n", 0, k) + 1)
     # where each token ends: a run of token characters at its last, a bracket after itself
     ends = at + 1
     last = word.copy()
