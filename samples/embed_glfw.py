@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
+import os
 import sys
 import threading
 import time
@@ -44,7 +45,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("url", help="ws://HOST:PORT/ROOM")
     ap.add_argument("--from", dest="source", help="the participant to show (default: the first)")
-    ap.add_argument("--token")
+    ap.add_argument("--token", default=os.environ.get("MPEG4FACE_TOKEN"),
+                    help="the room server's token (default: $MPEG4FACE_TOKEN)")
     ap.add_argument("--exit-after", type=float)
     ap.add_argument("--screenshot")
     args = ap.parse_args(argv)

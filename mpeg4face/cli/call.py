@@ -467,6 +467,7 @@ def cmd_serve(args) -> int:
         if not args.no_viewer:
             from ..gltf_export import head_glb as export
         server = RoomServer(bus, token, export=export)
+        deadline = loop.time() + args.exit_after if args.exit_after else None
         starting = asyncio.ensure_future(server.start(host, port, ssl_ctx))
         stopping = asyncio.ensure_future(stop.wait())
         await asyncio.wait({starting, stopping}, timeout=args.exit_after, return_when=asyncio.FIRST_COMPLETED)
@@ -502,7 +503,7 @@ def cmd_serve(args) -> int:
             tell(f"mpeg4face serve: the browser viewer of room ROOM is {web}://{host}:{actual}/ROOM"
                  + ("#token=..." if token else ""))
         try:
-            await asyncio.wait_for(stopping, args.exit_after)
+            await asyncio.wait_for(stopping, None if deadline is None else max(0.0, deadline - loop.time()))
         except asyncio.TimeoutError:
             pass
         summary = server.summary()
