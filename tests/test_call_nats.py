@@ -357,3 +357,63 @@ def test_a_call_across_processes_resumes_when_nats_comes_back(tmp_path):
         a.stop()
         b.stop()
         nats.kill()
+
+
+def _jwt(claims: dict, signer) -> str:
+    """A NATS JWT (v2): header, claims, and the issuer's ed25519 signature, base64url."""
+    import base64
+    import hashlib
+    import json
+
+    def b64(data: bytes) -> str:
+        return base64.urlsafe_b64encode(data).rstrip(b"=").decode()
+
+    claims = dict(claims, iat=int(time.time()), jti="")
+    claims["jti"] = base64.b32encode(hashlib.sha512(json.dumps(claims).encode()).digest()[:32]).decode().rstrip("=")
+    head = b64(json.dumps({"typ": "JWT", "alg": "ed25519-nkey"}).encode())
+    body = b64(json.dumps(claims).encode())
+    return f"{head}.{body}.{b64(signer.sign(f'{head}.{body}'.encode()))}"
+
+
+def _operator_mode(folder):
+    """A NATS configuration in operator mode (an operator, a system account, an account
+    with JetStream, all in memory) and a .creds file for a user of that account."""
+    import nkeys
+
+    def pair(prefix):
+        seed = nkeys.encode_seed(os.urandom(32), prefix)
+        kp = nkeys.from_seed(bytearray(seed))
+        return seed.decode(), kp, kp.public_key.decode()
+
+    _, op, op_pub = pair(nkeys.PREFIX_BYTE_OPERATOR)
+    _, acc, acc_pub = pair(nkeys.PREFIX_BYTE_ACCOUNT)
+    _, _, sys_pub = pair(nkeys.PREFIX_BYTE_ACCOUNT)
+    user_seed, _, user_pub = pair(nkeys.PREFIX_BYTE_USER)
+    unlimited = {"subs": -1, "data": -1, "payload": -1, "imports": -1, "exports": -1, "wildcards": True, "conn": -1,
+                 "leaf": -1}
+    operator = _jwt({"iss": op_pub, "sub": op_pub, "name": "op", "nats": {"type": "operator", "version": 2}}, op)
+    account = _jwt({"iss": op_pub, "sub": acc_pub, "name": "mpeg4face", "nats": {
+        "limits": {**unlimited, "mem_storage": -1, "disk_storage": -1, "streams": -1, "consumer": -1},
+        "default_permissions": {"pub": {}, "sub": {}}, "type": "account", "version": 2}}, op)
+    system = _jwt({"iss": op_pub, "sub": sys_pub, "name": "SYS", "nats": {"limits": unlimited, "type": "account",
+                                                                          "version": 2}}, op)
+    user = _jwt({"iss": acc_pub, "sub": user_pub, "name": "serve", "nats": {
+        "pub": {}, "sub": {}, "subs": -1, "data": -1, "payload": -1, "type": "user", "version": 2}}, acc)
+    config = (f'operator: "{operator}"\nsystem_account: {sys_pub}\nresolver: MEMORY\n'
+              f'resolver_preload: {{ {acc_pub}: "{account}", {sys_pub}: "{system}" }}\n')
+    creds = folder / "serve.creds"
+    creds.write_text(f"-----BEGIN NATS USER JWT-----\n{user}\n------END NATS USER JWT------\n\n"
+                     f"-----BEGIN USER NKEY SEED-----\n{user_seed}\n------END USER NKEY SEED------\n")
+    os.chmod(creds, 0o600)
+    return config, creds
+
+
+def test_serve_authenticates_to_nats_with_a_creds_file(tmp_path):
+    config, creds = _operator_mode(tmp_path)
+    server = NatsServer(tmp_path, config)
+    try:
+        _starts(server.url, "--nats-creds", str(creds))
+        r = _serve_cli("--nats", server.url, "--exit-after", "20")      # no credentials: refused
+        assert r.returncode == 2 and "refused" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    finally:
+        server.kill()
