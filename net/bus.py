@@ -48,7 +48,7 @@ BUCKET = "mpeg4face"
 RETRY_FIRST, RETRY_MAX = 0.2, 5.0
 #: seconds one connection attempt may take (TCP, TLS, the CONNECT handshake)
 CONNECT_TIMEOUT = 3.0
-#: seconds closing may spend draining the connection
+#: seconds closing may spend flushing and closing the connection
 CLOSE_TIMEOUT = 1.0
 #: seconds between two warnings of the same kind (failed publishes, state writes)
 WARN_EVERY = 5.0
@@ -712,8 +712,8 @@ class NatsBus:
         return self._max_payload - 9 if self._max_payload else None
 
     async def close(self) -> None:
-        """Stop: drain if connected (at most CLOSE_TIMEOUT seconds), else just close;
-        never waits for NATS to come back."""
+        """Stop: flush what was published and close, in at most CLOSE_TIMEOUT seconds
+        together; never waits for NATS to come back."""
         self._closing = True
         for task in (self._writer, self._resuming):
             if task is not None:
@@ -725,13 +725,13 @@ class NatsBus:
         nc = self._nc
         if nc is None:
             return
-        if nc.is_connected:
+        if nc.is_connected:                          # what was published reaches NATS, if it answers soon
             try:
-                await asyncio.wait_for(nc.drain(), CLOSE_TIMEOUT)
-            except Exception:                        # noqa: BLE001 - NATS went away meanwhile
+                await nc.flush(timeout=CLOSE_TIMEOUT / 2)
+            except Exception:                        # noqa: BLE001 - NATS away, or frozen
                 pass
         if not nc.is_closed:
             try:
-                await asyncio.wait_for(nc.close(), CLOSE_TIMEOUT)
+                await asyncio.wait_for(nc.close(), CLOSE_TIMEOUT / 2)
             except Exception:                        # noqa: BLE001
                 pass

@@ -1,5 +1,5 @@
 """`serve --nats` stops cleanly: SIGTERM or SIGINT ends it within 2 s with status 0 in
-every state of its bus (up, killed, reconnecting, never reached), and a lost bus is
+every state of its bus (up, frozen, killed, reconnecting, never reached), and a lost bus is
 logged once per reconnection attempt with a back-off, never as a traceback."""
 import os
 import signal
@@ -103,6 +103,25 @@ def test_sigterm_with_the_bus_up(tmp_path):
         serve.stop_with(signal.SIGTERM)
     finally:
         _stop(tx)
+        serve.kill()
+        nats.kill()
+
+
+def test_sigterm_with_the_bus_frozen(tmp_path):
+    """NATS stopped answering (SIGSTOP) but its connection still open: closing does not
+    wait for it."""
+    nats = NatsServer(tmp_path)
+    serve = ServeProcess(nats.url)
+    tx = _sender(serve.url)
+    try:
+        time.sleep(2.0)
+        os.kill(nats.proc.pid, signal.SIGSTOP)
+        time.sleep(1.5)                       # planes published meanwhile wait in the buffers
+        serve.stop_with(signal.SIGTERM)
+    finally:
+        _stop(tx)
+        if nats.proc.poll() is None:
+            os.kill(nats.proc.pid, signal.SIGCONT)
         serve.kill()
         nats.kill()
 

@@ -458,6 +458,7 @@ def cmd_serve(args) -> int:
 
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
+        loop.set_exception_handler(_one_line_loop_errors)
         for sig in (signal.SIGINT, signal.SIGTERM):  # from the start: a stop while NATS is still tried
             try:
                 loop.add_signal_handler(sig, stop.set)
@@ -516,6 +517,16 @@ def cmd_serve(args) -> int:
         return EXIT_OK
 
     return asyncio.run(main())
+
+
+def _one_line_loop_errors(loop, context) -> None:
+    """The event loop's unhandled errors (a library's orphaned future, say) as one line,
+    never a traceback; a cancellation is no error."""
+    exc = context.get("exception")
+    if isinstance(exc, asyncio.CancelledError):
+        return
+    why = f" ({type(exc).__name__}: {exc})" if exc is not None else ""
+    tell(f"mpeg4face serve: warning: {context.get('message', 'error in the event loop')}{why}")
 
 
 async def _bounded(coro, seconds: float) -> None:
