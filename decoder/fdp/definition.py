@@ -311,12 +311,12 @@ def parse_fdp(text: str, source: str = "<string>") -> FaceDefinition:
     tokens = None
     if not stripped.startswith("{") and "FDP" in text:
         tokens = vrml.tokenize(text, source)        # the FDP node form: an FDP node in the scene text?
-        if not vrml.node_starts(tokens, "FDP"):
+        if not vrml.node_starts(tokens, "FDP", first=True):
             tokens = None
     if stripped.startswith("{"):
         fdp = _parse_json(text, source)
     elif tokens is not None:
-        fdp = _parse_vrml(tokens, source)
+        fdp = _parse_vrml(tokens, source, "FIT" in text)
     else:
         fdp = _parse_text(text, source)
     _validate(fdp)
@@ -611,10 +611,10 @@ class _Tokens:
             self.skip_value()
 
 
-def _parse_vrml(tokens: list, source: str) -> FaceDefinition:
+def _parse_vrml(tokens: list, source: str, has_fit: bool = True) -> FaceDefinition:
     tk = _Tokens(tokens, source)
     # find the FDP node
-    found = vrml.node_starts(tokens, "FDP")
+    found = vrml.node_starts(tokens, "FDP", first=True)
     if not found:
         raise InputError("no FDP node found", source)
     tk.i = found[0] + 1
@@ -710,7 +710,7 @@ def _parse_vrml(tokens: list, source: str) -> FaceDefinition:
         fdp.face_tables = fat.read_tables(value, fdp.scene_nodes, source)
         fdp.scene_defs = dict(defs)
         _check_scene(fdp)
-    fdp.fit = _find_fit(tk, source)
+    fdp.fit = _find_fit(tk, source) if has_fit else None
     labels = tables.feature_point_labels()
     if coords is None:
         raise InputError("the FDP node has no featurePointsCoord", source)

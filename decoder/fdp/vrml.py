@@ -12,6 +12,7 @@ Errors are :class:`InputError` with the file and line.
 """
 from __future__ import annotations
 
+import gc
 import itertools
 import math
 import operator
@@ -196,13 +197,21 @@ def tokenize(text: str, source: str = "<string>") -> list[tuple[str, int]]:
     ends[word[at]] = np.flatnonzero(last) + 1
     if spans:
         ends[np.searchsorted(at, [q for q, _ in spans])] = [e for _, e in spans]
-    starts, ends = at.tolist(), ends.tolist()
-    if clean.isascii():
-        chars = clean.decode("ascii")
-        toks = [chars[i:j] for i, j in zip(starts, ends)]
-    else:                                    # (tokens begin and end at ASCII bytes: whole characters)
-        toks = [clean[i:j].decode("utf-8", "surrogatepass") for i, j in zip(starts, ends)]
-    return list(zip(toks, _token_lines(clean, at)))
+    triples = zip(at.tolist(), ends.tolist(), _token_lines(clean, at))
+    # (a million tuples would wake the cyclic garbage collector again and again: a third of
+    # the time; they hold no cycles)
+    collecting = gc.isenabled() and len(at) > 10_000
+    if collecting:
+        gc.disable()
+    try:
+        if clean.isascii():
+            chars = clean.decode("ascii")
+            return [(chars[i:j], line) for i, j, line in triples]
+        # (tokens begin and end at ASCII bytes: whole characters)
+        return [(clean[i:j].decode("utf-8", "surrogatepass"), line) for i, j, line in triples]
+    finally:
+        if collecting:
+            gc.enable()
 
 
 def _token_lines(clean: bytes, at: np.ndarray) -> list[int]:
@@ -236,9 +245,15 @@ def find_tokens(tokens: list[tuple[str, int]], word: str) -> list[int]:
     return list(itertools.compress(itertools.count(), map(word.__eq__, map(operator.itemgetter(0), tokens))))
 
 
-def node_starts(tokens: list[tuple[str, int]], word: str) -> list[int]:
-    """The indices of the tokens ``word`` that a ``{`` follows (nodes of type ``word``)."""
+def node_starts(tokens: list[tuple[str, int]], word: str, first: bool = False) -> list[int]:
+    """The indices of the tokens ``word`` that a ``{`` follows (nodes of type ``word``);
+    with ``first``, the first one only (the scan stops there)."""
     n = len(tokens)
+    if first:
+        for i, (t, _) in enumerate(tokens):
+            if t == word and i + 1 < n and tokens[i + 1][0] == "{":
+                return [i]
+        return []
     return [i for i in find_tokens(tokens, word) if i + 1 < n and tokens[i + 1][0] == "{"]
 
 
