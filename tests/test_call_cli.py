@@ -212,3 +212,23 @@ def test_receive_stopped_while_still_connecting_writes_its_stats(tmp_path):
     assert rx.returncode == 0, err
     doc = json.loads(stats.read_text())
     assert doc["participants"] == {} and doc["connects"] == 0 and doc["stopped_by"] == "SIGTERM"
+
+
+def test_send_stopped_by_sigterm_says_bye(server, tmp_path):
+    import signal
+
+    stats = tmp_path / "stats.json"
+    rx = _cli("receive", f"{server}/r7", "--token", "tok", "--stats", str(stats), "--exit-after", "30")
+    _connected(rx)
+    tx = _cli("send", f"{server}/r7/finn", "--token", "tok", "--fap", os.path.join(SAMPLES, "speech.fap"), "--loop")
+    line = tx.stderr.readline()
+    assert "connected to" in line, line + tx.stderr.read()
+    import time
+    time.sleep(2.0)
+    tx.send_signal(signal.SIGTERM)
+    out, err = tx.communicate(timeout=10)
+    assert tx.returncode == 0 and "frames to" in err and "Traceback" not in err, err
+    rx.send_signal(signal.SIGTERM)
+    rx.communicate(timeout=10)
+    doc = json.loads(stats.read_text())["participants"]["finn"]
+    assert doc["state"] == "left" and doc["detail"] == "done", doc       # a bye, not a timeout

@@ -569,6 +569,7 @@ def cmd_send(args) -> int:
         stop = asyncio.Event()
         if args.exit_after:
             asyncio.get_running_loop().call_later(args.exit_after, stop.set)
+        _stop_on_signals(stop)                     # SIGTERM / SIGINT: say bye and stop as at --exit-after
         sending = asyncio.ensure_future(send_stream(client, meta, seq, units, encoder, loop=args.loop,
                                                     fast=args.fast, stop=stop))
         try:
@@ -588,6 +589,18 @@ def cmd_send(args) -> int:
         return EXIT_OK
 
     return asyncio.run(main())
+
+
+def _stop_on_signals(stop: asyncio.Event) -> None:
+    """SIGTERM and SIGINT set ``stop`` (in the running loop)."""
+    import signal
+
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, stop.set)
+        except (NotImplementedError, RuntimeError, ValueError):
+            pass
 
 
 def _live_encoder(args, fps: float):
@@ -690,8 +703,10 @@ def _send_vmc(args, endpoint) -> int:
             client.on_intra_request = lambda: encoder.request_intra()
             base = time.monotonic() + args.start_delay
             deadline = base + args.exit_after if args.exit_after else None
+            stop = asyncio.Event()
+            _stop_on_signals(stop)
             number = 0
-            while deadline is None or time.monotonic() < deadline:
+            while (deadline is None or time.monotonic() < deadline) and not stop.is_set():
                 await asyncio.sleep(max(0.0, base + number / fps - time.monotonic()))
                 v = arkit_to_faps(faces.latest()[None])[0]
                 n, k = await _code_and_send(client, encoder, number, mask, v)
