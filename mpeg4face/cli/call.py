@@ -478,6 +478,7 @@ def cmd_serve(args) -> int:
             await asyncio.gather(starting, stopping, return_exceptions=True)
             await _bounded(server.close(), SERVE_STOP_BUDGET)
             tell("mpeg4face serve: stopped before NATS answered")
+            _write_serve_stats(args.stats, server.summary())
             return EXIT_OK
         try:
             actual = starting.result()
@@ -492,7 +493,9 @@ def cmd_serve(args) -> int:
         except Exception as exc:                     # noqa: BLE001 - NATS unusable
             stopping.cancel()
             await _bounded(server.close(), SERVE_STOP_BUDGET)
-            why = nats.redact(f"{type(exc).__name__}: {exc}") if nats is not None else str(exc)
+            if nats is None:
+                raise
+            why = nats.redact(f"{type(exc).__name__}: {exc}")
             raise InputError(f"cannot use NATS at {bus.url} ({why}); is nats-server running with JetStream "
                              "(nats-server -js -a 127.0.0.1 -c nats.conf)?", "--nats") from None
         scheme = "wss" if ssl_ctx else "ws"
@@ -509,14 +512,18 @@ def cmd_serve(args) -> int:
             pass
         summary = server.summary()
         await _bounded(server.close(), SERVE_STOP_BUDGET)
-        if args.stats:
-            from ..decoder.atomic import atomic_output
-
-            with atomic_output(args.stats, "w") as fh:
-                json.dump(summary, fh, indent=1)
+        _write_serve_stats(args.stats, summary)
         return EXIT_OK
 
     return asyncio.run(main())
+
+
+def _write_serve_stats(path: str | None, summary: dict) -> None:
+    if path:
+        from ..decoder.atomic import atomic_output
+
+        with atomic_output(path, "w") as fh:
+            json.dump(summary, fh, indent=1)
 
 
 def _one_line_loop_errors(loop, context) -> None:
