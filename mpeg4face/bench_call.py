@@ -168,6 +168,41 @@ def _x_display():
 
 
 def room_rows(seconds: float = 10.0, warm: float = 4.0, rounds: int = 2) -> list[dict]:
+    """:func:`room_rows_here` in a fresh process: Mesa refuses to make a GLX (window)
+    context current in a process that has made an EGL (headless) context, as the other
+    rows do (BadAccess, and Xlib exits)."""
+    code = ("import json, mpeg4face.cli; from mpeg4face.bench_call import room_rows_here; "
+            f"print(json.dumps(room_rows_here({float(seconds)!r}, {float(warm)!r}, {int(rounds)!r})))")
+    limit = rounds * 2 * (seconds + warm + 10) + 120
+    try:
+        run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=limit)
+    except subprocess.TimeoutExpired:
+        return [{"metric": "room window", "median": f"n/a (no result in {limit:.0f} s)", "unit": "", "target": "",
+                 "runs": 0}]
+    lines = run.stdout.strip().splitlines()
+    if run.returncode or not lines:
+        why = (run.stderr.strip().splitlines() or ["?"])[-1]
+        return [{"metric": "room window", "median": f"n/a (exit status {run.returncode}: {why})", "unit": "",
+                 "target": "", "runs": 0}]
+    import json
+
+    return json.loads(lines[-1])
+
+
+def _room_window(make, budget_ms):
+    """A room window at its defaults; once more a second later if the display refused
+    (seen now and then under Xvfb on a loaded machine)."""
+    from .render.context import RenderError
+
+    try:
+        return make(budget_ms=budget_ms)
+    except RenderError as exc:
+        print(f"mpeg4face bench: {exc}; trying again", file=sys.stderr)
+        time.sleep(1.0)
+        return make(budget_ms=budget_ms)
+
+
+def room_rows_here(seconds: float = 10.0, warm: float = 4.0, rounds: int = 2) -> list[dict]:
     """The room window at its default size and multisampling (960x720, 4x) under Xvfb,
     in this process with its receiver, as ``room`` runs it, showing three ``send``
     processes through a ``serve``: the sender's frame time to pixels over ``seconds``
@@ -204,7 +239,7 @@ def room_rows(seconds: float = 10.0, warm: float = 4.0, rounds: int = 2) -> list
         receiver.wait_personalised(30)
         for _ in range(rounds):
             for adaptive in (False, True):
-                window = RoomWindow(budget_ms=DEFAULT_BUDGET_MS if adaptive else None)
+                window = _room_window(RoomWindow, DEFAULT_BUDGET_MS if adaptive else None)
                 try:
                     window.run(receiver, exit_after=warm)
                     before = {n: len(receiver.latency_samples(n)[1]) for n, _ in ROOM_PEOPLE}

@@ -37,7 +37,8 @@ def open_window(size: tuple[int, int], title: str):
     glfw.ERROR_REPORTING = "ignore"          # failures are reported as RenderError below
     if not glfw.init():
         display = os.environ.get("DISPLAY")
-        raise RenderError("cannot open a window: no display" + (f" ({display})" if display else
+        why = _glfw_error()
+        raise RenderError("cannot open a window: no display" + (f" ({display}{why})" if display else
                           " (DISPLAY is not set; run under xvfb-run or on a desktop)"))
     glfw.window_hint(glfw.CONTEXT_VERSION_MAJOR, 3)
     glfw.window_hint(glfw.CONTEXT_VERSION_MINOR, 3)
@@ -47,11 +48,25 @@ def open_window(size: tuple[int, int], title: str):
     glfw.window_hint(glfw.STENCIL_BITS, 0)
     window = glfw.create_window(int(size[0]), int(size[1]), title, None, None)
     if not window:
+        why = _glfw_error()
         glfw.terminate()
-        raise RenderError("cannot open an OpenGL 3.3 core window on this display")
+        raise RenderError(f"cannot open an OpenGL 3.3 core window on this display{why.replace(': ', ' (', 1)}"
+                          f"{')' if why else ''}")
     glfw.make_context_current(window)
     glfw.swap_interval(0)
     return window, moderngl.create_context(require=330)
+
+
+def _glfw_error() -> str:
+    """``": what glfw said"`` about its last error ("" if nothing)."""
+    try:
+        code, text = glfw.get_error()
+    except Exception:                        # noqa: BLE001 - an old glfw binding
+        return ""
+    if not code:
+        return ""
+    text = text.decode("utf-8", "replace") if isinstance(text, bytes) else str(text or "")
+    return f": {text or f'glfw error {code:#x}'}"
 
 
 @dataclass
