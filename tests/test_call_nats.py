@@ -417,3 +417,17 @@ def test_serve_authenticates_to_nats_with_a_creds_file(tmp_path):
         assert r.returncode == 2 and "refused" in r.stderr and "Traceback" not in r.stderr, r.stderr
     finally:
         server.kill()
+
+
+def test_serve_takes_the_nats_url_from_the_environment(tmp_path):
+    """$MPEG4FACE_NATS stands for --nats: the password stays off the command line."""
+    server = NatsServer(tmp_path, 'authorization { users = [ { user: "svc", password: "env-pw-31" } ] }\n')
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "mpeg4face", "serve", "--listen", "127.0.0.1:0",
+                                 "--exit-after", "1.5"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                env={**os.environ, "MPEG4FACE_NATS": f"nats://svc:env-pw-31@127.0.0.1:{server.port}"})
+        out, err = proc.communicate(timeout=30)
+        assert proc.returncode == 0 and out.startswith("ws://"), err
+        assert "shared on NATS nats://***@127.0.0.1" in err and "env-pw-31" not in err, err
+    finally:
+        server.kill()

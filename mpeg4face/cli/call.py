@@ -18,6 +18,9 @@ from .common import EXIT_OK, add_size, tell
 DEFAULT_LISTEN = "127.0.0.1:8765"
 #: seconds between two status lines of `send`
 SEND_STATUS_EVERY = 5.0
+#: the environment variable `serve` takes the NATS URL from without --nats (keeps a
+#: password out of the process list)
+NATS_URL_VARIABLE = "MPEG4FACE_NATS"
 
 
 def add_commands(sub) -> None:
@@ -33,7 +36,8 @@ def add_commands(sub) -> None:
                    "the LAN; port 0 picks a free one, printed on standard output)")
     p.add_argument("--nats", metavar="URL", help="share the rooms through this NATS server: nats://HOST:4222, "
                    "with credentials nats://USER:PASSWORD@HOST:4222 or nats://TOKEN@HOST:4222, tls://HOST:4222 for "
-                   "TLS; several servers of one cluster comma-separated (credentials never appear in messages)")
+                   "TLS; several servers of one cluster comma-separated (credentials never appear in messages; default: "
+                   f"${NATS_URL_VARIABLE} if set, which keeps a password out of the process list)")
     p.add_argument("--nats-nkey", metavar="SEED_FILE", help="authenticate to NATS with this NKey user seed (SU...)")
     p.add_argument("--nats-creds", metavar="FILE.creds", help="authenticate to NATS with this .creds file (a user "
                    "JWT and its seed)")
@@ -396,14 +400,15 @@ def _nats_options(args):
 
     files = {"nkey_seed": args.nats_nkey, "creds": args.nats_creds, "ca": args.nats_ca, "cert": args.nats_cert,
              "key": args.nats_key}
-    if not args.nats:
+    url = args.nats if args.nats is not None else os.environ.get(NATS_URL_VARIABLE) or None
+    if not url:
         given = [f"--nats-{k}" for k, v in (("nkey", args.nats_nkey), ("creds", args.nats_creds),
                                             ("ca", args.nats_ca), ("cert", args.nats_cert),
                                             ("key", args.nats_key)) if v]
         if given:
-            raise InputError(f"{', '.join(given)} go(es) with --nats URL", "serve")
+            raise InputError(f"{', '.join(given)} go(es) with --nats URL (or ${NATS_URL_VARIABLE})", "serve")
         return None
-    options = NatsOptions.parse(args.nats, **files)
+    options = NatsOptions.parse(url, **files)
     for w in options.check():
         tell(f"mpeg4face serve: warning: {w}")
     return options
