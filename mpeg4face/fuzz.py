@@ -201,7 +201,7 @@ def _corpus(parser: str) -> list[bytes]:
         for old_text, new_text in (("-1 1 0 ]", "-1 1 1e100 ]"), ("-1 1 0 ]", "-1 1 1e11 ]"),
                                    ("translation 0 0 -2", "translation 0 0 -2e12 scale 1e6 1e6 1e6"),
                                    ("DEF B Transform", "] DEF B Transform"),
-                                   ("DEF B Transform", '"' * 100_000 + " DEF B Transform")):
+                                   ("DEF B Transform", '"' * 50_000 + " DEF B Transform")):
             out.append(format_fdp_vrml(fdp).replace("  useOrthoTexture FALSE\n",
                                                     _SUBSTITUTE.replace(old_text, new_text, 1)).encode())
     elif parser == "obj":

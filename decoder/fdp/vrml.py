@@ -63,8 +63,9 @@ _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
 _NUMBER = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?|0[xX][0-9a-fA-F]+")
 
 #: strings of one document, with the comments that hold a quote (a face scene graph has a
-#: few texture URLs and names); each costs a step of the tokenizer's only Python loop
-MAX_VRML_STRINGS = 100_000
+#: few texture URLs and names); each costs a step (a microsecond) of the tokenizer's only
+#: Python loop
+MAX_VRML_STRINGS = 20_000
 #: the magnitude of a Transform's scale factor (a millionfold: micrometres to metres);
 #: with coordinates and translations bounded by MAX_COORDINATE, every vertex of the
 #: scene graph is then checked in its root frame too (at most MAX_COORDINATE, far from
