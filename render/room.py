@@ -482,7 +482,7 @@ class RoomWindow:
         return True
 
     def run(self, receiver, exclude: str | None = None, exit_after: float | None = None,
-            screenshot: str | None = None, status_file: str | None = None, fps: float = 60.0,
+            screenshot: str | None = None, status_file: str | None = None, fps: float = 120.0,
             stop=None) -> dict:
         """Show the room until the window closes, ``exit_after`` seconds pass or
         ``stop()`` is true; ``exclude``: our own name (not shown).
