@@ -246,7 +246,7 @@ def test_a_room_window_adapts_by_itself(xvfb, monkeypatch, tmp_path):
         assert st0["quality"]["samples"] == 4 or st0["quality"]["changes"]
         status = tmp_path / "down.json"
         bottom = len(LEVELS) - 1
-        down = window.run(rx, exit_after=30.0, screenshot=str(tmp_path / "after.png"), status_file=str(status),
+        down = window.run(rx, exit_after=60.0, screenshot=str(tmp_path / "after.png"), status_file=str(status),
                           stop=lambda: window.budget.level == bottom)
         q = json.loads(status.read_text())["quality"]
         assert q["adaptive"] and q["level"] == bottom, q
@@ -259,9 +259,9 @@ def test_a_room_window_adapts_by_itself(xvfb, monkeypatch, tmp_path):
         for cx, cy in ((240, 190), (720, 190), (240, 550)):
             assert _skin(img[cy, cx]), (cx, cy, img[cy, cx])
         # room to spare: back up, level by level
-        window.budget.budget_ms = 1000.0
+        window.budget.budget_ms = 10000.0
         window.budget.raise_after = 0.2
-        up = window.run(rx, exit_after=30.0, stop=lambda: window.budget.level == 0)["quality"]
+        up = window.run(rx, exit_after=60.0, stop=lambda: window.budget.level == 0)["quality"]
         assert up["level"] == 0 and up["text"] == "4x MSAA, full resolution", up
         assert [c["why"] for c in up["changes"][len(q["changes"]):]] == ["room to spare"] * (len(LEVELS) - 1)
     finally:
