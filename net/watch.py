@@ -16,11 +16,16 @@ How it fits the room server:
 
 * a room that has at least one page gets a *tap*: an in-process receiver of the room
   (the same queue, cuts and catch-up as a connection), whose messages feed a
-  :class:`~..decoder.receiver.Receiver`;
+  :class:`~..decoder.receiver.Receiver`; both stay for :data:`LINGER` seconds after the
+  last page leaves (a page that comes back finds its faces personalised and their files
+  built), and at most :data:`MAX_WATCHED_ROOMS` rooms are watched at once;
 * each participant's head (the generic head while its FDP is personalised, then its
-  own) is exported once to glTF (by the ``export`` function the command line passes:
-  :func:`mpeg4face.gltf_export.head_glb`, in a worker thread) and served at ``/.glb/ID.glb`` (ID: 128 random bits, the server's token
-  still asked for);
+  own) is exported to glTF (by the ``export`` function the command line passes:
+  :func:`mpeg4face.gltf_export.head_glb`, in a worker thread), once per face: the files
+  are cached by :func:`glb_key` (the FDP's digest and the look), not by head object, so
+  a face seen again (in another room, or after its room was dropped and a fresh
+  Receiver personalises it again) is shown as its own at once; served at
+  ``/.glb/ID.glb`` (ID: 128 random bits, the server's token still asked for);
 * a page connects to ``ws://HOST:PORT/.watch/ROOM`` (or ``/.watch/ROOM/NAME`` for one
   participant), says hello (a JSON text: ``{"token": ...}``) and then receives
   JSON texts for participants (``participant``: name, slot, glb URL; ``left``) and one

@@ -6,7 +6,14 @@
 // file's own description in mesh.extras.mpeg4face: each morph target's FAP and kind
 // (linear: weight = value / scale; interval: 0..1 across [lo, hi]), and each joint's
 // rotations (FAP, axis, radians per FAP unit, composed in FAP order) and translations
-// (model units per FAP unit, added to its rest translation).
+// (model units per FAP unit, added to its rest translation). The page reads the morph
+// targets from the file itself, as the sparse lists they are, and applies them on the CPU
+// to every primitive: the head and its hair, brow and lash cards, which are drawn
+// alpha-masked, the brows' and lashes' soft fringe blended over them.
+//
+// window.mpeg4face (for tests and tools): stats (the connection's times on the page's
+// clock), faces() (each face's state and times: introduced, first drawn, first drawn as
+// its own head), featurePoints(name), timeFrames(n), programs().
 //
 // URL: /ROOM (everyone) or /ROOM/NAME (one participant); #token=SECRET for a server with a
 // token. Query: view=front|left|right|three-quarter, background=RRGGBB, hud=0, aa=0|1
@@ -54,6 +61,9 @@ const antialias = query.has('aa') ? query.get('aa') !== '0' : !softwareWebGL();
 const renderer = new THREE.WebGLRenderer({ canvas, antialias });
 renderer.setPixelRatio(window.devicePixelRatio);
 renderer.setScissorTest(true);
+// drawn in the file's order, the fringes last (no depth sorting: it would bound every
+// skinned part on the CPU once, a good part of a head's first draw)
+renderer.sortObjects = false;
 const loader = new GLTFLoader();
 
 const faces = new Map();          // slot -> Face
@@ -97,84 +107,92 @@ void main() {
 	vColor = color;
 #endif
 }`;
+// One fragment shader for the face and the cards (compiling a program is most of a
+// head's first draw with software WebGL, so the page has two: this one single- and
+// double-sided). The face (part 0): its vertex colours times the atlas of a textured
+// head. Hair, brow and lash cards (the file's proxy primitives): the kind's colour times
+// the strand texture, in the project renderer's two passes without multisampling
+// (render/proxies.py): what is opaque enough (alpha at the material's cutoff or more) is
+// drawn opaque with depth written (part 1); then the soft fringe of the brows and lashes
+// is blended over it without writing depth (part 2). Hair is opaque throughout.
 const FRAGMENT_SHADER = `
 uniform sampler2D atlas;
-varying vec3 vLight;
-varying vec2 vUv;
-#ifdef USE_COLOR
-varying vec3 vColor;
-#endif
-void main() {
-	vec3 albedo = vec3(1.0);
-#ifdef USE_COLOR
-	albedo *= vColor;
-#endif
-#ifdef USE_ATLAS
-	albedo *= texture2D(atlas, vUv).rgb;
-#endif
-	gl_FragColor = vec4(albedo * vLight, 1.0);
-	#include <colorspace_fragment>
-}`;
-// Hair, brow and lash cards (the file's proxy primitives): the kind's colour times the
-// strand texture, lit as the face, in the project renderer's two passes without
-// multisampling (render/proxies.py): what is opaque enough (alpha at the material's cutoff
-// or more) is drawn opaque with depth written; then the soft fringe of the brows and
-// lashes (FRINGE) is blended over it, without writing depth. Hair is opaque throughout.
-const CARD_FRAGMENT_SHADER = `
-uniform sampler2D atlas;
+uniform float useAtlas;
+uniform float part;
 uniform vec3 tint;
 uniform float cutoff;
 varying vec3 vLight;
 varying vec3 vLightBack;
 varying vec2 vUv;
-void main() {
-	vec4 strand = texture2D(atlas, vUv);
-#ifdef FRINGE
-	if (strand.a >= cutoff || strand.a < 0.02) discard;
-	gl_FragColor = vec4(tint * strand.rgb * (gl_FrontFacing ? vLight : vLightBack), strand.a);
-#else
-	if (strand.a < cutoff) discard;
-	gl_FragColor = vec4(tint * strand.rgb * (gl_FrontFacing ? vLight : vLightBack), 1.0);
+#ifdef USE_COLOR
+varying vec3 vColor;
 #endif
+void main() {
+	vec4 t = texture2D(atlas, vUv);
+	if (part < 0.5) {
+		vec3 albedo = vec3(1.0);
+#ifdef USE_COLOR
+		albedo *= vColor;
+#endif
+		albedo *= mix(vec3(1.0), t.rgb, useAtlas);
+		gl_FragColor = vec4(albedo * vLight, 1.0);
+	} else {
+		bool fringe = part > 1.5;
+		if (fringe ? (t.a >= cutoff || t.a < 0.02) : t.a < cutoff) discard;
+		gl_FragColor = vec4(tint * t.rgb * (gl_FrontFacing ? vLight : vLightBack), fringe ? t.a : 1.0);
+	}
 	#include <colorspace_fragment>
 }`;
 
-const LIGHTS = () => ({
-	keyDirection: { value: new THREE.Vector3(0.35, 0.45, 1.0).normalize() },
-	keyColor: { value: new THREE.Color(0.72, 0.7, 0.67) },
-	skyColor: { value: new THREE.Color(0.62, 0.62, 0.64) },
-	groundColor: { value: new THREE.Color(0.4, 0.37, 0.35) },
-});
+const FACE = 0;
+const CARD = 1;
+const FRINGE = 2;
 
-function faceMaterial(gltfMaterial) {
-	const map = gltfMaterial.map || null;
+// a part's material: every one has the same program parameters but its side (vertex
+// colours on, blending chosen by the state only), so that the page compiles two programs
+function partMaterial(part, { map = null, tint = new THREE.Color(1, 1, 1), cutoff = 0.5, doubleSided = false }) {
 	return new THREE.ShaderMaterial({
 		vertexShader: VERTEX_SHADER,
 		fragmentShader: FRAGMENT_SHADER,
-		vertexColors: !!gltfMaterial.vertexColors,
-		defines: map ? { USE_ATLAS: '' } : {},
-		uniforms: { atlas: { value: map }, ...LIGHTS() },
-		side: THREE.FrontSide,      // every part is a closed or outward-facing surface, as the project draws it
+		vertexColors: true,
+		uniforms: {
+			atlas: { value: map },
+			useAtlas: { value: part === FACE && map ? 1 : 0 },
+			part: { value: part },
+			tint: { value: tint },
+			cutoff: { value: cutoff },
+			keyDirection: { value: new THREE.Vector3(0.35, 0.45, 1.0).normalize() },
+			keyColor: { value: new THREE.Color(0.72, 0.7, 0.67) },
+			skyColor: { value: new THREE.Color(0.62, 0.62, 0.64) },
+			groundColor: { value: new THREE.Color(0.4, 0.37, 0.35) },
+		},
+		// the face is a closed or outward-facing surface and hair cards face outwards, as
+		// the project draws them; brows and lashes are two-sided
+		side: doubleSided ? THREE.DoubleSide : THREE.FrontSide,
+		// double-sided parts blend (the opaque pass writes alpha 1): the fringe and the
+		// opaque pass of a card then share a program
+		blending: doubleSided ? THREE.CustomBlending : THREE.NormalBlending,
+		blendSrc: THREE.SrcAlphaFactor,
+		blendDst: THREE.OneMinusSrcAlphaFactor,
+		depthWrite: part !== FRINGE,
 	});
 }
 
-// a proxy's card material: single-sided hair, two-sided brows and lashes (as in the file);
-// fringe: the blended second pass
-function cardMaterial(gltfMaterial, fringe = false) {
-	return new THREE.ShaderMaterial({
-		vertexShader: VERTEX_SHADER,
-		fragmentShader: CARD_FRAGMENT_SHADER,
-		defines: fringe ? { FRINGE: '' } : {},
-		transparent: fringe,
-		depthWrite: !fringe,
-		uniforms: {
-			atlas: { value: gltfMaterial.map || null },
-			tint: { value: gltfMaterial.color.clone() },
-			cutoff: { value: gltfMaterial.alphaTest || 0.5 },
-			...LIGHTS(),
-		},
-		side: gltfMaterial.side === THREE.DoubleSide ? THREE.DoubleSide : THREE.FrontSide,
-	});
+function faceMaterial(gltfMaterial) {
+	return partMaterial(FACE, { map: gltfMaterial.map || null });
+}
+
+function cardMaterial(gltfMaterial, part = CARD) {
+	return partMaterial(part, { map: gltfMaterial.map || null, tint: gltfMaterial.color.clone(),
+		cutoff: gltfMaterial.alphaTest || 0.5, doubleSided: gltfMaterial.side === THREE.DoubleSide });
+}
+
+// what every part's geometry has for the one program: vertex colours (white where the
+// file has none) and texture coordinates (zero where it has none)
+function completeGeometry(geometry) {
+	const n = geometry.attributes.position.count;
+	if (!geometry.attributes.color) geometry.setAttribute('color', new THREE.Float32BufferAttribute(new Float32Array(3 * n).fill(1), 3));
+	if (!geometry.attributes.uv) geometry.setAttribute('uv', new THREE.Float32BufferAttribute(new Float32Array(2 * n), 2));
 }
 
 // ------------------------------------------------------------------ the file
@@ -190,50 +208,46 @@ function splitGlb(buffer) {
 	const dv = new DataView(buffer);
 	if (buffer.byteLength < 20 || dv.getUint32(0, true) !== GLB_MAGIC) throw new Error('not a .glb');
 	let json = null;
+	let jsonChunk = null;
 	let bin = new Uint8Array(0);
 	for (let offset = 12; offset + 8 <= buffer.byteLength;) {
 		const length = dv.getUint32(offset, true);
 		const type = dv.getUint32(offset + 4, true);
 		if (offset + 8 + length > buffer.byteLength) throw new Error('a truncated .glb');
-		if (type === CHUNK_JSON) json = JSON.parse(new TextDecoder().decode(new Uint8Array(buffer, offset + 8, length)));
-		else if (type === CHUNK_BIN) bin = new Uint8Array(buffer, offset + 8, length);
+		if (type === CHUNK_JSON && !json) {
+			jsonChunk = new Uint8Array(buffer, offset + 8, length);
+			json = JSON.parse(new TextDecoder().decode(jsonChunk));
+		} else if (type === CHUNK_BIN) {
+			bin = new Uint8Array(buffer, offset + 8, length);
+		}
 		offset += 8 + length;
 	}
 	if (!json) throw new Error('a .glb without JSON');
-	return { json, bin };
+	return { json, jsonChunk, bin };
 }
 
-function joinGlb(json, bin) {
-	let text = new TextEncoder().encode(JSON.stringify(json));
-	const padded = (n) => (n + 3) & ~3;
-	const jsonLength = padded(text.length);
-	const binLength = padded(bin.length);
-	const out = new ArrayBuffer(12 + 8 + jsonLength + (bin.length ? 8 + binLength : 0));
-	const dv = new DataView(out);
-	const bytes = new Uint8Array(out);
-	dv.setUint32(0, GLB_MAGIC, true);
-	dv.setUint32(4, 2, true);
-	dv.setUint32(8, out.byteLength, true);
-	dv.setUint32(12, jsonLength, true);
-	dv.setUint32(16, CHUNK_JSON, true);
-	bytes.set(text, 20);
-	bytes.fill(0x20, 20 + text.length, 20 + jsonLength);
-	if (bin.length) {
-		dv.setUint32(20 + jsonLength, binLength, true);
-		dv.setUint32(24 + jsonLength, CHUNK_BIN, true);
-		bytes.set(bin, 28 + jsonLength);
-	}
-	return out;
+// the file with its JSON chunk rewritten in place (a shorter JSON, padded with spaces as
+// the format allows): the binary chunk is not copied
+function rewriteJson(buffer, jsonChunk, json) {
+	const text = new TextEncoder().encode(JSON.stringify(json));
+	if (text.length > jsonChunk.length) throw new Error('the JSON grew');
+	jsonChunk.set(text);
+	jsonChunk.fill(0x20, text.length);
+	return buffer;
 }
 
 const COMPONENT = { 5121: Uint8Array, 5123: Uint16Array, 5125: Uint32Array, 5126: Float32Array };
 
+// count values of an accessor's view: a view into the file where aligned, else a copy
 function typed(json, bin, view, byteOffset, ctype, count) {
 	const v = json.bufferViews[view];
 	const T = COMPONENT[ctype];
 	const start = (v.byteOffset || 0) + (byteOffset || 0);
-	if (start + count * T.BYTES_PER_ELEMENT > v.byteLength + (v.byteOffset || 0)) throw new Error('an accessor beyond its view');
-	return new T(bin.slice(start, start + count * T.BYTES_PER_ELEMENT).buffer);          // a copy: aligned
+	const bytes = count * T.BYTES_PER_ELEMENT;
+	if (start + bytes > (v.byteOffset || 0) + v.byteLength || start + bytes > bin.length) throw new Error('an accessor beyond its view');
+	const at = bin.byteOffset + start;
+	if (at % T.BYTES_PER_ELEMENT === 0) return new T(bin.buffer, at, count);
+	return new T(bin.slice(start, start + bytes).buffer);
 }
 
 // one morph target (a VEC3 float accessor) as { index: the vertices it moves (x3: their
@@ -245,13 +259,14 @@ function sparseTarget(json, bin, k) {
 	if (a.bufferView === undefined && a.sparse) {
 		const s = a.sparse;
 		const at = typed(json, bin, s.indices.bufferView, s.indices.byteOffset, s.indices.componentType, s.count);
-		index = Uint32Array.from(at, (i) => 3 * i);
+		index = new Uint32Array(s.count);
+		for (let j = 0; j < s.count; j++) index[j] = 3 * at[j];
 		delta = typed(json, bin, s.values.bufferView, s.values.byteOffset, 5126, 3 * s.count);
 	} else if (a.bufferView === undefined) {
 		index = new Uint32Array(0);
 		delta = new Float32Array(0);
 	} else {                                           // dense (another exporter's file)
-		const d = typed(json, bin, a.bufferView, a.byteOffset, 5126, 3 * a.count);
+		const d = Float32Array.from(typed(json, bin, a.bufferView, a.byteOffset, 5126, 3 * a.count));
 		if (a.sparse) {
 			const s = a.sparse;
 			const at = typed(json, bin, s.indices.bufferView, s.indices.byteOffset, s.indices.componentType, s.count);
@@ -267,15 +282,63 @@ function sparseTarget(json, bin, k) {
 	return { index, delta };
 }
 
-// the file's head mesh: its primitives' targets, taken out of the file three.js gets
+// the file's head mesh: its primitives' targets and the description of how FAPs drive
+// them (mesh.extras.mpeg4face), taken out of the file three.js gets (the targets'
+// accessors left as stubs, so that the others keep their numbers: most of the JSON)
 async function parseHead(buffer) {
-	const { json, bin } = splitGlb(buffer);
+	const { json, jsonChunk, bin } = splitGlb(buffer);
 	const meshDef = json.meshes[0];
+	const spec = meshDef.extras.mpeg4face;
+	const position = json.accessors[meshDef.primitives[0].attributes.POSITION];
+	const box = [position.min, position.max];
 	const targets = meshDef.primitives.map((p) => (p.targets || []).map((t) => sparseTarget(json, bin, t.POSITION)));
-	for (const p of meshDef.primitives) delete p.targets;
+	for (const p of meshDef.primitives) {
+		for (const t of p.targets || []) json.accessors[t.POSITION] = { componentType: 5126, count: 0, type: 'VEC3' };
+		delete p.targets;
+	}
 	delete meshDef.weights;
-	const gltf = await loader.parseAsync(joinGlb(json, bin), '');
-	return { gltf, json, targets };
+	delete meshDef.extras;
+	const gltf = await loader.parseAsync(rewriteJson(buffer, jsonChunk, json), '');
+	return { gltf, spec, box, targets };
+}
+
+// Compiling the shaders is most of a head's first draw with software WebGL: the page
+// draws its two programs (single- and double-sided) on stand-ins once, while the first
+// files download.
+let warmed = false;
+function warmUp() {
+	if (warmed) return;
+	warmed = true;
+	const scene = new THREE.Scene();
+	const bone = new THREE.Bone();
+	const skeleton = new THREE.Skeleton([bone]);
+	const texture = new THREE.DataTexture(new Uint8Array(4), 1, 1);
+	texture.colorSpace = THREE.SRGBColorSpace;
+	const geometry = new THREE.BufferGeometry();
+	geometry.setAttribute('position', new THREE.Float32BufferAttribute(new Float32Array([0, 0, -1, 1, 0, -1, 0, 1, -1]), 3));
+	geometry.setAttribute('normal', new THREE.Float32BufferAttribute(new Float32Array(9), 3));
+	geometry.setAttribute('skinIndex', new THREE.Uint8BufferAttribute(new Uint8Array(12), 4));
+	geometry.setAttribute('skinWeight', new THREE.Float32BufferAttribute(new Float32Array(12), 4));
+	completeGeometry(geometry);
+	const stands = [partMaterial(FACE, { map: texture }), partMaterial(CARD, { map: texture, doubleSided: true })];
+	for (const m of stands) {
+		const mesh = new THREE.SkinnedMesh(geometry, m);
+		mesh.add(bone);
+		mesh.bind(skeleton);
+		scene.add(mesh);
+	}
+	const camera = new THREE.PerspectiveCamera();
+	try {
+		// drawn, not only compiled: software WebGL builds its routines for a program at
+		// its first draw (the stand-ins are one triangle each, in one pixel)
+		renderer.setViewport(0, 0, 1, 1);
+		renderer.setScissor(0, 0, 1, 1);
+		renderer.render(scene, camera);
+	} catch (e) {
+		// a stand-in that does not compile costs nothing but the time saved
+	}
+	geometry.dispose();
+	for (const m of stands) m.dispose();
 }
 
 class Face {
@@ -292,6 +355,13 @@ class Face {
 		this.scene = new THREE.Scene();
 		this.camera = new THREE.PerspectiveCamera(FOV_Y_DEG, 1, 0.1, 100);
 		this.model = null;
+		this.personalised = false;                     // the head announced is the participant's own
+		this.loadedUrl = null;
+		this.spec = null;                              // mesh.extras.mpeg4face of the file drawn
+		this.weights = new Float32Array(0);
+		this.bones = {};
+		this.box = null;
+		this.viewport = null;
 		// the page's own clock (performance.now(), ms) for tests and tools: when the
 		// participant was introduced, first drawn, first drawn with its own head; what
 		// the last file took to fetch and to parse, and its size
@@ -301,6 +371,8 @@ class Face {
 		this.fetchMs = null;
 		this.parseMs = null;
 		this.glbBytes = null;
+		this.firstDrawMs = null;                       // the first draw (the shaders compiled, the textures uploaded)
+		this.loadedAt = null;
 		this.cards = 0;
 	}
 
@@ -312,9 +384,8 @@ class Face {
 		const buffer = await response.arrayBuffer();
 		if (this.url !== url) return;                  // a newer head was announced meanwhile
 		const t1 = performance.now();
-		const { gltf, json, targets } = await parseHead(buffer);
+		const { gltf, spec, box, targets } = await parseHead(buffer);
 		if (this.url !== url) return;
-		const spec = json.meshes[0].extras.mpeg4face;
 		const meshes = [];
 		gltf.scene.traverse((o) => { if (o.isSkinnedMesh) meshes.push(o); });
 		const primitiveOf = (o, k) => {
@@ -324,9 +395,10 @@ class Face {
 		const parts = meshes.map((mesh, k) => {
 			const kind = mesh.geometry.userData.kind || null;          // a proxy's kind (its primitive's extras)
 			mesh.frustumCulled = false;
+			completeGeometry(mesh.geometry);
 			if (kind && kind !== 'hair') {
 				// the fringe pass: the same geometry (morphed with it) and skeleton, drawn after
-				const fringe = new THREE.SkinnedMesh(mesh.geometry, cardMaterial(mesh.material, true));
+				const fringe = new THREE.SkinnedMesh(mesh.geometry, cardMaterial(mesh.material, FRINGE));
 				fringe.frustumCulled = false;
 				fringe.renderOrder = 2;
 				mesh.parent.add(fringe);
@@ -341,7 +413,6 @@ class Face {
 		const face = parts.find((p) => !p.kind) || parts[0];
 		const bones = {};
 		for (const b of face.mesh.skeleton.bones) bones[b.name] = b;
-		const position = json.accessors[json.meshes[0].primitives[0].attributes.POSITION];
 		if (this.model) this.scene.remove(this.model);
 		this.model = gltf.scene;
 		this.scene.add(gltf.scene);
@@ -352,10 +423,11 @@ class Face {
 		this.spec = spec;
 		this.loadedUrl = url;
 		this.bones = bones;
-		this.box = [position.min, position.max];
+		this.box = box;
 		this.fetchMs = t1 - t0;
 		this.parseMs = performance.now() - t1;
 		this.glbBytes = buffer.byteLength;
+		this.loadedAt = performance.now();
 		this.dirty = true;
 	}
 
@@ -458,7 +530,10 @@ function connect() {
 				if (face && face.name !== m.name) { faces.delete(m.slot); face = null; }
 				if (!face) { face = new Face(m.name, m.slot); faces.set(m.slot, face); }
 				face.personalised = m.personalised;
-				if (face.url !== m.glb) face.load(m.glb).catch((e) => { statusLine.textContent = 'cannot load ' + m.name + ': ' + e; });
+				if (face.url !== m.glb) {
+					face.load(m.glb).catch((e) => { statusLine.textContent = 'cannot load ' + m.name + ': ' + e; });
+					setTimeout(warmUp, 0);       // while the file downloads
+				}
 			} else if (m.type === 'left') {
 				faces.delete(m.slot);
 			} else if (m.type === 'error') {
@@ -556,9 +631,10 @@ function render() {
 		face.viewport = [x, height - y - h, w, h];                                  // CSS pixels, y down
 		renderer.setViewport(x, y, w, h);
 		renderer.setScissor(x, y, w, h);
+		const before = performance.now();
 		renderer.render(face.scene, face.camera);
 		const now = performance.now();
-		if (face.shownAt === null) face.shownAt = now;
+		if (face.shownAt === null) { face.shownAt = now; face.firstDrawMs = now - before; }
 		if (face.personalisedAt === null && face.personalised && face.loadedUrl === face.url) face.personalisedAt = now;
 	});
 }
@@ -610,9 +686,10 @@ window.mpeg4face = {
 	faces: () => [...faces.values()].map((f) => ({ name: f.name, slot: f.slot, loaded: !!f.mesh, frame: f.frame, held: f.held,
 		personalised: !!f.personalised && f.loadedUrl === f.url, values: Array.from(f.values), viewport: f.viewport || null,
 		introducedAt: f.introducedAt, shownAt: f.shownAt, personalisedAt: f.personalisedAt, fetchMs: f.fetchMs,
-		parseMs: f.parseMs, glbBytes: f.glbBytes, cards: f.cards })),
+		parseMs: f.parseMs, glbBytes: f.glbBytes, cards: f.cards, loadedAt: f.loadedAt, firstDrawMs: f.firstDrawMs })),
 	featurePoints,
 	timeFrames,
+	programs: () => renderer.info.programs.length,
 };
 
 connect();
