@@ -4,6 +4,7 @@ the canvas drawing only the tiles that changed, at every quality level; and a re
 window under Xvfb adapting by itself."""
 import json
 import os
+import sys
 import threading
 import time
 
@@ -209,16 +210,14 @@ def test_every_quality_level_shows_the_faces(ctx, room, level):
 
 
 # ---------------------------------------------------------------------- a real window
-def test_a_room_window_adapts_by_itself(xvfb, monkeypatch, tmp_path):
-    """A window at its default size with a budget it cannot keep goes down every level;
-    given room, it comes back up to 4x MSAA at full resolution."""
-    from conftest import load_png
-
-    monkeypatch.setenv("DISPLAY", xvfb)
-    from mpeg4face.render.room import RoomWindow
-
+def _window_run(out: str) -> None:
+    """The window part of the test below, in a process of its own (Mesa refuses a GLX
+    window in a process that has made an EGL context, as this module's canvas tests
+    do): three participants fed at 25 fps, a window at its defaults (960x720, 4x MSAA)
+    with an impossible budget, then with room; what it did goes to ``out``/*.json."""
     from mpeg4face.decoder.receiver import Receiver
     from mpeg4face.decoder.stream import protocol as proto
+    from mpeg4face.render.room import RoomWindow
 
     units = _messages(250)
     rx = Receiver(personalise=False)
@@ -241,31 +240,54 @@ def test_a_room_window_adapts_by_itself(xvfb, monkeypatch, tmp_path):
     feeder.start()
     window = RoomWindow(budget_ms=2.0)                   # the defaults: 960x720, 4x MSAA; an impossible budget
     try:
-        before = tmp_path / "before.png"
-        st0 = window.run(rx, exit_after=0.4, screenshot=str(before))
-        assert st0["quality"]["samples"] == 4 or st0["quality"]["changes"]
-        status = tmp_path / "down.json"
+        first = window.run(rx, exit_after=0.4, screenshot=os.path.join(out, "before.png"))
         bottom = len(LEVELS) - 1
-        down = window.run(rx, exit_after=60.0, screenshot=str(tmp_path / "after.png"), status_file=str(status),
-                          stop=lambda: window.budget.level == bottom)
-        q = json.loads(status.read_text())["quality"]
-        assert q["adaptive"] and q["level"] == bottom, q
-        assert q["text"] == "no MSAA, 50 % resolution"
-        assert [c["samples"] for c in q["changes"]][:2] == [2, 0] and q["changes"][-1]["scale"] == 0.5
-        assert all(c["why"] == "over budget" for c in q["changes"])
-        assert sum(down["frames_shown"].values()) > 15
-        img = load_png(tmp_path / "after.png")
-        assert img.shape == (720, 960, 3)
-        for cx, cy in ((240, 190), (720, 190), (240, 550)):
-            assert _skin(img[cy, cx]), (cx, cy, img[cy, cx])
+        down = window.run(rx, exit_after=60.0, screenshot=os.path.join(out, "after.png"),
+                          status_file=os.path.join(out, "down.json"), stop=lambda: window.budget.level == bottom)
         # room to spare: back up, level by level
         window.budget.budget_ms = 10000.0
         window.budget.raise_after = 0.2
-        up = window.run(rx, exit_after=60.0, stop=lambda: window.budget.level == 0)["quality"]
-        assert up["level"] == 0 and up["text"] == "4x MSAA, full resolution", up
-        assert [c["why"] for c in up["changes"][len(q["changes"]):]] == ["room to spare"] * (len(LEVELS) - 1)
+        up = window.run(rx, exit_after=60.0, stop=lambda: window.budget.level == 0)
+        with open(os.path.join(out, "runs.json"), "w") as fh:
+            json.dump({"first": first, "down": down, "up": up}, fh)
     finally:
         done.set()
         feeder.join(5)
         window.close()
         rx.close()
+
+
+def test_a_room_window_adapts_by_itself(xvfb, tmp_path):
+    """A window at its default size with a budget it cannot keep goes down every level;
+    given room, it comes back up to 4x MSAA at full resolution."""
+    import subprocess
+
+    from conftest import load_png
+
+    p = subprocess.run([sys.executable, __file__, "--window-run", str(tmp_path)], capture_output=True, text=True,
+                       timeout=240, env={**os.environ, "DISPLAY": xvfb})
+    assert p.returncode == 0, p.stderr[-3000:]
+    runs = json.loads((tmp_path / "runs.json").read_text())
+    st0, down, up = runs["first"]["quality"], runs["down"], runs["up"]["quality"]
+    assert st0["samples"] == 4 or st0["changes"]
+    q = json.loads((tmp_path / "down.json").read_text())["quality"]
+    assert q == down["quality"]
+    bottom = len(LEVELS) - 1
+    assert q["adaptive"] and q["level"] == bottom, q
+    assert q["text"] == "no MSAA, 50 % resolution"
+    assert [c["samples"] for c in q["changes"]][:2] == [2, 0] and q["changes"][-1]["scale"] == 0.5
+    assert all(c["why"] == "over budget" for c in q["changes"])
+    assert sum(down["frames_shown"].values()) > 15
+    for shot in ("before.png", "after.png"):
+        img = load_png(tmp_path / shot)
+        assert img.shape == (720, 960, 3)
+        for cx, cy in ((240, 190), (720, 190), (240, 550)):
+            assert _skin(img[cy, cx]), (shot, cx, cy, img[cy, cx])
+    assert up["level"] == 0 and up["text"] == "4x MSAA, full resolution", up
+    assert [c["why"] for c in up["changes"][len(q["changes"]):]] == ["room to spare"] * (len(LEVELS) - 1)
+
+
+if __name__ == "__main__" and sys.argv[1:2] == ["--window-run"]:
+    import mpeg4face.cli  # noqa: F401  (one BLAS thread, as the command line)
+
+    _window_run(sys.argv[2])
