@@ -247,10 +247,12 @@ class _RoomWatch:
         own = bool(h is not None and h.personalised)
         p.rig = rig
         want = glb_key(digest if own else "", head)
-        gid = self.gateway.cached(want)
-        if gid is None and not own and digest:
+        gid = None
+        if not own and digest:                         # the generic head stands in: its own file, if built
             gid = self.gateway.cached_face(digest)
             own = gid is not None
+        if gid is None:
+            gid = self.gateway.cached(want)
         if gid is not None:
             p.key = key
             self._show(p, gid, own, digest if own else "")

@@ -208,3 +208,42 @@ def test_the_cache_is_bounded(monkeypatch):
         asyncio.run(main())
     finally:
         gw.close()
+
+
+def test_after_its_room_was_dropped_a_face_is_introduced_as_its_own(monkeypatch):
+    """The first event a page gets about a face the server has seen is its own file,
+    even from a fresh Receiver that still has the generic head standing in."""
+    room = LiveRoom()
+
+    async def first_personalised(page):
+        while True:
+            who = await page.next("participant", 120)
+            if who["personalised"]:
+                return who
+
+    async def main():
+        s = await Sender(room.ws, "r", "alice", speech(), fdp=fdp_blob("person.wrl")).start(loop=True)
+        async with Page(room.ws) as page:
+            await page.ws.send("{}")
+            await page.next("welcome")
+            own = await first_personalised(page)
+        w = room.srv.viewer.rooms["r"]
+        monkeypatch.setattr(watch, "LINGER", 0.3)
+        assert await until(lambda: "r" not in room.srv.viewer.rooms, 10)
+        async with Page(room.ws) as page:
+            await page.ws.send("{}")
+            await page.next("welcome")
+            again = await page.next("participant", 10)
+            fresh = room.srv.viewer.rooms["r"]
+            personalised_there = fresh.rx.health("alice").personalised
+        s.sending.cancel()
+        await s.client.aclose(s.task)
+        return own, again, fresh is not w, personalised_there
+
+    try:
+        own, again, fresh, personalised_there = room.run(main(), timeout=240)
+        assert fresh
+        assert again["personalised"] and again["glb"] == own["glb"], (own, again)
+        print("the fresh Receiver had personalised the face by then:", personalised_there)
+    finally:
+        room.close()
