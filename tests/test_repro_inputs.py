@@ -280,6 +280,20 @@ def test_a_stray_bracket_in_a_json_fdp_s_scene_graph_is_refused_naming_file_and_
     assert fdp.is_substitute
 
 
+def test_a_node_after_the_scene_graph_list_is_refused_not_skipped_as_a_field():
+    from mpeg4face.decoder.errors import InputError
+    from mpeg4face.decoder.fdp.definition import parse_fdp
+
+    text = _substitute_vrml().replace("  ]\n  faceDefTables", "  ] DEF Extra Transform { }\n  faceDefTables", 1)
+    line = next(k for k, l in enumerate(text.splitlines(), 1) if "DEF Extra" in l)
+    with pytest.raises(InputError, match="unexpected 'DEF' in the FDP node") as e:
+        parse_fdp(text, "x.wrl")
+    assert e.value.line == line
+    text = _substitute_vrml().replace("  ]\n  faceDefTables", "  ] ]\n  faceDefTables", 1)
+    with pytest.raises(InputError, match=r"unexpected '\]'"):
+        parse_fdp(text, "x.wrl")
+
+
 def _same(a, b) -> None:
     """Two FaceDefinitions carry the same face (points, texture coordinates, tables,
     meshes, FIT)."""

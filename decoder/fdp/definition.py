@@ -611,6 +611,10 @@ class _Tokens:
             self.skip_value()
 
 
+#: words that are no field name (a node after a faceSceneGraph list's "]" is not a field)
+_KEYWORDS = frozenset(("DEF", "USE", "NULL", "TRUE", "FALSE", "ROUTE", "PROTO", "EXTERNPROTO", "IS", "TO"))
+
+
 def _parse_vrml(tokens: list, source: str, has_fit: bool = True) -> FaceDefinition:
     tk = _Tokens(tokens, source)
     # find the FDP node
@@ -691,7 +695,7 @@ def _parse_vrml(tokens: list, source: str, has_fit: bool = True) -> FaceDefiniti
             start = tk.i
             tk.skip_value()
             table_tokens = tk.toks[start:tk.i]
-        elif re.match(r"^[A-Za-z_][A-Za-z0-9_]*$", name):
+        elif re.match(r"^[A-Za-z_][A-Za-z0-9_]*$", name) and name not in _KEYWORDS:
             tk.skip_value()                      # other fields (featurePointsList, ...)
         else:
             raise InputError(f"unexpected {vrml.shown(name)} in the FDP node", source, line)
