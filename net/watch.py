@@ -160,9 +160,9 @@ class _Participant:
 class _RoomWatch:
     """A room's tap, its decoded participants and the pages watching it."""
 
-    def __init__(self, gateway: WatchGateway, room: str):
+    def __init__(self, gateway: WatchGateway, room: str, rx: Receiver):
         self.gateway, self.room = gateway, room
-        self.rx = Receiver(personalise=True, background=True)
+        self.rx = rx
         self.pages: set[_Page] = set()
         self.people: dict[str, _Participant] = {}
         self.tap = None
@@ -436,18 +436,25 @@ class WatchGateway:
             await _refuse(ws, "wrong or missing token")
             return
         w = self.rooms.get(room)
-        if w is not None and len(w.pages) >= MAX_ROOM_WATCHERS:
+        if w is None:
+            # made in a thread: the first Receiver loads the generic head and its rig (a
+            # second or two) while the loop relays everyone's streams
+            rx = await asyncio.get_running_loop().run_in_executor(None, _new_receiver)
+            w = self.rooms.get(room)                   # another page's, made meanwhile
+            if w is not None:
+                rx.close()
+            elif len(self.rooms) >= MAX_WATCHED_ROOMS and all(x.pages for x in self.rooms.values()):
+                rx.close()
+                await _refuse(ws, "the server watches as many rooms as it takes", retry=True)
+                return
+            else:
+                if len(self.rooms) >= MAX_WATCHED_ROOMS:
+                    self.forget(min((x for x in self.rooms.values() if not x.pages), key=lambda x: x.idle_since))
+                w = self.rooms[room] = _RoomWatch(self, room, rx)
+                w.start()
+        if len(w.pages) >= MAX_ROOM_WATCHERS:
             await _refuse(ws, "the room has as many viewers as it takes", retry=True)
             return
-        if w is None:
-            if len(self.rooms) >= MAX_WATCHED_ROOMS:
-                idle = [x for x in self.rooms.values() if not x.pages]
-                if not idle:
-                    await _refuse(ws, "the server watches as many rooms as it takes", retry=True)
-                    return
-                self.forget(min(idle, key=lambda x: x.idle_since))
-            w = self.rooms[room] = _RoomWatch(self, room)
-            w.start()
         page = _Page(ws, only)
         w.pages.add(page)
         self.pages += 1
@@ -477,6 +484,10 @@ class WatchGateway:
             self.pages -= 1
             if not w.pages:
                 w.idle_since = time.monotonic()    # it lingers LINGER seconds (its poller drops it)
+
+
+def _new_receiver() -> Receiver:
+    return Receiver(personalise=True, background=True)
 
 
 class _Budget:
