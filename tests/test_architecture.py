@@ -29,6 +29,8 @@ STAGES = {
     f"{D}.personalise": (BASE + (f"{D}.face", f"{D}.fdp"), ("numpy", "scipy", "PIL")),
     f"{D}.session": ((D,), ("numpy",)),
     f"{D}.receiver": ((D,), ("numpy",)),
+    # worker processes for FDP checks and personalisation (its jobs call the stages)
+    f"{D}.workers": ((D,), ("numpy", "scipy", "PIL")),
     D: ((), ()),                                   # decoder/__init__.py
     # the tracker's MediaPipe and OpenCV come with the [track] extra (imported lazily)
     "mpeg4face.encoder": ((D,), ("numpy", "scipy", "PIL", "mediapipe", "cv2", "pythonosc")),
