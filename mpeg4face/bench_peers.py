@@ -168,7 +168,8 @@ def sender(url: str, room: str, name: str, *extra) -> subprocess.Popen:
 
 async def send_header(url: str, room: str, name: str, blob: bytes, hold: float = 0.0) -> list[bytes]:
     """Connect as ``name``, send a session header with ``blob`` as its FDP, and return
-    what the server said within ``hold`` seconds (at least its first answer)."""
+    what the server said within ``hold`` seconds (until it refused the header, if it
+    did sooner)."""
     from websockets.asyncio.client import connect
 
     from .decoder.limits import MAX_MESSAGE_BYTES
@@ -186,7 +187,7 @@ async def send_header(url: str, room: str, name: str, blob: bytes, hold: float =
                 said.append(await asyncio.wait_for(ws.recv(), max(0.05, end - time.monotonic())))
             except (asyncio.TimeoutError, Exception):       # noqa: BLE001 - quiet, or closed
                 break
-            if time.monotonic() > end:
+            if time.monotonic() > end or (isinstance(said[-1], bytes) and b"refused" in said[-1]):
                 break
     return said
 
@@ -259,6 +260,8 @@ async def measure_gaps(seconds: float = 4.0, attacks: int = 3) -> dict:
     """The largest gap (ms) between the legitimate sender's access units at a
     receiver: quiet; while a hostile peer sends each hostile FDP ``attacks`` times;
     while the receiver personalises a new face (the pixel budget's)."""
+    blobs = hostile_fdps()                  # made before anything is measured (this loop stamps arrivals)
+    budget_file = _budget_file()
     proc, url = serve()
     send = sender(url, "call", "ann")
     meter = None
@@ -268,18 +271,17 @@ async def measure_gaps(seconds: float = 4.0, attacks: int = 3) -> dict:
         t0 = time.perf_counter()
         await asyncio.sleep(seconds)
         out["quiet"] = meter.largest_gap(t0, time.perf_counter())
-        blobs = hostile_fdps()
         for what in ("spaces", "pixels"):
             t0 = time.perf_counter()
-            answers = []
-            for i in range(attacks):
-                answers += await send_header(url, "call", f"evil{i}", blobs[what], hold=0.2)
+            said = await asyncio.gather(*(send_header(url, "call", f"{what}{i}", blobs[what], hold=30.0)
+                                          for i in range(attacks)))
             await asyncio.sleep(max(0.5, seconds / 2))
             out[what] = meter.largest_gap(t0, time.perf_counter())
-            out[what + "_refused"] = any(b"refused" in a for a in answers if isinstance(a, bytes))
+            out[what + "_refused"] = all(any(b"refused" in a for a in answers if isinstance(a, bytes))
+                                         for answers in said)
         # a new face at the receiver (the server checks it too)
         t0 = time.perf_counter()
-        bob = sender(url, "call", "bob", "--fdp", _budget_file())
+        bob = sender(url, "call", "bob", "--fdp", budget_file)
         try:
             ok = False
             end = time.monotonic() + 60
