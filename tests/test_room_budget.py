@@ -180,6 +180,11 @@ def test_the_canvas_draws_only_the_tiles_that_changed(ctx, room):
         # only bea's tile (top right, 240x180) changed
         assert len(xs) and xs.min() >= 240 and ys.max() < 180, (xs.min(), ys.max())
         assert canvas.pending(views, "title", "2x MSAA") and not canvas.pending(views, "title")
+        # someone leaves: a new layout, every tile drawn again, the one gone forgotten
+        canvas.draw(views[:2], "title")
+        assert canvas.stats.tiles_drawn == 2 and sorted(canvas.faces.names()) == ["ann", "bea"]
+        img = canvas.read()
+        assert _skin(img[180, 120]) and _skin(img[180, 360])        # two side by side, full height
     finally:
         canvas.release()
 
