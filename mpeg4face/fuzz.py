@@ -20,6 +20,9 @@ calibration mesh, a photo and a material library), ``obj`` and ``vrml-surface``
 from a peer), ``net-receiver`` (a :class:`~.decoder.receiver.Receiver` fed a
 length-prefixed stream of server messages: headers, access units, events; every view
 it then gives must be finite) and ``fdp-wire`` (an FDP blob from a session header);
+both ``net-`` targets also take runs of bus messages (what a process with the bus's
+credentials could publish: :mod:`.fuzz_bus`, through the server's bus handler to a
+receiver), and ``fdp-wire`` also runs the server's FDP check with the pixel budget;
 with the track extra, ``video`` (a video file tracked by :func:`~.encoder.track.track_video`:
 damaged MP4 boxes, frames and headers must give a clean error or finite FAPs).
 """
@@ -238,8 +241,12 @@ def _net_corpus(parser: str) -> list[bytes]:
                              "look": {"hair": "short02", "hair_color": "#3a2718"}}).encode()
         return [raw, raw + struct.pack(">BI", 3, len(mesh)) + mesh, _substitute_blob(points),
                 struct.pack(">BI", 1, len(looked)) + looked]
+    if parser.startswith("net-"):
+        from . import fuzz_bus
+
+        bus = [BUS_MARK + c for c in fuzz_bus.corpus()]
     if parser == "net-client":
-        return [proto.hello("t", True, True, "k"), proto.header(meta, zlib.compress(raw)),
+        return bus + [proto.hello("t", True, True, "k"), proto.header(meta, zlib.compress(raw)),
                 *(proto.au(u.frame, u.payload, u.random_access) for u in units[:12]), proto.keepalive(3),
                 proto.bye("x")]
     session = [proto.welcome("r", None, "srv", {}), proto.joined(0, meta, b""),
@@ -248,7 +255,7 @@ def _net_corpus(parser: str) -> list[bytes]:
         for slot in (0, 1):
             session.append(proto.relayed_au(slot, proto.au(u.frame, u.payload, u.random_access)))
     session += [proto.event(1, "bob", "left"), proto.keepalive(), proto.error("x", False)]
-    return [b"".join(MessageSplitter.frame(m) for m in session)]
+    return bus + [b"".join(MessageSplitter.frame(m) for m in session)]
 
 
 def _video_corpus() -> list[bytes]:
@@ -671,8 +678,18 @@ def _surface(kind):
     return target
 
 
+#: the first bytes of a net- input that is a run of bus messages (fuzz_bus)
+BUS_MARK = b"BUS\x01"
+
+
 def _net_client(data, rng):
     from .decoder.stream import protocol as proto
+
+    if data.startswith(BUS_MARK):
+        from . import fuzz_bus
+
+        fuzz_bus.run_case(data[len(BUS_MARK):], rng)
+        return
 
     m = proto.parse_client(data, "fuzz peer")
     if m.meta is not None and not (np.isfinite(m.meta.fps) and np.isfinite(m.meta.start)):
@@ -684,6 +701,11 @@ def _net_receiver(data, rng):
     raised; the faces it shows stay finite."""
     from .decoder.receiver import Receiver
 
+    if data.startswith(BUS_MARK):
+        from . import fuzz_bus
+
+        fuzz_bus.run_case(data[len(BUS_MARK):], rng)
+        return
     clock = [1.8e9]
     rx = Receiver(clock=lambda: clock[0], personalise=False)
     i = 0
@@ -707,7 +729,13 @@ def _fdp_wire(data, rng):
 
     from .decoder.fdp.wire import unpack_fdp
 
+    from .decoder.limits import MAX_WIRE_IMAGE_PIXELS
+    from .decoder.workers import check_fdp_job
+
     blob = zlib.compress(data) if rng.random() < 0.8 else data
+    problem = check_fdp_job(blob, "fuzz FDP", MAX_WIRE_IMAGE_PIXELS)    # the server's check (socket or bus)
+    if "\n" in problem.strip():
+        raise Failure(f"an FDP check's reason that is not one line: {problem!r}")
     fdp = unpack_fdp(blob, "fuzz FDP")
     labels, pts = fdp.array()
     if not np.all(np.isfinite(pts)):
@@ -744,7 +772,7 @@ _TARGETS = {"fap": _fap, "fba-file": _fba_file, "fba-stream": _fba_stream, "fdp-
 
 #: targets whose first call loads models (FaceMesh's; the generic head and its rig for
 #: a Receiver): called once before the inputs are timed
-_WARM_UP = ("video", "net-receiver")
+_WARM_UP = ("video", "net-receiver", "net-client")
 
 
 # ----------------------------------------------------------------------------- one parser
