@@ -50,6 +50,24 @@ def test_isolated_vertex_gets_a_finite_normal():
     assert np.all(np.isfinite(n)) and np.allclose(n[:3], (0, 0, 1))
 
 
+@pytest.mark.parametrize("scale", [1e15, 1e18, 1.0])
+def test_vertex_normals_of_a_huge_mesh_are_those_of_the_mesh(head, scale):
+    """Normals do not depend on the scale: the generic head scaled to 1e15 (1e18: every
+    coordinate up to about 1e19) has the normals it has at its own size, unit length
+    and finite, in float32 (whose squared lengths overflow beyond about 1e19)."""
+    vn = M.VertexNormals(head.triangles, head.n_vertices)
+    p = head.positions.astype(np.float32)
+    ref = vn(p)
+    big = vn(p * np.float32(scale))
+    assert big.dtype == np.float32 and np.isfinite(big).all()
+    assert np.allclose(np.linalg.norm(big, axis=1), 1.0, atol=1e-5)
+    assert np.allclose(big, ref, atol=2e-3)
+    # and far from the origin: a sphere of radius 1e15 centred 1e18 away is still finite
+    s, t = _sphere()
+    n = M.VertexNormals(t, len(s))((s * 1e15 + (1e18, -1e18, 1e18)).astype(np.float32))
+    assert np.isfinite(n).all() and np.allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-5)
+
+
 def test_triangulate_and_boundaries_of_a_grid():
     quads = [[0, 1, 4, 3], [1, 2, 5, 4]]
     t = M.triangulate(quads)

@@ -35,6 +35,10 @@ def fan_triangles(corners: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     return np.stack([corners[first[at]], corners[at], corners[at + 1]], axis=1)
 
 
+#: poses whose largest coordinate exceeds this are scaled down before their normals are computed
+_SCALE_ABOVE = 2.0 ** 16
+
+
 class VertexNormals:
     """Area-weighted per-vertex normals, recomputed cheaply for every new pose.
 
@@ -67,6 +71,14 @@ class VertexNormals:
 
     def __call__(self, positions: np.ndarray, dtype=np.float32) -> np.ndarray:
         pos = np.asarray(positions, dtype=dtype)
+        if len(pos):
+            # Normals do not depend on the mesh's scale, but its squared lengths would
+            # overflow float32 for coordinates beyond about 1e9: a large pose is first
+            # scaled by a power of two (exact) to at most 1 (two reductions on the
+            # common path; an ordinary pose is left as it is, bit for bit)
+            big = float(max(pos.max(), -pos.min()))
+            if _SCALE_ABOVE < big < np.inf:
+                pos = pos * pos.dtype.type(2.0 ** -np.frexp(big)[1])
         out = np.asarray(self._incidence.astype(dtype, copy=False) @ self.face_normals(pos), dtype=dtype)
         length = np.sqrt(np.einsum("ij,ij->i", out, out))
         bad = ~(length > 1e-20)
