@@ -48,6 +48,17 @@ MAX_VRML_INSTANCES = 100_000
 #: the magnitude of a coordinate of a feature point or a mesh vertex (in any units: a
 #: head in micrometres is 2e5); beyond it, squares and cross products lose all precision
 MAX_COORDINATE = 1e12
+#: the magnitude of a coordinate of a pose (model units): far beyond any real motion
+#: (a head of MAX_COORDINATE moved by FAP values up to the table rig's clamp stays
+#: within it) and far inside float32, whose largest value (3.4e38) even the squares of
+#: such coordinates stay below; a rig that could reach beyond it is refused when built
+MAX_POSE_COORDINATE = 1e18
+#: lines of the feature-point text form (84 points, a header, Visage's lip-contour
+#: sections: a few hundred)
+MAX_TEXT_FDP_LINES = 100_000
+#: comments, processing instructions and declarations looked at before an XML
+#: document's root element (beyond them, any "<xfdp" tells an Xface FDP)
+MAX_XML_PROLOG_ITEMS = 1_000
 #: Face Animation Tables of one FDP (68 FAPs, 14 visemes, 6 expressions: 86 is enough)
 MAX_FAT_TABLES = 1_000
 #: displacement vectors in all of an FDP's Face Animation Tables (every FAP moving

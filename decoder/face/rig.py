@@ -47,6 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
+from ..limits import MAX_POSE_COORDINATE
 from . import tables
 from .fap_fields import BiharmonicSystem, geodesic_distance
 from .head import MATERIALS, HeadModel, load_generic_head
@@ -57,13 +58,9 @@ __all__ = ["FaceRig", "Pose", "generic_rig", "fap_vector", "check_pose", "reach_
 
 #: the largest magnitude a vertex coordinate of a pose may reach (model units), for every
 #: head and every rig (also a substitute model's).  A million times the largest
-#: coordinate a reader accepts (``limits.MAX_COORDINATE``): far beyond any real motion
-#: (a head of that size moved by FAP values up to the table rig's clamp stays within it),
-#: and far inside float32, whose largest value (3.4e38) even the squares of such
-#: coordinates stay below.  A rig whose largest reachable displacement (FAP values
-#: within the rig's clamps) goes beyond it is refused when it is built; a pose beyond it
-#: is never returned.
-MAX_POSE_COORDINATE = 1e18
+#: (``limits.MAX_POSE_COORDINATE``) a rig whose largest reachable displacement (FAP
+#: values within the rig's clamps) goes beyond it is refused when it is built; a pose
+#: beyond it is never returned.
 
 JAW_FAPS = (3, 14, 15)
 EYELID_FAPS = (19, 20, 21, 22)

@@ -43,7 +43,8 @@ import numpy as np
 
 from ..errors import InputError
 from ..face import tables
-from ..limits import MAX_COORDINATE, MAX_FDP_FILE_BYTES, MAX_LINE_CHARS, MAX_NESTING
+from ..limits import (MAX_COORDINATE, MAX_FDP_FILE_BYTES, MAX_LINE_CHARS, MAX_NESTING, MAX_TEXT_FDP_LINES,
+                      MAX_XML_PROLOG_ITEMS)
 from ..reading import read_input_file
 from . import fat, vrml
 
@@ -54,9 +55,6 @@ __all__ = ["ABSENT_BELOW", "MAX_TEXT_FDP_LINES", "MAX_XML_PROLOG_ITEMS", "MIN_PO
 ABSENT_BELOW = -9999.0
 #: Fewer usable points than this cannot define a similarity transform and a shape.
 MIN_POINTS = 4
-#: lines of the feature-point text form (84 points, a header, Visage's lip-contour
-#: sections: a few hundred)
-MAX_TEXT_FDP_LINES = 100_000
 
 
 @dataclass
@@ -247,9 +245,6 @@ def decode_fdp_text(data: bytes, source: str) -> str:
     return text
 
 
-#: comments, processing instructions and declarations looked at before an XML
-#: document's root element (beyond them, any "<xfdp" tells an Xface FDP)
-MAX_XML_PROLOG_ITEMS = 1_000
 _XFDP = re.compile(r"<xfdp[\s/>]")
 _XML_SPACE = re.compile(r"[ \t\r\n\ufeff]*")
 _XML_NAME = re.compile(r"<([A-Za-z_:][\w.:-]*)")

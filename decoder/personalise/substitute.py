@@ -45,9 +45,10 @@ from ..errors import InputError
 from ..face import tables
 from ..face.fapu import fapu_from_feature_points
 from ..face.head import MATERIALS, PART_NAMES, FeaturePointSet, HeadModel, HeadTexture
-from ..face.rig import MAX_POSE_COORDINATE, Pose, check_pose, reach_error
+from ..face.rig import Pose, check_pose, reach_error
 from ..fdp import vrml
 from ..fdp.definition import FaceDefinition
+from ..limits import MAX_POSE_COORDINATE
 from .colour import srgb_to_linear
 from .cylindrical import head_cylinder
 from .degenerate import DegenerateFit
