@@ -28,6 +28,7 @@ from .tracking import (
     calibrate,
     camera_points,
     fap_units,
+    has_pose,
 )
 
 __all__ = [
@@ -36,7 +37,9 @@ __all__ = [
     "LiveTracker",
     "TrackResult",
     "parse_neutral_frames",
+    "camera_fdp_paths",
     "sharpness",
+    "stage_camera_fdp",
     "track_video",
 ]
 
@@ -145,6 +148,8 @@ def track_video(path: str, neutral_frames: tuple[int, int] | None = None, smooth
         default_len = max(1, int(round(NEUTRAL_S * fps)))
         for i, rgb in enumerate(video.frames()):
             lm = mesh.process(rgb)
+            if lm is not None and not has_pose(camera_points(lm, size)):
+                lm = None                      # landmarks that determine no pose: no face here
             marks.append(lm)
             if lm is not None:
                 in_range = (lo <= i < hi) if hi is not None else neutral_count < default_len
@@ -192,6 +197,40 @@ def track_video(path: str, neutral_frames: tuple[int, int] | None = None, smooth
                        {"landmarks": t1 - t0, "faps": t2 - t1, "frames": len(marks)})
 
 
+def camera_fdp_paths(path: str) -> list[str]:
+    """The files :func:`.camera_fdp.write_camera_fdp` writes for ``path``: the JSON, its
+    photo and its calibration mesh beside it."""
+    import os
+
+    stem = os.path.splitext(path)[0]
+    return [path, f"{stem}_photo.png", f"{stem}_calibration.obj"]
+
+
+def stage_camera_fdp(fdp, path: str, out) -> list[str]:
+    """Write the camera FDP ``fdp`` as ``path`` (with its photo and mesh beside it, as
+    :func:`.camera_fdp.write_camera_fdp` names them) into the
+    :class:`~mpeg4face.decoder.atomic.OutputSet` ``out``: nothing appears under those
+    names until ``out`` commits.  Returns the three paths."""
+    import os
+    import shutil
+    import tempfile
+
+    from ..decoder.errors import OutputError
+    from .camera_fdp import write_camera_fdp
+
+    names = camera_fdp_paths(path)
+    with tempfile.TemporaryDirectory(prefix="mpeg4face-fdp-") as folder:
+        written = write_camera_fdp(fdp, os.path.join(folder, os.path.basename(path)))
+        for src, name in zip(written, names):
+            try:
+                shutil.copyfile(src, out.path(name))
+            except OSError as exc:
+                if isinstance(exc, OutputError):
+                    raise
+                raise OutputError(f"{name}: cannot write ({exc.strerror or exc})") from None
+    return names
+
+
 class LiveTracker:
     """Frame-by-frame tracking for a live sender: ``feed(rgb)`` -> ``(68,)`` FAP units
     once calibrated, None while the neutral face is measured (the first
@@ -222,10 +261,12 @@ class LiveTracker:
         t0 = time.perf_counter()
         lm = self.mesh.process(rgb)
         t1 = time.perf_counter()
+        pts = None if lm is None else camera_points(lm, self.size)
+        if pts is not None and not has_pose(pts):
+            lm = pts = None                    # landmarks that determine no pose: no face in this frame
         self.last_landmarks = lm
         index = self.frames
         self.frames += 1
-        pts = None if lm is None else camera_points(lm, self.size)
         out = None
         if self.extractor is None:
             if pts is not None:

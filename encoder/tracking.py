@@ -34,7 +34,9 @@ How a frame becomes FAPs (:class:`FapExtractor`):
    eyelids bypass it while the eye is closing or closed, so a blink is never smoothed
    away.
 7. **No face**: the last FAPs are held for ``HOLD_S``, then ease to neutral over
-   ``RETURN_S``; when the face returns, the filters restart from it.
+   ``RETURN_S``; when the face returns, the filters restart from it.  A frame whose
+   landmarks determine no head pose (collapsed, not finite: :func:`has_pose`) is a
+   frame without a face.
 """
 from __future__ import annotations
 
@@ -48,6 +50,7 @@ import numpy as np
 from ..decoder.errors import InputError
 from ..decoder.face import tables
 from ..decoder.face.fapu import Fapu, fapu_from_feature_points
+from ..decoder.personalise.degenerate import DegenerateFit
 from ..decoder.personalise.feature_points import fit_similarity
 
 __all__ = [
@@ -64,7 +67,7 @@ __all__ = [
     "camera_points",
     "canonical_triangles",
     "euler_angles",
-    "fap_units", "head_pose", "landmark_offsets",
+    "fap_units", "has_pose", "head_pose", "landmark_offsets",
     "landmark_map",
 ]
 
@@ -104,6 +107,11 @@ CLOSED_GAP = 0.12
 BLINK_CLOSURE = 0.2
 HOLD_S = 0.5
 RETURN_S = 0.5
+#: A frame's stable landmarks must spread at least this far (RMS, camera pixels) along
+#: their main axis, and along the next at least this fraction of it, to give a head pose
+#: (a face's spread about as much across as down: far above either bound)
+MIN_SPREAD_PX = 0.5
+MIN_FLATNESS = 1e-3
 
 
 @dataclass(frozen=True)
@@ -221,7 +229,25 @@ def head_pose(neutral: "Neutral", points: np.ndarray):
 
 
 def _pose(reference: np.ndarray, points: np.ndarray):
-    return fit_similarity(reference[_STABLE], points[_STABLE])
+    return fit_similarity(reference[_STABLE], points[_STABLE], "the stable landmarks")
+
+
+def has_pose(points: np.ndarray | None) -> bool:
+    """Whether camera points ``(478, 3)`` are a face the tracker can use: every landmark
+    finite, and the stable landmarks spread enough to determine a head pose -- not all in
+    one place (:data:`MIN_SPREAD_PX`) nor on one line (:data:`MIN_FLATNESS`), as
+    FaceMesh's landmarks may collapse for a face at the image's border (float32
+    landmarks: never exactly, so the bounds are the tracker's, wider than
+    :func:`fit_similarity`'s).  A frame without a pose counts as a frame without a face."""
+    if points is None:
+        return False
+    p = np.asarray(points, np.float64)
+    if p.shape != (LANDMARKS, 3) or not np.isfinite(p).all():
+        return False
+    s = p[_STABLE]
+    s = s - s.mean(0)
+    spread = np.linalg.svd(s, compute_uv=False) / np.sqrt(len(s))       # RMS extent along each axis
+    return bool(spread[0] >= MIN_SPREAD_PX and spread[1] >= MIN_FLATNESS * spread[0])
 
 
 def _to_face_frame(points: np.ndarray, reference: np.ndarray):
@@ -238,6 +264,8 @@ def calibrate(points: np.ndarray, frames: tuple[int, int] | None = None, source:
     MPEG-4 points, the landmarks plus their offsets (``raw``: without the offsets, as
     ``tools/make_landmark_offsets.py`` measures them)."""
     pts = np.asarray(points, np.float64)
+    if pts.ndim == 3 and pts.shape[1:] == (LANDMARKS, 3):
+        pts = pts[[has_pose(p) for p in pts]]          # a frame without a pose has no face
     if pts.ndim != 3 or pts.shape[1:] != (LANDMARKS, 3) or len(pts) == 0:
         raise InputError("no frame with a face to measure the neutral face on", source)
     ref = pts[0] - pts[0][_STABLE].mean(0)
@@ -425,8 +453,18 @@ class FapExtractor:
     # ------------------------------------------------------------------ step
     def step(self, points: np.ndarray | None, dt: float) -> np.ndarray:
         """The filtered FAPs of the next frame, ``dt`` seconds after the previous one;
-        ``points`` None when the frame has no face."""
-        if points is None:
+        ``points`` None when the frame has no face.  Points that determine no head pose
+        (collapsed into one place or onto one line, or not finite: :func:`has_pose`)
+        are a frame without a face too: the last FAPs are held, then ease to neutral."""
+        meas = None
+        if has_pose(points):
+            try:
+                meas = self.measure(points)
+            except DegenerateFit:                   # (has_pose's bounds are wider: not expected)
+                meas = None
+            if meas is not None and not np.isfinite(meas.values).all():
+                meas = None
+        if meas is None:
             self._missing_s += dt
             self.last_measure = None
             if self._missing_s <= HOLD_S:
@@ -435,7 +473,6 @@ class FapExtractor:
             fade = 1.0 - u * u * (3 - 2 * u)
             self._had_face = False
             return self._last * fade
-        meas = self.measure(points)
         self.last_measure = meas
         x = meas.values / self._steps
         if not self._had_face:

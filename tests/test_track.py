@@ -140,6 +140,137 @@ def test_no_face_holds_then_returns_to_neutral():
     assert ex.step(p, 0.04)[2] == pytest.approx(0, abs=1e-6)           # the face is back
 
 
+def _collapsed(p, how):
+    """``p`` with its landmarks collapsed as FaceMesh may give them for a face at the
+    image's border: all in one place, all on one line, or not finite."""
+    q = p.copy()
+    if how == "point":
+        q[:] = q[0]
+    elif how == "line":
+        q[:] = np.linspace(0, 1, len(q))[:, None] * [3.0, 1.0, 0.5] + [7.0, -2.0, 1.0]
+    elif how == "stable":
+        q[list(T.STABLE_LANDMARKS)] = q[T.STABLE_LANDMARKS[0]]      # only the pose's landmarks
+    else:
+        q[5] = np.nan
+    return q
+
+
+@pytest.mark.parametrize("how", ["point", "line", "stable", "nan"])
+def test_a_frame_whose_landmarks_collapsed_counts_as_no_face(how):
+    """fit_similarity refuses such points (DegenerateFit): the extractor takes the frame
+    as one without a face -- the last FAPs held, then eased to neutral -- and a good
+    frame afterwards is measured again."""
+    p = _canonical_points()
+    nt = T.calibrate(p[None])
+    ex = T.FapExtractor(nt, smoothing=False)
+    q = p.copy()
+    q[list(T.JAW_LANDMARKS), 1] -= 300 * nt.fapu.MNS
+    assert ex.step(q, 0.04)[2] == pytest.approx(300)
+    bad = _collapsed(q, how)
+    assert not T.has_pose(bad) and T.has_pose(q)
+    held = [ex.step(bad, 0.04) for _ in range(int(T.HOLD_S / 0.04))]
+    assert np.isfinite(held).all() and np.allclose(np.array(held)[:, 2], 300)
+    assert ex.last_measure is None
+    later = [ex.step(bad, 0.04)[2] for _ in range(int(T.RETURN_S / 0.04) + 2)]
+    assert later[-1] == 0 and np.all(np.diff(later) <= 1e-9)
+    assert ex.step(q, 0.04)[2] == pytest.approx(300)                # a face again: measured from it
+
+
+def test_the_neutral_face_is_measured_on_the_frames_with_a_pose():
+    p = _canonical_points()
+    good = T.calibrate(p[None])
+    nt = T.calibrate(np.stack([_collapsed(p, "point"), p, _collapsed(p, "nan")]))
+    assert np.allclose(nt.reference, good.reference) and nt.fapu.ES0 == pytest.approx(good.fapu.ES0)
+    from mpeg4face.decoder.errors import InputError
+
+    with pytest.raises(InputError, match="no frame with a face"):
+        T.calibrate(np.stack([_collapsed(p, "point"), _collapsed(p, "line")]), source="cam")
+
+
+class _FakeMesh:
+    """FaceMesh's stand-in: the landmarks of a list of camera points (None: no face)."""
+
+    def __init__(self, frames, size):
+        self.frames, self.size, self.i = list(frames), size, 0
+
+    def process(self, rgb):
+        pts = self.frames[self.i]
+        self.i += 1
+        if pts is None:
+            return None
+        w, h = self.size
+        return np.stack([pts[:, 0] / w, -pts[:, 1] / h, -pts[:, 2] / w], axis=1).astype(np.float32)
+
+    def close(self):
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _frames_with_collapses(fps=25):
+    p = _canonical_points() + [320.0, -240.0, 0.0]
+    q = p.copy()
+    q[list(T.JAW_LANDMARKS), 1] -= 5.0
+    frames = [p] * fps + [q] * 5 + [_collapsed(q, "point")] * 3 + [_collapsed(q, "line")] * 2 + [q] * 3
+    frames.insert(3, _collapsed(p, "point"))          # one in the neutral second as well
+    return frames
+
+
+def test_the_live_tracker_takes_collapsed_landmarks_as_no_face():
+    """send --track's per-frame step (LiveTracker.feed) never fails on them."""
+    from mpeg4face.encoder.track import LiveTracker
+
+    size = (640, 480)
+    frames = _frames_with_collapses()
+    tracker = LiveTracker(25.0, size, smoothing=False, mesh=_FakeMesh(frames, size))
+    rgb = np.zeros((480, 640, 3), np.uint8)
+    out = [tracker.feed(rgb) for _ in frames]
+    assert tracker.calibrated and tracker.neutral.frames == (0, 26)      # the collapsed frame skipped
+    values = np.stack([v for v in out if v is not None])
+    assert np.isfinite(values).all()
+    jaw = values[:, 2]
+    assert jaw[-1] > 50 and np.allclose(jaw[-8:-3], jaw[-9])        # held through the collapsed frames
+    assert tracker.last_landmarks is not None
+
+
+def test_track_video_takes_collapsed_landmarks_as_no_face(monkeypatch):
+    """track's pipeline: such frames are frames without a face (held FAPs, an event),
+    never the command's error."""
+    from mpeg4face.encoder import track as track_module
+    from mpeg4face.encoder import tracker
+
+    size = (640, 480)
+    frames = _frames_with_collapses()
+
+    class Video:
+        def __init__(self, path):
+            self.info = type("Info", (), {"fps": 25.0, "size": size, "frames": len(frames)})()
+
+        def frames(self):
+            for _ in frames:
+                yield np.zeros((480, 640, 3), np.uint8)
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            pass
+
+    monkeypatch.setattr(tracker, "VideoSource", Video)
+    monkeypatch.setattr(tracker, "FaceMesh", lambda: _FakeMesh(frames, size))
+    result = track_module.track_video("x.mp4", smoothing=False)
+    n = len(frames)
+    assert result.found.tolist() == [i != 3 and not n - 8 <= i < n - 3 for i in range(n)]
+    assert "no face from frame 3 (0.12 s)" in result.events and f"no face from frame {n - 8} (1.24 s)" in result.events
+    v = result.sequence.values
+    assert v[-4, 2] > 50 and np.array_equal(v[n - 8:n - 3, 2], np.full(5, v[n - 9, 2]))
+    assert result.neutral.frames == (0, 26)
+
+
 # ------------------------------------------------------------------ with MediaPipe
 mp_needed = pytest.mark.skipif(not __import__("importlib").util.find_spec("mediapipe"),
                                reason="needs the track extra: pip install -e '.[track]'")
