@@ -46,6 +46,7 @@ import json
 import logging
 import secrets
 import struct
+import threading
 import time
 from importlib import resources
 
@@ -315,12 +316,15 @@ class WatchGateway:
         self._ids: dict[tuple, str] = {}               # key (glb_key) -> id
         self._bytes = 0
         self._building: dict[tuple, asyncio.Future] = {}
+        self._warming: asyncio.Future | None = None
         self._static = _static_files()
 
     def close(self) -> None:
         for w in list(self.rooms.values()):
             w.stop()
         self.rooms.clear()
+        if self._warming is not None:
+            self._warming.cancel()
         self._pool.shutdown(wait=False, cancel_futures=True)
 
     def forget(self, w: _RoomWatch) -> None:
@@ -330,6 +334,25 @@ class WatchGateway:
             del self.rooms[w.room]
 
     # ---------------------------------------------------------------- glTF heads
+    def warm(self) -> None:
+        """Build the generic head's file now (once, in the worker thread), when a viewer
+        page is first asked for: by the time its WebSocket says hello, the file every
+        participant shows while its FDP is personalised may be ready."""
+        if self._warming is not None:
+            return
+        try:
+            loop = asyncio.get_running_loop()
+        except RuntimeError:                           # not on the server's loop (a tool, the fuzzer)
+            return
+        self._warming = loop.create_task(self._warm())
+
+    async def _warm(self) -> None:
+        try:
+            head, rig = await asyncio.get_running_loop().run_in_executor(self._pool, _generic_head_and_rig)
+            await self.glb_for(glb_key("", head), head, rig)
+        except Exception as exc:                       # noqa: BLE001 - the pages build it again when needed
+            log.warning("cannot build the generic head's glTF: %s", exc)
+
     def has_glb(self, gid: str | None) -> bool:
         return gid is not None and gid in self._glbs
 
@@ -406,6 +429,7 @@ class WatchGateway:
                 proto.check_name(p)
         except proto.ProtocolError:
             return 404, _STATIC_TYPES[""], b"the viewer is at /ROOM or /ROOM/NAME\n"
+        self.warm()
         return 200, _STATIC_TYPES[".html"], self._static["viewer.html"]
 
     def token_ok(self, token) -> bool:
@@ -435,6 +459,7 @@ class WatchGateway:
             self.server.stats["bad_token"] += 1
             await _refuse(ws, "wrong or missing token")
             return
+        self.warm()
         w = self.rooms.get(room)
         if w is None:
             # made in a thread: the first Receiver loads the generic head and its rig (a
@@ -486,8 +511,22 @@ class WatchGateway:
                 w.idle_since = time.monotonic()    # it lingers LINGER seconds (its poller drops it)
 
 
+#: the generic head and its rig are loaded once (functools.cache), by whichever thread
+#: comes first: the lock keeps two threads from loading two of them
+_GENERIC_LOCK = threading.Lock()
+
+
 def _new_receiver() -> Receiver:
-    return Receiver(personalise=True, background=True)
+    with _GENERIC_LOCK:
+        return Receiver(personalise=True, background=True)
+
+
+def _generic_head_and_rig() -> tuple:
+    from ..decoder.face.head import load_generic_head
+    from ..decoder.face.rig import generic_rig
+
+    with _GENERIC_LOCK:
+        return load_generic_head(), generic_rig()
 
 
 class _Budget:

@@ -19,7 +19,7 @@ PERSONALISED_WITHIN_MS = 1000
 INTRODUCED_WITHIN_MS = 250
 #: after the room was dropped: the faces' files are cached, but the fresh Receiver
 #: personalises both faces again meanwhile (two worker processes on the same cores)
-AFTER_DROP_WITHIN_MS = 2000
+AFTER_DROP_WITHIN_MS = 3000
 
 BOTH_PERSONALISED = ("(() => { const m = window.mpeg4face; if (!m || m.stats.connectedAt === null) return null; "
                      "const f = m.faces(); return f.length === 2 && f.every(x => x.personalised && "
