@@ -50,6 +50,14 @@ RETRY_FIRST, RETRY_MAX = 0.2, 5.0
 CONNECT_TIMEOUT = 3.0
 #: seconds closing may spend flushing and closing the connection
 CLOSE_TIMEOUT = 1.0
+#: seconds of outage after which the other processes have forgotten this one's senders
+#: (the server's sender TIMEOUT, net/server.py): on reconnection their headers are
+#: published again, and the others' taken from the bucket (a shorter outage re-announces
+#: nothing: the receivers just resume at the next intra plane)
+FORGOTTEN_AFTER = 2.0
+#: seconds after a reconnection before the others' headers are read from the bucket (the
+#: processes back at the same moment have written theirs by then)
+RELOAD_AFTER = 0.5
 #: seconds between two warnings of the same kind (failed publishes, state writes)
 WARN_EVERY = 5.0
 #: the largest credential, key or certificate file read (bytes)
@@ -344,6 +352,7 @@ class NatsBus:
         #: names this process's connections hold: (room, name) -> key hash
         self._claims: dict[tuple[str, str], str] = {}
         self._max_payload = 0
+        self._away = 0.0                                 # seconds the last outage lasted
         self._pending: list | None = []                  # messages that arrived while loading
         self._closing = False
         self._attempts = 0                               # reconnection attempts since the connection was lost
@@ -469,6 +478,7 @@ class NatsBus:
 
     async def _on_reconnected(self) -> None:
         away = time.monotonic() - self._down_since if self._down_since is not None else 0.0
+        self._away = away
         self._down_since = None
         self.reconnections += 1
         log.warning("NATS at %s: reconnected after %.1f s (%d attempt(s)); %d message(s) were not published "
@@ -477,9 +487,9 @@ class NatsBus:
         self._last_error = ""
         if self._resuming is not None:
             self._resuming.cancel()
-        self._resuming = asyncio.ensure_future(self._resume())
+        self._resuming = asyncio.ensure_future(self._resume(self._away))
 
-    async def _resume(self) -> None:
+    async def _resume(self, away: float = 0.0) -> None:
         """After a reconnection: the bucket again (a restarted NATS lost it: memory
         storage), this process's names claimed again where nobody else took them, its
         senders' headers published again (the other processes forgot them while they
@@ -499,8 +509,9 @@ class NatsBus:
                 raise
             except Exception:                            # noqa: BLE001 - taken meanwhile: the other one has it
                 pass
+        forgotten = away >= FORGOTTEN_AFTER            # the others timed our senders out, and we theirs
         for (room, name), (header, _) in list(self._written.items()):
-            if header and (room, name) in self._claims and self.connected:
+            if forgotten and header and (room, name) in self._claims and self.connected:
                 try:
                     await self._nc.publish(f"{SUBJECT}.{room}.{name}",
                                            b"\x08" + self._id.encode() + bytes([proto.HEADER]) + header)
@@ -512,6 +523,27 @@ class NatsBus:
                                                           old[1] if old[1] is not None else value[1])
         self._up.set()
         self._wake.set()
+        if forgotten:
+            # the processes that came back before us published their headers while we could
+            # not hear them: take them from the bucket, as if published by their holders
+            # (checked by the server as every bus message is)
+            await asyncio.sleep(RELOAD_AFTER)
+            await self._reload_others()
+
+    async def _reload_others(self) -> None:
+        if not self.connected or self._kv is None:
+            return
+        try:
+            state = await self._load()
+        except Exception:                                # noqa: BLE001 - away again
+            return
+        for (room, name), (header, _) in state.items():
+            if (room, name) in self._claims:
+                continue
+            holder = await self.holder(room, name)
+            if holder is None or holder == self._id or self.on_message is None:
+                continue
+            self.on_message(room, name, holder, bytes([proto.HEADER]) + header)
 
     def _warn(self, kind: str, fmt: str, *args) -> None:
         now = time.monotonic()

@@ -321,12 +321,14 @@ def test_a_call_across_processes_resumes_when_nats_comes_back(tmp_path):
         async def main():
             nonlocal nats
             seq = speech()
-            alice = await Sender(a.url, "r", "alice", seq).start(loop=True)
+            # the receivers first: making a Receiver takes this loop a while, which would
+            # stall a sender started before it
             far = Listener(b.url, "r")                 # on the other process
             near = Listener(a.url, "r")                # on the sender's
             arr_far, arr_near = Arrivals(far), Arrivals(near)
             await far.connected()
             await near.connected()
+            alice = await Sender(a.url, "r", "alice", seq).start(loop=True)
             assert await until(lambda: len(arr_far.times.get("alice", ())) > 20, timeout=10)
             loop = asyncio.get_running_loop()
             await loop.run_in_executor(None, nats.kill)
