@@ -56,6 +56,7 @@ def cmd_say(args) -> int:
     import time
 
     from ..audio import write_wav
+    from ..decoder.atomic import OutputSet
     from ..decoder.errors import InputError
     from ..decoder.stream.fap_file import write_fap
     from ..encoder.espeak import MAX_TEXT, synthesize
@@ -77,9 +78,12 @@ def cmd_say(args) -> int:
     started = time.perf_counter()
     seq, report = lipsync_sequence(speech.phonemes, speech.duration, args.fps, expressions,
                                    low_level=not args.visemes_only)
-    write_fap(args.out, seq)
-    if args.wav:
-        write_wav(args.wav, speech.samples, speech.rate)
+    # both outputs are written beside their names and put in place together: a WAV that
+    # cannot be written (a full disk) leaves no FAP stream either
+    with OutputSet() as out:
+        write_fap(out.path(args.out), seq)
+        if args.wav:
+            write_wav(out.path(args.wav), speech.samples, speech.rate)
     ours = time.perf_counter() - started
     if report["unknown_phonemes"]:
         print(f"mpeg4face: warning: phonemes not in the viseme table (mapped to the nearest): "

@@ -29,8 +29,9 @@ def add_commands(sub) -> None:
 
 
 def cmd_track(args) -> int:
+    from ..decoder.atomic import OutputSet, check_writable
     from ..decoder.stream.fap_file import write_fap
-    from ..encoder.track import parse_neutral_frames, track_video
+    from ..encoder.track import camera_fdp_paths, parse_neutral_frames, stage_camera_fdp, track_video
     from ..encoder.tracker import require_tracking
 
     require_tracking("mpeg4face track")
@@ -38,6 +39,8 @@ def cmd_track(args) -> int:
     check_output(out, ".fap", "the FAP stream", "--out")
     if args.fdp_out:
         check_output(args.fdp_out, ".json", "the FDP", "--fdp-out")
+        for path in camera_fdp_paths(args.fdp_out)[1:]:        # its photo and mesh, beside it
+            check_writable(path)
     if args.preview:
         check_output(args.preview, ".mp4", "the preview", "--preview")
         from ..render.video import ffmpeg_executable
@@ -47,26 +50,31 @@ def cmd_track(args) -> int:
     result = track_video(args.video, neutral, smoothing=not args.no_smoothing, on_progress=_progress)
     for event in result.events:
         tell(f"mpeg4face track: {args.video}: {event}")
-    write_fap(out, result.sequence)
     frames = result.seconds["frames"]
     rate = frames / max(result.seconds["landmarks"] + result.seconds["faps"], 1e-9)
     n = result.neutral
-    tell(f"mpeg4face track: wrote {out}: {frames} frames at {result.fps:g} fps, {int(result.found.sum())} with a "
-         f"face; neutral from frames {n.frames[0]}..{n.frames[1] - 1} (scatter {n.spread:.4f} ES0); "
-         f"{rate:.1f} frames/s")
-    fdp = None
-    if args.fdp_out or args.preview:
-        from ..encoder.camera_fdp import camera_fdp, write_camera_fdp
+    said = [f"mpeg4face track: wrote {out}: {frames} frames at {result.fps:g} fps, {int(result.found.sum())} with "
+            f"a face; neutral from frames {n.frames[0]}..{n.frames[1] - 1} (scatter {n.spread:.4f} ES0); "
+            f"{rate:.1f} frames/s"]
+    # every output is written beside its name and put in place together at the end: one
+    # that fails (a full disk, the preview's encoder) leaves none of them
+    with OutputSet() as staged:
+        write_fap(staged.path(out), result.sequence)
+        fdp = None
+        if args.fdp_out or args.preview:
+            from ..encoder.camera_fdp import camera_fdp
 
-        fdp = camera_fdp(result.neutral, result.texture.image, result.texture.landmarks, result.size, args.video)
-        if args.fdp_out:
-            paths = write_camera_fdp(fdp, args.fdp_out)
-            tell(f"mpeg4face track: wrote the FDP {paths[0]} ({len(fdp.points)} feature points, the photo from "
-                 f"frame {result.texture.frame}, a {len(fdp.calibration.positions)}-point calibration mesh) with "
-                 f"{os.path.basename(paths[1])} and {os.path.basename(paths[2])}")
-    if args.preview:
-        _write_preview(args.preview, args.video, result, fdp)
-        tell(f"mpeg4face track: wrote the preview {args.preview}")
+            fdp = camera_fdp(result.neutral, result.texture.image, result.texture.landmarks, result.size, args.video)
+            if args.fdp_out:
+                paths = stage_camera_fdp(fdp, args.fdp_out, staged)
+                said.append(f"mpeg4face track: wrote the FDP {paths[0]} ({len(fdp.points)} feature points, the "
+                            f"photo from frame {result.texture.frame}, a {len(fdp.calibration.positions)}-point "
+                            f"calibration mesh) with {os.path.basename(paths[1])} and {os.path.basename(paths[2])}")
+        if args.preview:
+            _write_preview(staged.path(args.preview), args.video, result, fdp)
+            said.append(f"mpeg4face track: wrote the preview {args.preview}")
+    for line in said:
+        tell(line)
     return EXIT_OK
 
 
