@@ -58,7 +58,7 @@ def cmd_say(args) -> int:
     from ..audio import write_wav
     from ..decoder.atomic import OutputSet
     from ..decoder.errors import InputError
-    from ..decoder.stream.fap_file import write_fap
+    from ..decoder.stream.fap_file import format_fap
     from ..encoder.espeak import MAX_TEXT, synthesize
     from ..encoder.lipsync import lipsync_sequence
 
@@ -81,7 +81,8 @@ def cmd_say(args) -> int:
     # both outputs are written beside their names and put in place together: a WAV that
     # cannot be written (a full disk) leaves no FAP stream either
     with OutputSet() as out:
-        write_fap(out.path(args.out), seq)
+        with out.open(args.out, "w") as fh:            # (an error names the output, not its stand-in)
+            fh.write(format_fap(seq))
         if args.wav:
             write_wav(out.path(args.wav), speech.samples, speech.rate)
     ours = time.perf_counter() - started

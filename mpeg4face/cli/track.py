@@ -30,7 +30,7 @@ def add_commands(sub) -> None:
 
 def cmd_track(args) -> int:
     from ..decoder.atomic import OutputSet, check_writable
-    from ..decoder.stream.fap_file import write_fap
+    from ..decoder.stream.fap_file import format_fap
     from ..encoder.track import camera_fdp_paths, parse_neutral_frames, stage_camera_fdp, track_video
     from ..encoder.tracker import require_tracking
 
@@ -59,7 +59,8 @@ def cmd_track(args) -> int:
     # every output is written beside its name and put in place together at the end: one
     # that fails (a full disk, the preview's encoder) leaves none of them
     with OutputSet() as staged:
-        write_fap(staged.path(out), result.sequence)
+        with staged.open(out, "w") as fh:               # (an error names the output, not its stand-in)
+            fh.write(format_fap(result.sequence))
         fdp = None
         if args.fdp_out or args.preview:
             from ..encoder.camera_fdp import camera_fdp
