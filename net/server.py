@@ -244,6 +244,8 @@ class RoomServer:
                                    create_connection=_connection_class())
         self.port = self._server.sockets[0].getsockname()[1]
         self._spawn(self._watch())
+        if self.viewer is not None:
+            self.viewer.warm()                  # the generic head's file, ready before the first page
         return self.port
 
     async def _adopt_kept(self, state: dict) -> None:
@@ -338,9 +340,11 @@ class RoomServer:
             status, ctype, body = 404, "text/plain; charset=utf-8", b"this server has no browser viewer\n"
         else:
             status, ctype, body = self.viewer.http(path, query)
+        # a head's file never changes under its (random) id: a page opened again keeps it
+        cache = "private, max-age=3600, immutable" if status == 200 and path.startswith("/.glb/") else "no-store"
         headers = Headers([("Date", formatdate(usegmt=True)), ("Connection", "close"),
                            ("Content-Length", str(len(body))), ("Content-Type", ctype),
-                           ("Cache-Control", "no-store"), ("X-Content-Type-Options", "nosniff"),
+                           ("Cache-Control", cache), ("X-Content-Type-Options", "nosniff"),
                            ("Referrer-Policy", "no-referrer")])
         if self.viewer is not None and ctype.startswith("text/html"):
             headers["Content-Security-Policy"] = self.viewer.csp()

@@ -54,6 +54,7 @@ import numpy as np
 
 from ..decoder.face.tables import FAP_COUNT
 from ..decoder.receiver import Receiver
+from ..decoder.workers import shared_pool
 
 log = logging.getLogger("mpeg4face.serve")
 
@@ -64,6 +65,8 @@ MAX_WATCHERS = 256
 #: glTF heads kept (each 2 to 5 MB), by count and by their bytes together
 MAX_GLBS = 32
 MAX_GLB_BYTES = 160 * 1024 * 1024
+#: seconds a head's glTF may take to build in a worker process
+MAX_GLB_SECONDS = 60.0
 #: seconds a watched room keeps its tap, Receiver and heads after its last page leaves
 #: (a page that comes back finds every face personalised and its glTF built)
 LINGER = 60.0
@@ -306,9 +309,12 @@ class WatchGateway:
     """Pages, taps and glTF heads of one :class:`~.server.RoomServer`."""
 
     def __init__(self, server, export):
-        """``export(head, rig) -> bytes``: a head as a ``.glb`` (run in a worker thread)."""
+        """``export(head, rig) -> bytes``: a head as a ``.glb``, built in a worker process
+        when it is a function of this package (writing a glTF holds the GIL for a second:
+        in a thread it would stall the relay), else in a worker thread."""
         self.server = server
         self.export = export
+        self._export_in_worker = getattr(export, "__module__", "").startswith("mpeg4face.")
         self.rooms: dict[str, _RoomWatch] = {}
         self.pages = 0
         self._pool = concurrent.futures.ThreadPoolExecutor(1, "gltf")
@@ -384,7 +390,10 @@ class WatchGateway:
             if gid is None:
                 raise RuntimeError("built, then dropped at once")
             return gid
-        pending = asyncio.get_running_loop().run_in_executor(self._pool, self.export, head, rig)
+        if self._export_in_worker:
+            pending = asyncio.wrap_future(shared_pool().submit(self.export, head, rig, timeout=MAX_GLB_SECONDS))
+        else:
+            pending = asyncio.get_running_loop().run_in_executor(self._pool, self.export, head, rig)
         self._building[key] = pending
         try:
             data = await pending
