@@ -70,6 +70,36 @@ MAX_KEPT_FRAMES = 1024
 GONE_AFTER = 10.0
 #: names of departed participants whose health, head and recording are kept
 MAX_REMEMBERED = 64
+#: personalised heads kept by FDP digest, for every Receiver of this process that starts
+#: from the package's generic head (a face seen again, in any room, is not personalised
+#: again)
+MAX_KEPT_HEADS = 16
+
+
+class _HeadCache:
+    """(FDP digest, pixel budget) -> (head, rig), the newest MAX_KEPT_HEADS, thread-safe."""
+
+    def __init__(self, size: int = MAX_KEPT_HEADS):
+        self.size = size
+        self.items: collections.OrderedDict = collections.OrderedDict()
+        self.lock = threading.Lock()
+
+    def get(self, digest: str):
+        with self.lock:
+            got = self.items.get(digest)
+            if got is not None:
+                self.items.move_to_end(digest)
+            return got
+
+    def put(self, digest: str, value) -> None:
+        with self.lock:
+            self.items[digest] = value
+            self.items.move_to_end(digest)
+            while len(self.items) > self.size:
+                self.items.popitem(last=False)
+
+
+_SHARED_HEADS = _HeadCache()
 
 
 @dataclass
@@ -217,7 +247,8 @@ class Receiver:
         self.max_image_pixels = max_image_pixels
         self._custom_head = head is not None
         self._pool = (pool if pool is not None else shared_pool()).start() if background and personalise else None
-        self._heads: dict[str, tuple] = {}                                # FDP digest -> (head, rig)
+        # FDP digest -> (head, rig): the process's cache for the package's generic head
+        self._heads = _HeadCache() if head is not None else _SHARED_HEADS
         self._pending: set[str] = set()                                    # FDP digests being personalised
         self._splitter = MessageSplitter()
         self._record = record
@@ -315,7 +346,7 @@ class Receiver:
                     self._personalised(p, digest, exc)
 
     def _head_for(self, digest: str):
-        got = self._heads.get(digest) if digest else None
+        got = self._heads.get((digest, self.max_image_pixels)) if digest else None
         if got is not None:
             return got[0], got[1], True
         return self.head, self._generic_rig(), not digest or not self.do_personalise
@@ -348,9 +379,7 @@ class Receiver:
                 self.events.append((self.clock(), p.name, "fdp-refused", detail[:300]))
                 return
             head, rig = outcome
-            self._heads[digest] = (head, rig)
-            while len(self._heads) > 16:
-                self._heads.pop(next(iter(self._heads)))
+            self._heads.put((digest, self.max_image_pixels), (head, rig))     # a stricter budget checks again
             p = self._by_name.get(p.name, p)
             if p.fdp_digest == digest and not p.personalised:
                 p.head, p.rig, p.personalised = head, rig, True

@@ -394,3 +394,20 @@ def test_frames_never_shown_are_counted_across_a_reconnection():
     h = rx.health("ann")
     assert h.frames == 10 + 30 - rap
     assert h.lost == rap - 10, (h.lost, rap)
+
+
+def test_a_face_personalised_once_is_shared_by_every_receiver_of_the_process():
+    """A room dropped by the viewer and watched again, or a second window, does not
+    personalise a face it has seen (a stricter pixel budget checks it again)."""
+    blob = fdp_blob("person_partial.json")
+    meta = proto.SessionMeta("ann", 25.0, 1, 25, time.time(), "s")
+    first = Receiver(background=False)
+    first.feed(proto.joined(0, meta, blob))
+    assert first.health("ann").personalised
+    second = Receiver(background=True)
+    second.feed(proto.joined(0, meta, blob))
+    assert second.health("ann").personalised                   # at once, without a job
+    assert second.head_of("ann")[0] is first.head_of("ann")[0]
+    strict = Receiver(background=False, max_image_pixels=1)
+    strict.feed(proto.joined(0, meta, blob))
+    assert strict.head_of("ann")[0] is not first.head_of("ann")[0]
