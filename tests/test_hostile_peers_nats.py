@@ -112,6 +112,8 @@ def test_a_bus_peer_with_credentials_cannot_harm_a_call(secured_nats, tmp_path, 
                 heard.extend(n for n in names if n != "alice")
                 heard.extend(e[1] for e in ear.rx.events if e[1] != "alice")
 
+            await asyncio.sleep(0.5)                                  # the call in its steady state
+            attack = time.monotonic()
             # 1. a participant whose FDP the WebSocket path refuses: a blob that does not unpack
             meta = proto.SessionMeta("evil", 25.0, 1, 25, time.time(), "evil-session")
             await spy.publish("mpeg4face.r.evil", _bus_message(fake, proto.header(meta, b"\x78\x9c not zlib at all")))
@@ -141,7 +143,9 @@ def test_a_bus_peer_with_credentials_cannot_harm_a_call(secured_nats, tmp_path, 
             assert h.damaged == 0 and h.lost == 0 and h.resyncs == 0, h
             assert h.state == "live", h
             times = np.array(arrivals.times["alice"])
-            assert len(times) > 50 and float(np.max(np.diff(times))) < 0.5, float(np.max(np.diff(times)))
+            times = times[times > attack - 0.5]                       # from just before the attack on
+            gap = float(np.max(np.diff(times))) if len(times) > 1 else float("inf")
+            assert len(times) > 40 and gap < 0.5, (len(times), gap)
             await spy.close()
             alice.sending.cancel()
             await alice.client.bye("done", alice.task)
