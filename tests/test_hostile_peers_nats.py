@@ -112,6 +112,7 @@ def test_a_bus_peer_with_credentials_cannot_harm_a_call(secured_nats, tmp_path, 
                 heard.extend(n for n in names if n != "alice")
                 heard.extend(e[1] for e in ear.rx.events if e[1] != "alice")
 
+            stolen = fdp_blob("astronaut.json")                       # made now: packing it takes this loop a while
             await asyncio.sleep(0.5)                                  # the call in its steady state
             attack = time.monotonic()
             # 1. a participant whose FDP the WebSocket path refuses: a blob that does not unpack
@@ -131,7 +132,7 @@ def test_a_bus_peer_with_credentials_cannot_harm_a_call(secured_nats, tmp_path, 
                 check_room()
             # 3. a session header under the name of the participant in the call (another face)
             meta = proto.SessionMeta("alice", 25.0, 1, 25, time.time(), "stolen")
-            await spy.publish("mpeg4face.r.alice", _bus_message(fake, proto.header(meta, fdp_blob("astronaut.json"))))
+            await spy.publish("mpeg4face.r.alice", _bus_message(fake, proto.header(meta, stolen)))
             await spy.flush()
             for _ in range(150):                                      # 1.5 s of the call afterwards
                 await asyncio.sleep(0.01)
