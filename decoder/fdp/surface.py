@@ -15,11 +15,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
-from ..face.mesh import triangulate
+from ..face.mesh import fan_triangles, triangulate
 from ..limits import MAX_COORDINATE, MAX_LINE_CHARS, MAX_MESH_FILE_BYTES, MAX_MTL_FILE_BYTES
 from ..reading import read_input_file
 from . import vrml
 from .obj import parse_obj
+
+#: distinct ``mtllib`` names of an OBJ looked for (each is a file system look-up; the
+#: first that holds a ``map_Kd`` gives the texture)
+MAX_OBJ_MATERIAL_LIBRARIES = 100
 
 __all__ = ["Surface", "read_surface", "parse_surface", "surface_from_vrml", "check_surface"]
 
@@ -50,7 +54,7 @@ def parse_surface(data: bytes, source: str, kind: str, base_dir: str | None = No
     ``.wrl``); texture names are relative to ``base_dir``."""
     ext = kind.lower()
     if ext == ".obj":
-        return _from_obj(parse_obj(data, source), source, base_dir)
+        return _from_obj(parse_obj(data, source, polygons=False), source, base_dir)
     if ext in (".wrl", ".vrml", ".bt", ".txt"):
         try:
             text = data.decode("utf-8", errors="strict")
@@ -86,13 +90,21 @@ def surface_from_vrml(nodes: list, source: str, base_dir: str | None = None) -> 
 
 
 def _from_obj(obj, path: str, base_dir: str | None) -> Surface:
-    polys = [p for name in obj.groups for p in obj.groups[name]]
-    tpolys = [t for name in obj.groups for t in obj.group_texcoords[name]]
-    tri = triangulate(polys)
-    corner_uv = None
-    if len(obj.texcoords) and not any(t is None for tp in tpolys for t in tp):
-        tuv = triangulate(tpolys)
-        corner_uv = obj.texcoords[tuv] if len(tuv) else None
+    if obj._flat is not None:                 # the faces in bulk, in group order
+        corners, lengths, tcorners = obj._flat
+        tri = fan_triangles(corners, lengths)
+        corner_uv = None
+        if len(obj.texcoords) and len(tcorners) and tcorners.min() >= 0:
+            tuv = fan_triangles(tcorners, lengths)
+            corner_uv = obj.texcoords[tuv] if len(tuv) else None
+    else:
+        polys = [p for name in obj.groups for p in obj.groups[name]]
+        tpolys = [t for name in obj.groups for t in obj.group_texcoords[name]]
+        tri = triangulate(polys)
+        corner_uv = None
+        if len(obj.texcoords) and not any(t is None for tp in tpolys for t in tp):
+            tuv = triangulate(tpolys)
+            corner_uv = obj.texcoords[tuv] if len(tuv) else None
     image = _mtl_image(base_dir, obj.mtllibs) if corner_uv is not None and base_dir else None
     return check_surface(Surface(obj.positions, tri, corner_uv, image, path))
 
@@ -100,7 +112,7 @@ def _from_obj(obj, path: str, base_dir: str | None) -> Surface:
 def _mtl_image(base: str, libs: list[str]) -> str | None:
     """The first ``map_Kd`` of the OBJ's ``mtllib`` files (a library that is not there
     leaves the mesh untextured; one that is not a small regular text file is an error)."""
-    for lib in libs:
+    for lib in list(dict.fromkeys(libs))[:MAX_OBJ_MATERIAL_LIBRARIES]:
         path = os.path.join(base, lib)
         if not os.path.lexists(path):
             continue
