@@ -21,8 +21,11 @@ class ServeProcess:
     they come."""
 
     def __init__(self, nats_url, *extra, wait_url=True):
+        # --no-viewer: the browser viewer's warm-up (a glTF export in a worker thread,
+        # net/watch.py) holds the exit until it is done, seconds on a loaded machine;
+        # these tests are about the bus
         self.proc = subprocess.Popen([sys.executable, "-m", "mpeg4face", "serve", "--listen", "127.0.0.1:0",
-                                      "--nats", nats_url, *extra], stdout=subprocess.PIPE,
+                                      "--nats", nats_url, "--no-viewer", *extra], stdout=subprocess.PIPE,
                                      stderr=subprocess.PIPE, text=True)
         self.lines: list[tuple[float, str]] = []
         self._reader = threading.Thread(target=self._read, daemon=True)
