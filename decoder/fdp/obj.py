@@ -78,7 +78,9 @@ _POW10 = 10.0 ** np.arange(23)
 _IPOW10 = 10 ** np.arange(19, dtype=np.int64)
 #: bytes that may begin a word that is read
 _FIRST_LETTERS = np.zeros(256, bool)
-_FIRST_LETTERS[list(b"vfgom")] = True
+_FIRST_LETTERS[list(b"vfm")] = True
+_GROUP_LETTERS = np.zeros(256, bool)
+_GROUP_LETTERS[list(b"go")] = True
 
 
 def _ints(gb: np.ndarray, s: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -109,49 +111,57 @@ def _floats(gb: np.ndarray, s: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, n
     """The numbers ``gb[s:e]`` of the form ``[+-](digits[.digits]|.digits)[(e|E)[+-]digits]``
     that a double represents as Python's ``float`` does (at most FAST_DIGITS digits,
     a power of ten up to 22: one exact product or quotient, correctly rounded), and a
-    mask of the others (to be read by ``float``)."""
-    n = len(s)
-    values = np.zeros(n)
-    if not n:
-        return values, np.zeros(0, bool)
+    mask of the others (to be read by ``float``).  In blocks, each a 2-D array of the
+    tokens' bytes."""
+    values = np.zeros(len(s))
+    odd = np.ones(len(s), bool)
     size = len(gb)
-    first = gb[s]
-    neg = first == 45
-    ms = s + (neg | (first == 43))
-    digit = (gb >= 48) & (gb <= 57)
-    cdig = np.r_[0, np.cumsum(digit, dtype=np.int32)]
-    dots = np.flatnonzero(gb == 46)
-    exps = np.flatnonzero((gb | 0x20) == 101)
-    cdot = np.r_[0, np.cumsum(gb == 46, dtype=np.int32)]
-    cexp = np.r_[0, np.cumsum((gb | 0x20) == 101, dtype=np.int32)]
-    ep = np.minimum(np.r_[exps, size][np.searchsorted(exps, ms)], e)
-    has_e = ep < e
-    dp = np.r_[dots, size][np.searchsorted(dots, ms)]
-    has_dot = dp < ep
-    md = ep - ms - has_dot
-    ok = (md >= 1) & (md <= FAST_DIGITS) & (cdig[ep] - cdig[ms] == md)
-    ok &= (cdot[e] - cdot[s] == has_dot) & (cexp[e] - cexp[s] == has_e)
-    xs = np.minimum(ep + 1, size - 1)
-    xneg = has_e & (gb[xs] == 45)
-    xd0 = xs + (has_e & ((gb[xs] == 45) | (gb[xs] == 43)))
-    xd = np.where(has_e, e - xd0, 0)
-    ok &= ~has_e | ((xd >= 1) & (xd <= 4) & (cdig[np.maximum(e, xd0)] - cdig[np.minimum(e, xd0)] == xd))
-    frac = np.where(has_dot, ep - dp - 1, 0)
-    m = np.zeros(n, np.int64)
-    top = int(md[ok].max()) if ok.any() else 0
-    for k in range(top):
-        at = np.flatnonzero(ok & (md > k))
-        pos = ep[at] - 1 - k - (has_dot[at] & (k >= frac[at]))
-        m[at] += (gb[pos] - 48).astype(np.int64) * _IPOW10[k]
-    x = np.zeros(n, np.int64)
-    for k in range(4):
-        at = np.flatnonzero(ok & (xd > k))
-        x[at] += (gb[e[at] - 1 - k] - 48).astype(np.int64) * _IPOW10[k]
-    e10 = np.where(xneg, -x, x) - frac
-    ok &= (m <= 2 ** 53) & (np.abs(e10) <= 22)
-    mf = m.astype(np.float64)
-    values = np.where(e10 >= 0, mf * _POW10[np.clip(e10, 0, 22)], mf / _POW10[np.clip(-e10, 0, 22)])
-    return np.where(neg, -values, values), ~ok
+    for a in range(0, len(s), 1 << 19):
+        ss, ee = s[a:a + (1 << 19)], e[a:a + (1 << 19)]
+        first = gb[ss]
+        neg = first == 45
+        ms = ss + (neg | (first == 43))
+        length = ee - ms
+        ok = (length >= 1) & (length <= 32)
+        if not ok.any():
+            continue
+        width = int(length[ok].max())
+        col = np.arange(width)
+        inside = col < length[:, None]
+        grid = gb[np.minimum(ms[:, None] + col, size - 1)]
+        digit = ((grid - np.uint8(48)) <= 9) & inside
+        is_e = ((grid | 0x20) == 101) & inside
+        has_e = is_e.any(axis=1)
+        ecol = np.where(has_e, np.argmax(is_e, axis=1), length)
+        mant = col < ecol[:, None]
+        dot = (grid == 46) & inside
+        mdig = digit & mant
+        md = mdig.sum(axis=1)
+        ndot = dot.sum(axis=1)
+        ok &= (md >= 1) & (md <= FAST_DIGITS) & (ndot <= 1) & ((dot & mant).sum(axis=1) == ndot)
+        ok &= (mdig | (dot & mant)).sum(axis=1) == np.minimum(ecol, length)        # nothing else before e
+        expo = inside & (col > ecol[:, None])
+        sign_col = ecol + 1
+        xsign = has_e & (sign_col < length)
+        sgn_ch = grid[np.arange(len(ss)), np.minimum(sign_col, width - 1)]
+        xsign &= (sgn_ch == 45) | (sgn_ch == 43)
+        xdig = digit & expo
+        xd = xdig.sum(axis=1)
+        ok &= ~has_e | ((xd >= 1) & (xd <= 4) & (xd + xsign == length - ecol - 1))
+        rank = np.cumsum(mdig[:, ::-1], axis=1)[:, ::-1] - 1
+        d = (grid - np.uint8(48)).astype(np.int64)
+        m = np.where(mdig, d * _IPOW10[np.clip(rank, 0, 18)], 0).sum(axis=1)
+        dotcol = np.where(ndot > 0, np.argmax(dot, axis=1), width)
+        frac = (mdig & (col > dotcol[:, None])).sum(axis=1)
+        xrank = np.cumsum(xdig[:, ::-1], axis=1)[:, ::-1] - 1
+        x = np.where(xdig, d * _IPOW10[np.clip(xrank, 0, 18)], 0).sum(axis=1)
+        e10 = np.where(xsign & (sgn_ch == 45), -x, x) - frac
+        ok &= (m <= 2 ** 53) & (np.abs(e10) <= 22)
+        mf = m.astype(np.float64)
+        v = np.where(e10 >= 0, mf * _POW10[np.clip(e10, 0, 22)], mf / _POW10[np.clip(-e10, 0, 22)])
+        values[a:a + len(ss)] = np.where(neg, -v, v)
+        odd[a:a + len(ss)] = ~ok
+    return values, odd
 
 
 class _BulkReader:
@@ -201,33 +211,17 @@ class _BulkReader:
             cutoff = start
         # the lines whose first word is read (v, vt, f, g, o, mtllib), by where that word
         # begins: found from the bytes that may begin one, with no step per line
-        may = _FIRST_LETTERS[u8[:cutoff]]
-        may[1:] &= (cls[:cutoff - 1] - np.uint8(1)) <= 1          # after a space or a line end
-        p = np.flatnonzero(may)
-        del may
-        lead = np.flatnonzero(cls[np.maximum(p - 1, 0)] == 1)
-        if len(lead):                                    # spaces before it: what precedes them?
-            q = p[lead] - 1
-            for _ in range(16):
-                more = (q > 0) & (cls[np.maximum(q - 1, 0)] == 1)
-                if not more.any():
-                    break
-                q[more] -= 1
-            else:
-                solid = np.flatnonzero(cls[:n] != 1)
-                k = np.searchsorted(solid, q) - 1
-                q = np.where(k >= 0, solid[np.maximum(k, 0)] + 1, 0)
-            inside = (q > 0) & (cls[np.maximum(q - 1, 0)] != 2)       # after a word or a '#'
-            p = np.delete(p, lead[inside])
+        self._after = np.r_[True, (cls[:cutoff - 1] - np.uint8(1)) <= 1]   # after a space or a line end
+        p = self._first_words(_FIRST_LETTERS, cutoff)
         c0 = u8[p]
         lines = {}
-        for name, letter in (("v", 118), ("f", 102), ("g", 103), ("o", 111), ("lib", 109)):
+        for name, letter in (("v", 118), ("f", 102), ("lib", 109)):
             lines[name] = p[c0 == letter]
         del p, c0
         v = lines["v"]
         lines["vt"] = v[(u8[v + 1] == 116) & (cls[v + 2] != 0)]
         lines["v"] = v[cls[v + 1] != 0]
-        for name in ("f", "g", "o"):
+        for name in ("f",):
             lines[name] = lines[name][cls[lines[name] + 1] != 0]
         lib = lines["lib"]
         keep = cls[lib + 6] != 0
@@ -258,11 +252,36 @@ class _BulkReader:
             raise InputError("no vertices", self.path)
         if faces is None:
             raise InputError("no faces", self.path)
-        groups = np.sort(np.r_[part["g"], part["o"]])
+        groups = self._first_words(_GROUP_LETTERS, cutoff)          # (only now: files of groups alone)
+        groups = groups[(cls[groups + 1] != 0) & (groups < bound)]
         groups, guv, flat = self._groups(part["f"], groups, *faces)
         mesh = ObjMesh(pos, uv, groups, guv, self._libs(part["lib"]))
         mesh._flat = flat
         return mesh
+
+    def _first_words(self, letters: np.ndarray, cutoff: int) -> np.ndarray:
+        """Where the lines before ``cutoff`` whose first word begins with one of
+        ``letters`` (a table of bytes) begin that word."""
+        u8, cls, n = self.u8, self.cls, self.n
+        may = letters[u8[:cutoff]]
+        may &= self._after
+        p = np.flatnonzero(may)
+        del may
+        lead = np.flatnonzero(cls[np.maximum(p - 1, 0)] == 1)
+        if len(lead):                                    # spaces before it: what precedes them?
+            q = p[lead] - 1
+            for _ in range(16):
+                more = (q > 0) & (cls[np.maximum(q - 1, 0)] == 1)
+                if not more.any():
+                    break
+                q[more] -= 1
+            else:
+                solid = np.flatnonzero(cls[:n] != 1)
+                k = np.searchsorted(solid, q) - 1
+                q = np.where(k >= 0, solid[np.maximum(k, 0)] + 1, 0)
+            inside = (q > 0) & (cls[np.maximum(q - 1, 0)] != 2)       # after a word or a '#'
+            p = np.delete(p, lead[inside])
+        return p
 
     def _long_line(self):
         """(where it begins, its characters) of the first line longer than

@@ -60,7 +60,7 @@ def parse_surface(data: bytes, source: str, kind: str, base_dir: str | None = No
             text = data.decode("utf-8", errors="strict")
         except UnicodeDecodeError:
             raise InputError("not a text VRML file", source) from None
-        nodes = vrml.parse_nodes(vrml.tokenize(text, source), source)
+        nodes = vrml.parse_nodes(vrml.tokenize(text, source, runs=True), source)
         return surface_from_vrml(nodes, source, base_dir)
     raise InputError("unknown mesh format (expected .obj or .wrl)", source)
 

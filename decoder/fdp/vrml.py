@@ -156,12 +156,18 @@ def strip_comments(text: str) -> str:
     return _strip(text.encode("utf-8", "surrogatepass"), "<string>")[0].decode("utf-8", "surrogatepass")
 
 
-def tokenize(text: str, source: str = "<string>") -> list[tuple[str, int]]:
+def tokenize(text: str, source: str = "<string>", runs: bool = False) -> list[tuple[str, int]]:
     """``(token, line)`` pairs of VRML text (comments and commas dropped); linear time.
     More than :data:`~..limits.MAX_VRML_TOKENS` tokens is an error, found before any
     token is made: where tokens begin and end is found in numpy (a string, whose end
     :func:`_strip` found, is one token), then each is one slice.  Line numbers are
-    exact, including strings that span lines."""
+    exact, including strings that span lines.
+
+    With ``runs``, a run of at least :data:`MIN_NUMBER_RUN` decimal numbers (of the
+    forms numpy converts exactly, see :func:`..obj._floats`) is one :class:`NumberRun`
+    token: no string is made for its numbers, and :func:`parse_nodes` converts them
+    in bulk when a field takes them (or quotes the first when the grammar allows no
+    number there)."""
     data = text.encode("utf-8", "surrogatepass")
     clean, spans = _strip(data, source)
     cls = np.frombuffer(clean.translate(_CLASSES), np.uint8)     # 0 token character, 1 separator, 2 bracket
@@ -198,21 +204,101 @@ def tokenize(text: str, source: str = "<string>") -> list[tuple[str, int]]:
     ends[word[at]] = np.flatnonzero(last) + 1
     if spans:
         ends[np.searchsorted(at, [q for q, _ in spans])] = [e for _, e in spans]
-    triples = zip(at.tolist(), ends.tolist(), _token_lines(clean, at))
+    runs_at: list = []
+    if runs and len(at) >= MIN_NUMBER_RUN:
+        at, ends, runs_at = _number_runs(clean, at, ends)
+    lines = _token_lines(clean, at)
     # (a million tuples would wake the cyclic garbage collector again and again: a third of
     # the time; they hold no cycles)
     collecting = gc.isenabled() and len(at) > 10_000
     if collecting:
         gc.disable()
     try:
+        # each token one slice, made in C (map and zip: no step of Python per token)
+        cuts = map(slice, at.tolist(), ends.tolist())
         if clean.isascii():
-            chars = clean.decode("ascii")
-            return [(chars[i:j], line) for i, j, line in triples]
-        # (tokens begin and end at ASCII bytes: whole characters)
-        return [(clean[i:j].decode("utf-8", "surrogatepass"), line) for i, j, line in triples]
+            out = list(zip(map(clean.decode("ascii").__getitem__, cuts), lines))
+        else:                  # (tokens begin and end at ASCII bytes: whole characters)
+            out = list(zip(map(_utf8, map(clean.__getitem__, cuts)), lines))
+        for k, run in runs_at:
+            out[k] = (run, out[k][1])
+        return out
     finally:
         if collecting:
             gc.enable()
+
+
+#: numbers in a row that :func:`tokenize` (``runs``) makes one token
+MIN_NUMBER_RUN = 16
+
+
+class NumberRun:
+    """A run of decimal numbers in the text, as one token: where its numbers are
+    (``clean[starts[k]:ends[k]]``), and their values, converted in bulk when asked."""
+
+    __slots__ = ("clean", "starts", "ends", "_values")
+
+    def __init__(self, clean: bytes, starts: np.ndarray, ends: np.ndarray, values=None):
+        self.clean, self.starts, self.ends, self._values = clean, starts, ends, values
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    def text(self, k: int = 0) -> str:
+        return self.clean[int(self.starts[k]):int(self.ends[k])].decode("ascii")
+
+    def __str__(self) -> str:                  # (as an error message quotes it: the first number)
+        return self.text(0)
+
+    def values(self) -> np.ndarray:
+        if self._values is None:
+            from .obj import _floats
+
+            u8 = np.frombuffer(self.clean, np.uint8)
+            self._values = _floats(u8, self.starts, self.ends)[0]
+        return self._values
+
+    def rest(self) -> "NumberRun | str":
+        """The run without its first number (a string when one is left)."""
+        if len(self) == 2:
+            return self.text(1)
+        v = None if self._values is None else self._values[1:]
+        return NumberRun(self.clean, self.starts[1:], self.ends[1:], v)
+
+
+def _number_runs(clean: bytes, at: np.ndarray, ends: np.ndarray):
+    """Tokens ``at``/``ends`` with each run of MIN_NUMBER_RUN or more decimal numbers
+    (of the exact fast forms) left as its first token only, and ``(index, NumberRun)``
+    for those: found in numpy, no string made."""
+    from .obj import _floats
+
+    u8 = np.frombuffer(clean, np.uint8)
+    lead = u8[at]
+    maybe = ((lead >= 48) & (lead <= 57)) | (lead == 43) | (lead == 45) | (lead == 46)
+    cand = np.flatnonzero(maybe)
+    if len(cand) < MIN_NUMBER_RUN:
+        return at, ends, []
+    ok = np.zeros(len(at), bool)
+    values = np.zeros(len(at))
+    values[cand], odd = _floats(u8, at[cand], ends[cand])
+    ok[cand] = ~odd
+    edge = np.flatnonzero(np.diff(np.r_[0, ok.astype(np.int8), 0]))
+    rs, re_ = edge[0::2], edge[1::2]
+    long = re_ - rs >= MIN_NUMBER_RUN
+    rs, re_ = rs[long], re_[long]
+    if not len(rs):
+        return at, ends, []
+    member = np.zeros(len(at) + 1, np.int32)
+    np.add.at(member, rs + 1, 1)
+    np.add.at(member, re_, -1)
+    keep = np.cumsum(member[:-1]) == 0                 # not inside a run (its first token stays)
+    index = np.cumsum(keep) - 1
+    out = [(int(index[a]), NumberRun(clean, at[a:b], ends[a:b], values[a:b])) for a, b in zip(rs.tolist(), re_.tolist())]
+    return at[keep], ends[keep], out
+
+
+def _utf8(b: bytes) -> str:
+    return b.decode("utf-8", "surrogatepass")
 
 
 def _token_lines(clean: bytes, at: np.ndarray) -> list[int]:
@@ -278,8 +364,15 @@ def decimal_run(tokens: list, i: int, n: int | None = None) -> tuple[int, np.nda
     while j < n:
         k = min(n, j + step)
         chunk = tokens[j:k]
-        bad = _NOT_DECIMAL_CHAR.search(" ".join(chunk))
-        stop = k if bad is None else j + " ".join(chunk)[:bad.start()].count(" ")
+        try:
+            joined = " ".join(chunk)
+        except TypeError:                  # a NumberRun (or the end): the run stops before it
+            k = j + next(q for q, t in enumerate(chunk) if type(t) is not str)
+            chunk = tokens[j:k]
+            joined = " ".join(chunk)
+            n = k
+        bad = _NOT_DECIMAL_CHAR.search(joined)
+        stop = k if bad is None else j + joined[:bad.start()].count(" ")
         try:
             values = np.array(tokens[j:stop], dtype=np.float64)
         except ValueError:                 # not numbers after all ("e5", "+", "1.2.3")
@@ -341,8 +434,12 @@ class _Parser:
     def next(self):
         if self.i >= self.n:
             raise InputError("unexpected end of the scene text", self.source, self.line())
+        tok = self.s[self.i]
+        if type(tok) is NumberRun:             # one number of a run (a DEF or USE name)
+            self.s[self.i] = tok.rest()
+            return tok.text(0)
         self.i += 1
-        return self.s[self.i - 1]
+        return tok
 
     def error(self, msg, line=None):
         raise InputError(msg, self.source, self.line() if line is None else line)
@@ -367,7 +464,7 @@ class _Parser:
             self.i += 1
             name = self.next()
             tok = self.peek()
-        if tok is None or not _NAME.match(tok):
+        if type(tok) is not str or not _NAME.match(tok):
             self.error(f"expected a node, got {shown(tok)}")
         self.i += 1
         if self.peek() != "{":
@@ -391,7 +488,7 @@ class _Parser:
                 self.error(f"the {shown(tok)} node that starts at line {line} is not closed")
             if f in ("ROUTE", "PROTO", "EXTERNPROTO"):
                 self.error(f"{f} is not supported in a face scene graph")
-            if not _NAME.match(f):
+            if type(f) is not str or not _NAME.match(f):
                 self.error(f"expected a field name in {shown(tok)}, got {shown(f)}")
             self.i += 1
             fields[f] = self.value()
@@ -415,6 +512,11 @@ class _Parser:
                     break
                 if tok is None:
                     self.error("a [ list is not closed")
+                if type(tok) is NumberRun:
+                    self.i += 1
+                    items.extend(tok.values().tolist())
+                    run += len(tok)
+                    continue
                 if run >= self.BULK_AFTER and self._numbers(items):
                     run = 0
                     continue
@@ -428,12 +530,16 @@ class _Parser:
             self.i += 1
             self.depth -= 1
             return items
-        if tok in ("DEF", "USE", "NULL") or (_NAME.match(tok) and s[self.i + 1] == "{"):
+        if tok in ("DEF", "USE", "NULL") or (type(tok) is str and _NAME.match(tok) and s[self.i + 1] == "{"):
             return self.node()
-        if _NUMBER.fullmatch(tok):
+        if type(tok) is NumberRun or _NUMBER.fullmatch(tok):
             nums = []
             while True:
                 tok = s[self.i]
+                if type(tok) is NumberRun:
+                    self.i += 1
+                    nums.extend(tok.values().tolist())
+                    continue
                 if tok is None or not _NUMBER.fullmatch(tok):
                     break
                 if len(nums) >= self.BULK_AFTER and self._numbers(nums):
@@ -446,7 +552,7 @@ class _Parser:
 
     def item(self):
         tok = self.s[self.i]
-        if tok in ("DEF", "USE", "NULL") or (_NAME.match(tok) and self.s[self.i + 1] == "{"):
+        if tok in ("DEF", "USE", "NULL") or (type(tok) is str and _NAME.match(tok) and self.s[self.i + 1] == "{"):
             return self.node()
         self.i += 1
         if _NUMBER.fullmatch(tok):
