@@ -107,3 +107,57 @@ def test_shared_nodes_are_walked_once_and_their_instances_are_bounded():
     assert has_face_set(nodes) and first_image_url(nodes) is None      # returns at once
     small = vrml.parse_nodes(vrml.tokenize("\n".join(text[:4])), "dag.wrl")
     assert len(vrml.triangle_meshes(small, "dag.wrl")) == 1 + 2 + 4 + 8   # each use is an instance
+
+
+# --------------------------------------------------------------------------- number runs in bulk
+
+def _outcome(text: str, runs: bool):
+    try:
+        nodes = vrml.parse_nodes(vrml.tokenize(text, "s.wrl", runs=runs), "s.wrl")
+        meshes = vrml.triangle_meshes(nodes, "s.wrl")
+    except InputError as e:
+        return "error", str(e)
+    return "ok", [(m.positions.tobytes(), m.triangles.tolist(), None if m.corner_uv is None else m.corner_uv.tobytes())
+                  for m in meshes], [n.type for n in nodes]
+
+
+_PIECES = ["1", "-2.5", "0x1F", "1e999", "nan", "e5", "1.2.3", "+", "-0", ".5", "5.", "1e-5", "12345678901234567890",
+           "DEF", "USE", "A", "[", "]", "{", "}", ",", "\n", "#c\n", '"s"', "Shape", "point", "TRUE", "-1", "0"]
+
+
+def test_number_runs_read_as_the_tokens_would():
+    """``tokenize(runs=True)`` makes a run of numbers one token; the parser must read
+    exactly what it reads from one token per number: the same meshes, or the same error
+    on the same line (generated scenes with long lists, mutated)."""
+    rng = np.random.default_rng(3)
+    grid = " ".join(f"{x} {y} {z}" for x in range(4) for y in range(3) for z in (0, 1, 2.5))
+    index = " ".join(f"{a} {a + 1} {a + 4} -1" for a in range(30))
+    base = (f"DEF A Transform {{ translation 1 2 3 children [ Shape {{ geometry IndexedFaceSet {{\n"
+            f" coord DEF C Coordinate {{ point [ {grid} ] }}\n coordIndex [ {index} ] }} }} ] }}\n"
+            f"Shape {{ geometry IndexedFaceSet {{ coord USE C coordIndex [ {index} ] }} }}\n")
+    compared = 0
+    for _ in range(400):
+        words = base.split(" ")
+        for _ in range(int(rng.integers(0, 4))):
+            k = int(rng.integers(0, len(words)))
+            op = rng.random()
+            if op < 0.5:
+                words.insert(k, str(rng.choice(_PIECES)))
+            elif op < 0.8:
+                words[k] = str(rng.choice(_PIECES))
+            else:
+                words.insert(k, " ".join(["7"] * int(rng.integers(15, 40))))
+        text = " ".join(words)
+        a, b = _outcome(text, True), _outcome(text, False)
+        assert a == b, text
+        compared += 1
+    assert compared == 400
+
+
+def test_number_runs_are_one_token_and_convert_exactly():
+    toks = vrml.tokenize("X { v [ " + " ".join(["0.1", "-2e3", "5.", ".25", "-0"] * 4) + " ] }", "s", runs=True)
+    assert [t for t, _ in toks][:4] == ["X", "{", "v", "["]
+    run = toks[4][0]
+    assert isinstance(run, vrml.NumberRun) and len(run) == 20 and str(run) == "0.1"
+    assert [float(t) for t in ["0.1", "-2e3", "5.", ".25", "-0"] * 4] == run.values().tolist()
+    assert np.signbit(run.values()[4])
