@@ -85,6 +85,8 @@ MAX_THROTTLED_ADDRESSES = 4096
 #: FDP digests of headers checked and accepted, kept so that a reconnection (or the
 #: same face from another server) is not checked again
 MAX_CHECKED_FDPS = 256
+#: times the bus is asked who holds a name before a header from another process is refused
+HOLDER_TRIES = 3
 #: messages from the bus kept for a sender whose header is still being checked
 MAX_PENDING_BUS_MESSAGES = 256
 #: the HTTP methods served (the page and the heads); any other is answered 405
@@ -571,10 +573,15 @@ class RoomServer:
         try:
             owner = self.owners.get(key)
             local = owner is not None and owner[0] is not None and not owner[0].closed
-            try:
-                holder = await asyncio.wait_for(self.bus.holder(room, name), BUS_TIMEOUT)
-            except Exception:                   # noqa: BLE001 - the bus cannot say: refuse (fail closed)
-                holder = None
+            holder = None
+            for attempt in range(HOLDER_TRIES):
+                try:
+                    holder = await asyncio.wait_for(self.bus.holder(room, name), BUS_TIMEOUT)
+                except Exception:               # noqa: BLE001 - the bus cannot say now: ask again, then refuse
+                    holder = None
+                if holder == origin:
+                    break
+                await asyncio.sleep(0.1 * 2 ** attempt)   # a claim may still be on its way to the bucket
             if holder != origin:
                 self.stats["bus_refused"] += 1
                 self.stats["bus_name_refused"] += 1
@@ -802,6 +809,14 @@ class RoomServer:
                 return None                     # no accepted header (refused, or not yet): ignored
             s = _Sender(c.room, c.name, c.header, self.id, c.key_hash, conn=c, last_data=time.monotonic())
             self._put_sender(s, "reconnected")  # back after a timeout
+            # the timeout released the name and the header on the bus: take them back, so
+            # that the other processes (which check who holds a name) follow again
+            try:
+                await asyncio.wait_for(self.bus.claim(c.room, c.name, c.key_hash, False), BUS_TIMEOUT)
+            except (asyncio.TimeoutError, Exception):      # noqa: BLE001 - the bus is away: it learns on its return
+                pass
+            self.bus.keep(c.room, c.name, bytes(s.header), [])
+            await self.bus.publish(c.room, c.name, bytes([proto.HEADER]) + s.header)
         data = bytes(data)
         self._access_unit(s, data, stamp)
         self.bus.keep(c.room, c.name, None, s.gop)

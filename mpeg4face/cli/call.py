@@ -50,6 +50,9 @@ def add_commands(sub) -> None:
     p.add_argument("--key", metavar="KEY.pem", help="... and this private key (default: in --cert)")
     p.add_argument("--exit-after", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--stats", metavar="STATS.json", help="write the server's counters here when it stops")
+    p.add_argument("--max-image-pixels", type=int, metavar="N",
+                   help="the pixel budget of any image in a participant's FDP, checked from the image's header "
+                   "before it is decoded (default 4194304: 2048x2048)")
     p.add_argument("--no-viewer", action="store_true",
                    help="do not serve the browser viewer (by default http://HOST:PORT/ROOM is a page that shows "
                    "the room's participants as glTF heads, animated live; the token, if any, goes after #token=)")
@@ -438,8 +441,13 @@ def cmd_serve(args) -> int:
     from ..net.bus import BusError, LocalBus, NatsBus
     from ..net.server import RoomServer
 
+    from ..decoder.limits import MAX_IMAGE_SIDE, MAX_WIRE_IMAGE_PIXELS
+
     host, port = _parse_listen(args.listen)
     _check_positive(args.exit_after, "--exit-after")
+    pixels = MAX_WIRE_IMAGE_PIXELS if args.max_image_pixels is None else args.max_image_pixels
+    if not 64 <= pixels <= MAX_IMAGE_SIDE ** 2:
+        raise InputError(f"must be 64 to {MAX_IMAGE_SIDE ** 2:,} pixels, not {pixels:,}", "--max-image-pixels")
     ssl_ctx = None
     if args.cert:
         import ssl
@@ -472,7 +480,7 @@ def cmd_serve(args) -> int:
         export = None
         if not args.no_viewer:
             from ..gltf_export import head_glb as export
-        server = RoomServer(bus, token, export=export)
+        server = RoomServer(bus, token, export=export, max_image_pixels=pixels)
         deadline = loop.time() + args.exit_after if args.exit_after else None
         starting = asyncio.ensure_future(server.start(host, port, ssl_ctx))
         stopping = asyncio.ensure_future(stop.wait())
