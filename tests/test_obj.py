@@ -143,3 +143,11 @@ def test_files_at_the_size_limit_are_refused_at_once(unit, words):
     cpu, err = _cpu(lambda: parse_obj(data, "big.obj"))
     assert err is not None and words in str(err)
     assert cpu < 1.5, cpu
+
+
+def test_a_long_first_line_is_the_error(tmp_path):
+    """(The fuzzer's seed 7: a 200,000-character first line raised numpy's ValueError.)"""
+    for data in (b"v" * 200_000 + b"\nv 1 2 3\n", b"x" * 70_000, b"v 1 2 3\n" + b"f" * 70_000):
+        with pytest.raises(InputError, match="characters; at most") as e:
+            parse_obj(data, "long.obj")
+        assert _result(parse_obj, data) == _result(_parse_obj_lines, data)

@@ -490,6 +490,45 @@ def test_vrml_surface_runs_are_refused_in_linear_time():
         assert time.process_time() - t0 < 1.5, unit
 
 
+def test_a_megabyte_line_of_numbers_is_refused_without_a_token_per_number():
+    """The fuzzer's slow seeds: a megabyte line of ``1 `` (786,000 numbers) where no run
+    of numbers may be, in a calibration VRML (top level, a node's field name) and in an
+    FDP node.  A calibration mesh's runs are one token now (no string per number)."""
+    from mpeg4face.decoder.errors import InputError
+    from mpeg4face.decoder.fdp.definition import parse_fdp
+    from mpeg4face.decoder.fdp.surface import parse_surface
+
+    line = b"1 " * 393_000
+    for data in (line, b"Shape { " + line + b"}", b"DEF " + line + b"Shape { }", b"Group { children [ " + line + b"] }"):
+        t0 = time.process_time()
+        with pytest.raises(InputError):
+            parse_surface(data, "line.wrl", ".wrl")
+        took = time.process_time() - t0
+        assert took < 1.5, (data[:20], took)          # measured 0.1-0.2 s of CPU (0.4-0.65 s before, loaded)
+    text = _fdp_prefix() + "  x " + line.decode() + "\n}\n"
+    t0 = time.process_time()
+    with pytest.raises(InputError, match="unexpected '1' in the FDP node"):
+        parse_fdp(text, "line.wrl")
+    assert time.process_time() - t0 < 1.5
+
+
+def test_a_point_field_at_the_size_limit_is_read_or_refused_at_once():
+    """32 MiB of numbers in a calibration mesh's point and coordIndex fields."""
+    from mpeg4face.decoder.errors import InputError
+    from mpeg4face.decoder.fdp.surface import parse_surface
+    from mpeg4face.decoder.limits import MAX_MESH_FILE_BYTES
+
+    head = b"Shape { geometry IndexedFaceSet { coord Coordinate { point [ "
+    for body in (head + b"1 " * ((MAX_MESH_FILE_BYTES - 100) // 2) + b"] } } }",
+                 head + b"0 0 0 1 0 0 0 1 0 ] } coordIndex [ " + b"0 1 2 -1 " * ((MAX_MESH_FILE_BYTES - 200) // 9)
+                 + b"] } }"):
+        assert len(body) <= MAX_MESH_FILE_BYTES
+        t0 = time.process_time()
+        with pytest.raises(InputError, match="tokens"):
+            parse_surface(body, "big.wrl", ".wrl")
+        assert time.process_time() - t0 < 1.5          # measured 0.4-0.55 s of CPU, loaded
+
+
 # --------------------------------------------------------------------- 5. Xface's XML FDP, in any encoding, after any prolog
 _XFACE = ('<xfdp>\n  <!--XFaceEd generated-->\n  <head><fapu ENS0="51" ES0="69" IRISD0="16" MNS0="30" MW0="50"/></head>\n'
           '  <fdp affects="alice.wrl_3" index="2395" name="2.1"></fdp>\n</xfdp>\n')

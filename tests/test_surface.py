@@ -53,3 +53,25 @@ def test_missing_and_unknown_files(tmp_path):
     (tmp_path / "x.ply").write_text("ply\n")
     with pytest.raises(InputError, match="unknown mesh format"):
         read_surface(tmp_path / "x.ply")
+
+
+@pytest.mark.parametrize("kind, mesh, pad", [
+    (".obj", TETRA.encode(), b"# " + b"x" * 1000 + b"\n"),
+    (".obj", TETRA.encode(), b"\n"),
+    (".obj", TETRA.encode(), b"usemtl a\ns 1\nvn 0 0 1\n"),
+    (".wrl", b"Shape { geometry IndexedFaceSet { coord Coordinate { point [ 0 0 0, 1 0 0, 0 1 0, 0 0 1 ] } "
+             b"coordIndex [ 0 2 1 -1 0 1 3 -1 1 2 3 -1 2 0 3 -1 ] } }\n", b"# " + b"x" * 1000 + b"\n"),
+])
+def test_a_mesh_padded_to_the_size_limit_is_read_at_once(kind, mesh, pad):
+    """An accepted read at the 32 MiB limit: the lines that are not read cost no step
+    of Python (a step per line took 1 to 6 s of CPU)."""
+    import time
+
+    from mpeg4face.decoder.fdp.surface import parse_surface
+    from mpeg4face.decoder.limits import MAX_MESH_FILE_BYTES
+
+    data = mesh + pad * ((MAX_MESH_FILE_BYTES - len(mesh)) // len(pad))
+    t0 = time.process_time()
+    s = parse_surface(data, "big" + kind, kind)
+    assert time.process_time() - t0 < 1.5
+    assert len(s.triangles) == 4 and len(s.positions) == 4

@@ -211,7 +211,7 @@ class _BulkReader:
             cutoff = start
         # the lines whose first word is read (v, vt, f, g, o, mtllib), by where that word
         # begins: found from the bytes that may begin one, with no step per line
-        self._after = np.r_[True, (cls[:cutoff - 1] - np.uint8(1)) <= 1]   # after a space or a line end
+        self._after = np.r_[True, (cls[:n - 1] - np.uint8(1)) <= 1]       # after a space or a line end
         p = self._first_words(_FIRST_LETTERS, cutoff)
         c0 = u8[p]
         lines = {}
@@ -264,7 +264,7 @@ class _BulkReader:
         ``letters`` (a table of bytes) begin that word."""
         u8, cls, n = self.u8, self.cls, self.n
         may = letters[u8[:cutoff]]
-        may &= self._after
+        may &= self._after[:cutoff]
         p = np.flatnonzero(may)
         del may
         lead = np.flatnonzero(cls[np.maximum(p - 1, 0)] == 1)
