@@ -111,8 +111,8 @@ def _floats(gb: np.ndarray, s: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, n
     """The numbers ``gb[s:e]`` of the form ``[+-](digits[.digits]|.digits)[(e|E)[+-]digits]``
     that a double represents as Python's ``float`` does (at most FAST_DIGITS digits,
     a power of ten up to 22: one exact product or quotient, correctly rounded), and a
-    mask of the others (to be read by ``float``).  In blocks, each a 2-D array of the
-    tokens' bytes."""
+    mask of the others (to be read by ``float``).  In blocks, a column of the tokens'
+    bytes at a time (a small state machine run over all tokens at once)."""
     values = np.zeros(len(s))
     odd = np.ones(len(s), bool)
     size = len(gb)
@@ -125,42 +125,44 @@ def _floats(gb: np.ndarray, s: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, n
         ok = (length >= 1) & (length <= 32)
         if not ok.any():
             continue
-        width = int(length[ok].max())
-        col = np.arange(width)
-        inside = col < length[:, None]
-        grid = gb[np.minimum(ms[:, None] + col, size - 1)]
-        digit = ((grid - np.uint8(48)) <= 9) & inside
-        is_e = ((grid | 0x20) == 101) & inside
-        has_e = is_e.any(axis=1)
-        ecol = np.where(has_e, np.argmax(is_e, axis=1), length)
-        mant = col < ecol[:, None]
-        dot = (grid == 46) & inside
-        mdig = digit & mant
-        md = mdig.sum(axis=1)
-        ndot = dot.sum(axis=1)
-        ok &= (md >= 1) & (md <= FAST_DIGITS) & (ndot <= 1) & ((dot & mant).sum(axis=1) == ndot)
-        ok &= (mdig | (dot & mant)).sum(axis=1) == np.minimum(ecol, length)        # nothing else before e
-        expo = inside & (col > ecol[:, None])
-        sign_col = ecol + 1
-        xsign = has_e & (sign_col < length)
-        sgn_ch = grid[np.arange(len(ss)), np.minimum(sign_col, width - 1)]
-        xsign &= (sgn_ch == 45) | (sgn_ch == 43)
-        xdig = digit & expo
-        xd = xdig.sum(axis=1)
-        ok &= ~has_e | ((xd >= 1) & (xd <= 4) & (xd + xsign == length - ecol - 1))
-        rank = np.cumsum(mdig[:, ::-1], axis=1)[:, ::-1] - 1
-        d = (grid - np.uint8(48)).astype(np.int64)
-        m = np.where(mdig, d * _IPOW10[np.clip(rank, 0, 18)], 0).sum(axis=1)
-        dotcol = np.where(ndot > 0, np.argmax(dot, axis=1), width)
-        frac = (mdig & (col > dotcol[:, None])).sum(axis=1)
-        xrank = np.cumsum(xdig[:, ::-1], axis=1)[:, ::-1] - 1
-        x = np.where(xdig, d * _IPOW10[np.clip(xrank, 0, 18)], 0).sum(axis=1)
-        e10 = np.where(xsign & (sgn_ch == 45), -x, x) - frac
+        count = len(ss)
+        m = np.zeros(count, np.int64)
+        md = np.zeros(count, np.int64)          # mantissa digits
+        frac = np.zeros(count, np.int64)        # of them after the dot
+        x = np.zeros(count, np.int64)
+        xd = np.zeros(count, np.int64)
+        state = np.zeros(count, np.int8)        # 0 mantissa, 1 after the dot, 2 after e, 3 after e's sign or digit
+        xneg = np.zeros(count, bool)
+        for c in range(int(length[ok].max())):
+            live = ok & (c < length)
+            ch = gb[np.minimum(ms + c, size - 1)]
+            dig = (ch - np.uint8(48)) <= 9
+            d = (ch - np.uint8(48)).astype(np.int64)
+            mant = live & dig & (state <= 1)
+            m = np.where(mant, m * 10 + d, m)
+            md += mant
+            frac += mant & (state == 1)
+            dot = live & (ch == 46)
+            ok &= ~dot | (state == 0)
+            is_e = live & ((ch | 0x20) == 101)
+            ok &= ~is_e | ((state <= 1) & (md > 0))
+            sign = live & ((ch == 45) | (ch == 43))
+            ok &= ~sign | (state == 2)
+            xneg |= sign & (ch == 45)
+            xdig = live & dig & (state >= 2)
+            x = np.where(xdig, x * 10 + d, x)
+            xd += xdig
+            ok &= ~live | dig | dot | is_e | sign
+            state = np.where(dot, 1, np.where(is_e, 2, np.where(sign | xdig, 3, state))).astype(np.int8)
+            ok &= md <= FAST_DIGITS
+            ok &= xd <= 4
+        ok &= (md >= 1) & ((state <= 1) | (xd >= 1))
+        e10 = np.where(xneg, -x, x) - frac
         ok &= (m <= 2 ** 53) & (np.abs(e10) <= 22)
         mf = m.astype(np.float64)
         v = np.where(e10 >= 0, mf * _POW10[np.clip(e10, 0, 22)], mf / _POW10[np.clip(-e10, 0, 22)])
-        values[a:a + len(ss)] = np.where(neg, -v, v)
-        odd[a:a + len(ss)] = ~ok
+        values[a:a + count] = np.where(neg, -v, v)
+        odd[a:a + count] = ~ok
     return values, odd
 
 
