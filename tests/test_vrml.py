@@ -161,3 +161,14 @@ def test_number_runs_are_one_token_and_convert_exactly():
     assert isinstance(run, vrml.NumberRun) and len(run) == 20 and str(run) == "0.1"
     assert [float(t) for t in ["0.1", "-2e3", "5.", ".25", "-0"] * 4] == run.values().tolist()
     assert np.signbit(run.values()[4])
+
+
+def test_repeated_tokens_share_one_tuple_and_read_the_same():
+    text = "X {\n v [ " + "1 " * 30_000 + "]\n w [ " + "1 2 " * 2_000 + "] }\n"
+    toks = vrml.tokenize(text, "s")
+    assert len(toks) == 4 + 30_000 + 3 + 4_000 + 2
+    assert toks[4] is toks[5] and toks[4] == ("1", 2)
+    assert toks[30_004:30_007] == [("]", 2), ("w", 3), ("[", 3)]
+    assert toks[30_007:30_011] == [("1", 3), ("2", 3), ("1", 3), ("2", 3)]
+    node = vrml.parse_nodes(toks, "s")[0]
+    assert node.get("v") == [1.0] * 30_000 and node.get("w") == [1.0, 2.0] * 2_000

@@ -208,6 +208,7 @@ def tokenize(text: str, source: str = "<string>", runs: bool = False) -> list[tu
     if runs and len(at) >= MIN_NUMBER_RUN:
         at, ends, runs_at = _number_runs(clean, at, ends)
     lines = _token_lines(clean, at)
+    same = _repeats(clean, at, ends, np.asarray(lines)) if len(at) > 10_000 else None
     # (a million tuples would wake the cyclic garbage collector again and again: a third of
     # the time; they hold no cycles)
     collecting = gc.isenabled() and len(at) > 10_000
@@ -215,17 +216,42 @@ def tokenize(text: str, source: str = "<string>", runs: bool = False) -> list[tu
         gc.disable()
     try:
         # each token one slice, made in C (map and zip: no step of Python per token)
+        if same is not None:                 # runs of one token repeated on a line: one tuple each
+            heads, counts = same
+            at, ends, lines = at[heads], ends[heads], [lines[k] for k in heads.tolist()]
         cuts = map(slice, at.tolist(), ends.tolist())
         if clean.isascii():
             out = list(zip(map(clean.decode("ascii").__getitem__, cuts), lines))
         else:                  # (tokens begin and end at ASCII bytes: whole characters)
             out = list(zip(map(_utf8, map(clean.__getitem__, cuts)), lines))
+        if same is not None:
+            out = list(itertools.chain.from_iterable(map(itertools.repeat, out, counts.tolist())))
         for k, run in runs_at:
             out[k] = (run, out[k][1])
         return out
     finally:
         if collecting:
             gc.enable()
+
+
+def _repeats(clean: bytes, at: np.ndarray, ends: np.ndarray, lines: list):
+    """Where runs of one token repeated on one line begin, and their lengths, when they
+    make the tokens fewer than a quarter (a megabyte line of ``1 ``): then each run is
+    one tuple, repeated in C (tuples are immutable: sharing one is invisible).  None
+    otherwise.  Tokens of up to 8 bytes are compared, packed into one integer."""
+    n = len(at)
+    length = ends - at
+    u8 = np.frombuffer(clean, np.uint8)
+    key = np.zeros(n, np.uint64)
+    for j in range(8):
+        byte = u8[np.minimum(at + j, len(u8) - 1)].astype(np.uint64) << np.uint64(8 * j)
+        key |= np.where(length > j, byte, np.uint64(0))
+    line = lines
+    same = (length[1:] <= 8) & (length[1:] == length[:-1]) & (key[1:] == key[:-1]) & (line[1:] == line[:-1])
+    heads = np.flatnonzero(np.r_[True, ~same])
+    if len(heads) * 4 > n:
+        return None
+    return heads, np.diff(np.r_[heads, n])
 
 
 #: numbers in a row that :func:`tokenize` (``runs``) makes one token
