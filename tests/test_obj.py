@@ -49,7 +49,7 @@ import random  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
-from mpeg4face.decoder.fdp.obj import _floats, _ints, _parse_obj_lines, parse_obj  # noqa: E402
+from mpeg4face.decoder.fdp.obj import _floats, _ints, _parse_obj_bulk, _parse_obj_lines, parse_obj  # noqa: E402
 from mpeg4face.decoder.limits import MAX_MESH_FILE_BYTES  # noqa: E402
 
 _WORDS = ["v", "vt", "f", "g", "o", "mtllib", "#", " ", "\t", "\n", "\r\n", "\r", "\x0b", "\x1f", "\u00a0", "\u3000",
@@ -99,7 +99,7 @@ def test_bulk_reading_is_the_line_by_line_reading():
     rng = random.Random(11)
     for _ in range(3000):
         data = _mutated_obj(rng)
-        assert _result(parse_obj, data) == _result(_parse_obj_lines, data), data
+        assert _result(_parse_obj_bulk, data) == _result(_parse_obj_lines, data), data
 
 
 def test_bulk_numbers_are_pythons():
@@ -150,4 +150,4 @@ def test_a_long_first_line_is_the_error(tmp_path):
     for data in (b"v" * 200_000 + b"\nv 1 2 3\n", b"x" * 70_000, b"v 1 2 3\n" + b"f" * 70_000):
         with pytest.raises(InputError, match="characters; at most") as e:
             parse_obj(data, "long.obj")
-        assert _result(parse_obj, data) == _result(_parse_obj_lines, data)
+        assert _result(_parse_obj_bulk, data) == _result(_parse_obj_lines, data)

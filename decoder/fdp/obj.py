@@ -52,7 +52,15 @@ def parse_obj(data: bytes, path: str = "<bytes>", polygons: bool = True) -> ObjM
     ``int``.  The result, and the first error in line order with its message, are
     those of the line-by-line reading, :func:`_parse_obj_lines`.  With ``polygons``
     False, each group's lists are left empty (a reader of the faces in bulk takes them
-    from ``_flat``: millions of Python lists cost a second)."""
+    from ``_flat``: millions of Python lists cost a second).  A file of fewer than
+    :data:`BULK_FROM_BYTES` is read line by line (numpy's fixed cost is more there)."""
+    if len(data) < BULK_FROM_BYTES:
+        return _parse_obj_lines(data, path)
+    return _parse_obj_bulk(data, path, polygons)
+
+
+def _parse_obj_bulk(data: bytes, path: str = "<bytes>", polygons: bool = True) -> ObjMesh:
+    """:func:`parse_obj` in bulk, whatever the size."""
     if not data.isascii():
         try:
             data.decode("utf-8", errors="strict")
@@ -61,6 +69,8 @@ def parse_obj(data: bytes, path: str = "<bytes>", polygons: bool = True) -> ObjM
     return _BulkReader(data, path, polygons).read()
 
 
+#: bytes of an OBJ from which it is read in bulk (below, line by line: the same result)
+BULK_FROM_BYTES = 16 * 1024
 #: decimal digits of a number (mantissa) that numpy converts; longer ones go to Python
 FAST_DIGITS = 18
 #: ASCII line breaks of ``str.splitlines`` besides ``\n`` (``\r\n`` is one break)
