@@ -82,8 +82,9 @@ def test_the_embedding_sample_shows_a_remote_participant(xvfb, three_senders, tm
     assert "showed cal (frame " in p.stderr and "frame None" not in p.stderr
     img = load_png(shot)
     h, w = img.shape[:2]
-    # the face, bottom right: its forehead (the mouth, lower down, shows white teeth once
-    # the personalised, textured head replaces the generic one mid-speech)
-    assert _skin(img[int(h * 0.62), 3 * w // 4]), img[int(h * 0.62), 3 * w // 4]
+    # the face, bottom right: between the eyes (higher up is the fringe: the stand-in's
+    # dark hair on a loaded machine, where the personalised head comes late; the mouth,
+    # lower down, shows white teeth once the textured head replaces the generic one)
+    assert _skin(img[int(h * 0.72), 3 * w // 4]), img[int(h * 0.72), 3 * w // 4]
     assert not _skin(img[h // 4, 3 * w // 4])                  # the host's own backdrop elsewhere
     assert img[h // 2, int(w * 0.325)][0] > 200                # the host's orange square still drawn
