@@ -49,7 +49,7 @@ import random  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
-from mpeg4face.decoder.fdp.obj import _floats, _ints, _parse_obj_bulk, _parse_obj_lines, parse_obj  # noqa: E402
+from mpeg4face.decoder.fdp.obj import decimal_floats, _ints, _parse_obj_bulk, _parse_obj_lines, parse_obj  # noqa: E402
 from mpeg4face.decoder.limits import MAX_MESH_FILE_BYTES  # noqa: E402
 
 _WORDS = ["v", "vt", "f", "g", "o", "mtllib", "#", " ", "\t", "\n", "\r\n", "\r", "\x0b", "\x1f", "\u00a0", "\u3000",
@@ -110,7 +110,7 @@ def test_bulk_numbers_are_pythons():
     gb = np.frombuffer((" ".join(toks) + " ").encode(), np.uint8)
     s = np.cumsum([0] + [len(t) + 1 for t in toks[:-1]])
     e = s + np.array([len(t) for t in toks])
-    values, odd = _floats(gb, s, e)
+    values, odd = decimal_floats(gb, s, e)
     assert (~odd).sum() > 10000
     for t, v in zip(np.array(toks)[~odd], values[~odd]):
         assert np.float64(float(t)).tobytes() == np.float64(v).tobytes(), t

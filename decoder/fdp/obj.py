@@ -31,7 +31,7 @@ class ObjMesh:
     mtllibs: list[str] = field(default_factory=list)
     #: the faces laid end to end in group order (corners, their counts per face, and
     #: texture-coordinate corners with -1 for none), when :func:`parse_obj` made them
-    _flat: tuple | None = field(default=None, repr=False, compare=False)
+    flat_faces: tuple | None = field(default=None, repr=False, compare=False)
 
 
 def read_obj(path: str | os.PathLike) -> ObjMesh:
@@ -52,7 +52,7 @@ def parse_obj(data: bytes, path: str = "<bytes>", polygons: bool = True) -> ObjM
     ``int``.  The result, and the first error in line order with its message, are
     those of the line-by-line reading, :func:`_parse_obj_lines`.  With ``polygons``
     False, each group's lists are left empty (a reader of the faces in bulk takes them
-    from ``_flat``: millions of Python lists cost a second).  A file of fewer than
+    from ``flat_faces``: millions of Python lists cost a second).  A file of fewer than
     :data:`BULK_FROM_BYTES` is read line by line (numpy's fixed cost is more there)."""
     if len(data) < BULK_FROM_BYTES:
         return _parse_obj_lines(data, path)
@@ -117,7 +117,7 @@ def _ints(gb: np.ndarray, s: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.
     return values, odd
 
 
-def _floats(gb: np.ndarray, s: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def decimal_floats(gb: np.ndarray, s: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The numbers ``gb[s:e]`` of the form ``[+-](digits[.digits]|.digits)[(e|E)[+-]digits]``
     that a double represents as Python's ``float`` does (at most FAST_DIGITS digits,
     a power of ten up to 22: one exact product or quotient, correctly rounded), and a
@@ -268,7 +268,7 @@ class _BulkReader:
         groups = groups[(cls[groups + 1] != 0) & (groups < bound)]
         groups, guv, flat = self._groups(part["f"], groups, *faces)
         mesh = ObjMesh(pos, uv, groups, guv, self._libs(part["lib"]))
-        mesh._flat = flat
+        mesh.flat_faces = flat
         return mesh
 
     def _first_words(self, letters: np.ndarray, cutoff: int) -> np.ndarray:
@@ -362,7 +362,7 @@ class _BulkReader:
         for j in range(width):
             has = np.flatnonzero(live & (count > j))
             sel = firsts[has] + j
-            values, odd = _floats(gb, ws[sel], we[sel])
+            values, odd = decimal_floats(gb, ws[sel], we[sel])
             for k in np.flatnonzero(odd).tolist():       # other forms: Python's float, until one fails
                 try:
                     values[k] = float(self._text(gb, ws[sel[k]], we[sel[k]]))

@@ -90,8 +90,8 @@ def surface_from_vrml(nodes: list, source: str, base_dir: str | None = None) -> 
 
 
 def _from_obj(obj, path: str, base_dir: str | None) -> Surface:
-    if obj._flat is not None:                 # the faces in bulk, in group order
-        corners, lengths, tcorners = obj._flat
+    if obj.flat_faces is not None:                 # the faces in bulk, in group order
+        corners, lengths, tcorners = obj.flat_faces
         tri = fan_triangles(corners, lengths)
         corner_uv = None
         if len(obj.texcoords) and len(tcorners) and tcorners.min() >= 0:

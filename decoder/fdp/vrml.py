@@ -164,7 +164,7 @@ def tokenize(text: str, source: str = "<string>", runs: bool = False) -> list[tu
     exact, including strings that span lines.
 
     With ``runs``, a run of at least :data:`MIN_NUMBER_RUN` decimal numbers (of the
-    forms numpy converts exactly, see :func:`..obj._floats`) is one :class:`NumberRun`
+    forms numpy converts exactly, see :func:`..obj.decimal_floats`) is one :class:`NumberRun`
     token: no string is made for its numbers, and :func:`parse_nodes` converts them
     in bulk when a field takes them (or quotes the first when the grammar allows no
     number there)."""
@@ -278,10 +278,10 @@ class NumberRun:
 
     def values(self) -> np.ndarray:
         if self._values is None:
-            from .obj import _floats
+            from .obj import decimal_floats
 
             u8 = np.frombuffer(self.clean, np.uint8)
-            self._values = _floats(u8, self.starts, self.ends)[0]
+            self._values = decimal_floats(u8, self.starts, self.ends)[0]
         return self._values
 
     def rest(self) -> "NumberRun | str":
@@ -296,7 +296,7 @@ def _number_runs(clean: bytes, at: np.ndarray, ends: np.ndarray):
     """Tokens ``at``/``ends`` with each run of MIN_NUMBER_RUN or more decimal numbers
     (of the exact fast forms) left as its first token only, and ``(index, NumberRun)``
     for those: found in numpy, no string made."""
-    from .obj import _floats
+    from .obj import decimal_floats
 
     u8 = np.frombuffer(clean, np.uint8)
     lead = u8[at]
@@ -306,7 +306,7 @@ def _number_runs(clean: bytes, at: np.ndarray, ends: np.ndarray):
         return at, ends, []
     ok = np.zeros(len(at), bool)
     values = np.zeros(len(at))
-    values[cand], odd = _floats(u8, at[cand], ends[cand])
+    values[cand], odd = decimal_floats(u8, at[cand], ends[cand])
     ok[cand] = ~odd
     edge = np.flatnonzero(np.diff(np.r_[0, ok.astype(np.int8), 0]))
     rs, re_ = edge[0::2], edge[1::2]
