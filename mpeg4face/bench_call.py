@@ -492,7 +492,8 @@ def soak_rows(minutes: float = 30.0) -> list[dict]:
 
 
 def call_rows(quick: bool = False) -> list[dict]:
-    """Every live-call row; ``quick``: short runs that only show the rows work (tests)."""
+    """Every live-call row; ``quick``: short runs that only show the rows work (tests;
+    the hostile peers' rows run in tests/test_hostile_peers.py instead)."""
     if quick:
         return latency_rows(4.0) + room_rows(3.0, 2.5, rounds=1) + relay_rows((4,), 3.0, processes=(1,)) + \
             soak_rows(1.0)
@@ -501,5 +502,8 @@ def call_rows(quick: bool = False) -> list[dict]:
     rows += room_rows(10.0)
     rows += relay_rows((4, 10, 16, 20, 24))
     rows += soak_rows(30.0)
+    from .bench_peers import peer_rows      # hostile peers: gaps and memory per participant
+
+    rows += peer_rows()
     return rows
 
