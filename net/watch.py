@@ -558,7 +558,7 @@ def page_hello(first) -> dict | None:
         return None
     try:
         doc = json.loads(first)
-    except ValueError:
+    except (ValueError, RecursionError):        # not JSON, or nested beyond the decoder's stack
         return None
     return doc if isinstance(doc, dict) else None
 

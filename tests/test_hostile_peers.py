@@ -411,3 +411,10 @@ def test_a_face_personalised_once_is_shared_by_every_receiver_of_the_process():
     strict = Receiver(background=False, max_image_pixels=1)
     strict.feed(proto.joined(0, meta, blob))
     assert strict.head_of("ann")[0] is not first.head_of("ann")[0]
+
+
+def test_a_page_hello_nested_beyond_the_json_decoders_stack_is_refused():
+    from mpeg4face.net.watch import page_hello
+
+    assert page_hello("[" * 60_000 + "]" * 60_000) is None
+    assert page_hello('{"token": "t"}') == {"token": "t"}
