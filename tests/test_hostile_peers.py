@@ -416,5 +416,5 @@ def test_a_face_personalised_once_is_shared_by_every_receiver_of_the_process():
 def test_a_page_hello_nested_beyond_the_json_decoders_stack_is_refused():
     from mpeg4face.net.watch import page_hello
 
-    assert page_hello("[" * 60_000 + "]" * 60_000) is None
+    assert page_hello("[" * 2000 + "]" * 2000) is None           # within the size limit
     assert page_hello('{"token": "t"}') == {"token": "t"}
