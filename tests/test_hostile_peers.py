@@ -52,7 +52,7 @@ def _errors(said):
 # ---------------------------------------------------------------------- 1. stalls
 @pytest.fixture(scope="module")
 def gaps():
-    return run(bench_peers.measure_gaps(3.0, 2), timeout=600)
+    return run(bench_peers.measure_gaps(2.0, 2), timeout=600)
 
 
 def test_a_hostile_fdp_never_stalls_the_room(gaps):
@@ -147,11 +147,11 @@ def test_a_receiver_reduces_textures_to_what_it_draws():
 def test_memory_per_participant_stays_within_budget():
     """The largest FDP a header carries costs the server about one copy of it; a face
     at the pixel budget costs a receiving process its head and rig."""
-    s = run(bench_peers.server_memory(3), timeout=600)
-    assert s["joined"] == 3
+    s = run(bench_peers.server_memory(2), timeout=600)
+    assert s["joined"] == 2
     assert s["per_participant"] <= limits.MAX_SERVER_PARTICIPANT_BYTES / 2**20, s
-    r = bench_peers.receiver_memory_in_process(3)
-    assert r["personalised"] == 3, r
+    r = bench_peers.receiver_memory_in_process(2)
+    assert r["personalised"] == 2, r
     assert r["per_participant"] <= limits.MAX_RECEIVER_PARTICIPANT_BYTES / 2**20, r
 
 

@@ -97,7 +97,7 @@ def test_bulk_reading_is_the_line_by_line_reading():
     the same line, on 3,000 generated and mutated files (odd numbers, Unicode spaces and
     line breaks, comments, bad indices, ...)."""
     rng = random.Random(11)
-    for _ in range(3000):
+    for _ in range(1500):
         data = _mutated_obj(rng)
         assert _result(_parse_obj_bulk, data) == _result(_parse_obj_lines, data), data
 

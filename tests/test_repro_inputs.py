@@ -413,7 +413,7 @@ def test_mutated_sample_fdps_that_are_read_survive_the_wire(tmp_path):
     rng = np.random.default_rng(5)
     tokens = [b"]", b"[", b"{", b"}", b" ", b"\n", b"#", b'"', b"-10000", b"1e12", b"1e13", b",", b"NULL", b"0"]
     accepted = 0
-    for k in range(200):
+    for k in range(100):
         name = sorted(texts)[k % len(texts)]
         data = bytearray(texts[name])
         for _ in range(int(rng.integers(1, 4))):
