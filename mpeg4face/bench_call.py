@@ -29,27 +29,10 @@ import time
 import numpy as np
 
 from .benchrows import row as _row
+from .benchrows import serve_process as _serve
+from .benchrows import stop_process as _stop
 
 SAMPLES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "samples")
-
-
-def _serve(*extra) -> tuple[subprocess.Popen, str]:
-    proc = subprocess.Popen([sys.executable, "-m", "mpeg4face", "serve", "--listen", "127.0.0.1:0", "--exit-after",
-                             "900", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    url = proc.stdout.readline().strip()
-    if not url.startswith("ws://"):
-        raise RuntimeError(proc.stderr.read())
-    return proc, url
-
-
-def _stop(proc) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
 
 
 def _speech_path() -> str:

@@ -34,6 +34,8 @@ import zlib
 import numpy as np
 
 from .benchrows import row as _row
+from .benchrows import serve_process
+from .benchrows import stop_process as stop
 
 SAMPLES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "samples")
 
@@ -131,24 +133,7 @@ def _pixel_bomb() -> bytes:
 
 # ---------------------------------------------------------------------- processes
 def serve(*extra) -> tuple[subprocess.Popen, str]:
-    proc = subprocess.Popen([sys.executable, "-m", "mpeg4face", "serve", "--listen", "127.0.0.1:0", "--exit-after",
-                             "900", "--no-viewer", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    url = proc.stdout.readline().strip()
-    if not url.startswith("ws://"):
-        proc.kill()
-        raise RuntimeError(proc.stderr.read())
-    return proc, url
-
-
-def stop(proc) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    return serve_process("--no-viewer", *extra)
 
 
 def rss_mb(pid: int) -> float:

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import statistics
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -41,3 +43,27 @@ def synthetic_fap_stream(frames: int, seed: int = 5) -> list[np.ndarray]:
         out[:, f.number - 1] = amp * (np.abs(wave) if f.unidirectional else wave)
     out[:, 4] = -250 - 150 * np.abs(np.sin(2 * np.pi * 1.3 * t))     # lower lip down: lips apart
     return list(out)
+
+
+def serve_process(*extra) -> tuple[subprocess.Popen, str]:
+    """A ``mpeg4face serve`` process on a free loopback port (``extra``: its options)
+    and its URL."""
+    proc = subprocess.Popen([sys.executable, "-m", "mpeg4face", "serve", "--listen", "127.0.0.1:0", "--exit-after",
+                             "900", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    url = proc.stdout.readline().strip()
+    if not url.startswith("ws://"):
+        proc.kill()
+        raise RuntimeError(proc.stderr.read())
+    return proc, url
+
+
+def stop_process(proc) -> None:
+    """Terminate ``proc`` (killed after 10 s)."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
