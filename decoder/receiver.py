@@ -59,6 +59,8 @@ __all__ = ["Receiver", "ParticipantView", "StreamHealth", "MessageSplitter", "LO
 LOST_AFTER = 0.5
 #: seconds a lost participant's face takes to return to neutral
 NEUTRAL_RETURN = 0.5
+#: how often a participant's latency percentiles are taken again (s)
+PERCENTILES_EVERY = 0.25
 #: seconds of history for the bit rate and the latency percentiles
 WINDOW = 5.0
 #: FAP 3 (open_jaw) beyond this (FAP units) counts as talking
@@ -139,6 +141,7 @@ class ParticipantView:
     sent_at: float | None           # the sender's clock at that frame (Unix seconds)
     health: StreamHealth
     key: tuple = ()                 # changes whenever the head changes (for GPU caches)
+    moment: tuple = ()              # what the pose depends on: equal moments, equal poses
 
     @property
     def positions(self) -> np.ndarray:
@@ -172,6 +175,8 @@ class _Participant:
     last_talk: float = -1e9
     pose_cache: tuple = (None, None)
     fdp_digest: str = ""
+    decoded: int = 0                    # frames decoded since it joined (arrivals' cursor)
+    percentiles: tuple = (-1e18, None, None, None, None)   # (when, latency p50, p95, presented p50, p95), ms
 
 
 class MessageSplitter:
@@ -205,8 +210,8 @@ class MessageSplitter:
 def _percentiles(values) -> tuple[float | None, float | None]:
     if not values:
         return None, None
-    a = np.asarray(values, float)
-    return float(np.percentile(a, 50)), float(np.percentile(a, 95))
+    p50, p95 = np.percentile(np.asarray(values, float), (50, 95))
+    return float(p50), float(p95)
 
 
 class Receiver:
@@ -440,6 +445,7 @@ class Receiver:
                                   p.rig)
         sent = p.meta.start + number / p.meta.fps
         p.frames.append((sent, number, values))
+        p.decoded += 1
         self._fresh.setdefault(p.name, collections.deque(maxlen=MAX_KEPT_FRAMES)).append((number, sent, values))
         if self._record is True or p.name in self._record:
             rec = self._records.setdefault(p.name, [])
@@ -495,8 +501,13 @@ class Receiver:
             span = max(span, (len(p.wire) - 1) / p.meta.fps)
         h.bit_rate = 8.0 * sum(w[1] for w in p.wire) / span if p.wire else 0.0
         h.payload_bit_rate = 8.0 * sum(w[2] for w in p.wire) / span if p.wire else 0.0
-        h.latency_p50_ms, h.latency_p95_ms = _percentiles([v for t, v in p.latency if t >= now - WINDOW])
-        h.presented_p50_ms, h.presented_p95_ms = _percentiles([v for t, v in p.presented if t >= now - WINDOW])
+        at = p.percentiles[0]
+        if not 0.0 <= now - at < PERCENTILES_EVERY:
+            # a render loop asks for the health every frame: the percentiles are taken
+            # again at most every PERCENTILES_EVERY seconds
+            p.percentiles = (now, *_percentiles([v for t, v in p.latency if t >= now - WINDOW]),
+                             *_percentiles([v for t, v in p.presented if t >= now - WINDOW]))
+        _, h.latency_p50_ms, h.latency_p95_ms, h.presented_p50_ms, h.presented_p95_ms = p.percentiles
         h.idle_s = max(0.0, now - p.last_data)
         if p.state == "live" and h.idle_s > LOST_AFTER:
             p.state = "lost"
@@ -506,6 +517,19 @@ class Receiver:
         h.talking = now - p.last_talk < 0.3
         h.personalised = p.personalised
         return h
+
+    def arrivals(self, name: str, since: int = 0) -> tuple[int, list[float]]:
+        """``(cursor, sender times (s))`` of the frames of ``name`` decoded since
+        ``cursor`` was ``since`` (the last MAX_KEPT_FRAMES; all of them after a
+        reconnection).  Unlike :meth:`take` it takes nothing: a render loop can wake on
+        it while the host takes the frames."""
+        with self._lock:
+            p = self._by_name.get(name)
+            if p is None:
+                return 0, []
+            n = p.decoded
+            k = len(p.frames) if n < since else min(n - since, len(p.frames))
+            return n, [p.frames[i][0] for i in range(len(p.frames) - k, len(p.frames))]
 
     def take(self, name: str) -> list[tuple[int, float, np.ndarray]]:
         """The frames of ``name`` decoded since the last call, in order: ``(frame number,
@@ -566,13 +590,33 @@ class Receiver:
             snap = None if p is None else self._snapshot(p, now)
         return None if snap is None else self._finish_view(snap)
 
-    def views(self, now: float | None = None) -> list[ParticipantView]:
-        """Every participant present, by name."""
+    def views(self, now: float | None = None, pose: bool = True) -> list[ParticipantView]:
+        """Every participant present, by name.  ``pose=False``: a view's pose is None
+        unless it is the one last computed for its moment (:meth:`pose_view` computes
+        it): a render loop that draws only some of them poses only those."""
         now = self.clock() if now is None else now
         with self._lock:
             self._expire(now)
             snaps = [self._snapshot(self._by_name[n], now) for n in sorted(self._by_name)]
-        return [self._finish_view(s) for s in snaps]
+        return [self._finish_view(s, pose) for s in snaps]
+
+    def pose_view(self, view: ParticipantView) -> ParticipantView:
+        """``view`` with its pose (itself if it has one); without one still if its
+        participant has left or has a new head since."""
+        if view.pose is not None:
+            return view
+        with self._lock:
+            p = self._by_name.get(view.name)
+            if p is None or not view.moment or p.generation != view.moment[2]:
+                return view
+            rig, cache = p.rig, p.pose_cache
+        if cache[0] == view.moment:
+            return dataclasses.replace(view, pose=cache[1])
+        got = rig.pose(view.values)
+        with self._lock:
+            if p.generation == view.moment[2]:
+                p.pose_cache = (view.moment, got)
+        return dataclasses.replace(view, pose=got)
 
     def _expire(self, now: float) -> None:
         for p in list(self._by_name.values()):
@@ -604,16 +648,18 @@ class Receiver:
         key = (frame, fade, p.generation)
         return p, p.head, p.rig, values * fade, frame, sent, h, key, p.pose_cache
 
-    def _finish_view(self, snap: tuple) -> ParticipantView:
+    def _finish_view(self, snap: tuple, pose: bool = True) -> ParticipantView:
         p, head, rig, values, frame, sent, h, key, cache = snap
         if cache[0] == key:
-            pose = cache[1]
-        else:
-            pose = rig.pose(values)
+            got = cache[1]
+        elif pose:
+            got = rig.pose(values)
             with self._lock:
                 if p.generation == key[2]:
-                    p.pose_cache = (key, pose)
-        return ParticipantView(p.name, head, pose, values, frame, sent, h, (p.name, key[2]))
+                    p.pose_cache = (key, got)
+        else:
+            got = None
+        return ParticipantView(p.name, head, got, values, frame, sent, h, (p.name, key[2]), key)
 
     def wait_personalised(self, timeout: float = 30.0) -> bool:
         """Wait until every present participant's head is ready (tests, screenshots)."""

@@ -6,6 +6,7 @@ Matrices are numpy ``(4, 4)`` arrays in the column-vector convention
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 
@@ -38,8 +39,9 @@ class Camera:
         return np.asarray(self.target) + self.distance * d
 
     def view_matrix(self) -> np.ndarray:
-        m = matrix44.create_look_at(self.position, np.asarray(self.target, float), np.array([0.0, 1.0, 0.0]))
-        return np.asarray(m, dtype=np.float64).T
+        t = np.asarray(self.target, float)
+        return _look_at(float(t[0]), float(t[1]), float(t[2]), float(self.distance), float(self.yaw),
+                        float(self.pitch)).copy()
 
     def projection_matrix(self, aspect: float) -> np.ndarray:
         near = max(self.distance * 0.05, 1e-3)
@@ -62,6 +64,14 @@ class Camera:
         clip = (self.projection_matrix(w / h) @ self.view_matrix() @ p.T).T
         ndc = clip[:, :3] / clip[:, 3:4]
         return np.c_[(ndc[:, 0] + 1) * 0.5 * w, (1 - ndc[:, 1]) * 0.5 * h, (ndc[:, 2] + 1) * 0.5]
+
+
+@functools.lru_cache(maxsize=256)
+def _look_at(tx: float, ty: float, tz: float, distance: float, yaw: float, pitch: float) -> np.ndarray:
+    """The view matrix of a camera (a render loop asks for the same one every frame)."""
+    cam = Camera((tx, ty, tz), distance, yaw, pitch)
+    m = matrix44.create_look_at(cam.position, np.array([tx, ty, tz]), np.array([0.0, 1.0, 0.0]))
+    return np.asarray(m, dtype=np.float64).T
 
 
 def gl_bytes(m: np.ndarray) -> bytes:

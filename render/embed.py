@@ -41,12 +41,15 @@ class ParticipantRenderer:
         return got[1], got[2]
 
     def draw(self, view, viewport: tuple[int, int, int, int], camera: Camera | None = None,
-             backdrop: bool = True, framebuffer: moderngl.Framebuffer | None = None, clear: bool = True) -> None:
+             backdrop: bool = True, framebuffer: moderngl.Framebuffer | None = None, clear: bool = True,
+             fringe: bool = True) -> None:
         """Draw ``view`` (a :class:`~mpeg4face.decoder.receiver.ParticipantView`) into
         ``framebuffer`` (default: the bound one) at ``viewport`` = (x, y, width,
         height) pixels from the bottom-left; ``camera`` defaults to a front view framing
         the participant's head.  ``clear=False``: the caller has cleared the viewport's
-        depth (with the backdrop, every pixel of the viewport is drawn anyway)."""
+        depth (with the backdrop, every pixel of the viewport is drawn anyway).
+        ``fringe=False``: without multisampling, the hair without its soft fringe
+        (cheaper; for pictures drawn small)."""
         scene, home = self.scene(view)
         entry = self._scenes[view.name]
         pose_key = (view.frame, id(view.pose))
@@ -58,7 +61,8 @@ class ParticipantRenderer:
         x, y, w, h = (int(v) for v in viewport)
         if clear:
             fbo.clear(0.0, 0.0, 0.0, 1.0, depth=1.0, viewport=(x, y, w, h))
-        scene.draw(camera or home, (w, h), EyeState(*view.pose.pupil_scale), backdrop=backdrop, origin=(x, y))
+        scene.draw(camera or home, (w, h), EyeState(*view.pose.pupil_scale), backdrop=backdrop, origin=(x, y),
+                   fringe=fringe)
 
     def has_scene(self, view) -> bool:
         """Whether ``view``'s head is ready here (else the next draw builds its GL objects)."""

@@ -21,6 +21,9 @@ MIN_ALPHA = {"hair": 0.85, "eyebrows": 0.3, "eyelashes": 0.0}
 WIDTH = {"hair": (0.55, 0.95), "eyebrows": (0.25, 0.55), "eyelashes": (0.3, 0.6)}
 OPACITY = {"hair": 1.0, "eyebrows": 0.8, "eyelashes": 0.8}
 ALPHA_CUT = 0.5
+#: the cards are sorted again when the head's anchors have moved by this fraction of
+#: its size relative to the camera (about a degree of head rotation)
+SORT_TOLERANCE = 0.01
 GL_SAMPLE_ALPHA_TO_COVERAGE = 0x809E
 GL_SAMPLE_ALPHA_TO_ONE = 0x809F
 #: coiled cuts: rings instead of strands (their cards run every way), and less shine
@@ -68,10 +71,25 @@ class ProxyLayer:
             binding[:, 15] = _on_border(p)
             static = ctx.buffer(binding.tobytes())
             uv = ctx.buffer(np.ascontiguousarray(p.uv, "f4").tobytes())
-            ibo = ctx.buffer(np.ascontiguousarray(p.triangles, "i4").tobytes(), dynamic=True)
-            vao = ctx.vertex_array(self.program, [(static, *VERTEX_FORMAT), (uv, "2f", "in_uv")],
-                                   index_buffer=ibo, index_element_size=4, skip_errors=True)
-            self._items.append((p, rng, static, uv, ibo, vao))
+            # two index buffers: the triangles front to back (opaque pass) and back to
+            # front (the blended fringe), written when the order changes
+            ibos = tuple(ctx.buffer(np.ascontiguousarray(p.triangles, "i4").tobytes(), dynamic=True)
+                         for _ in range(2))
+            vaos = tuple(ctx.vertex_array(self.program, [(static, *VERTEX_FORMAT), (uv, "2f", "in_uv")],
+                                          index_buffer=ibo, index_element_size=4, skip_errors=True)
+                         for ibo in ibos)
+            self._items.append((p, rng, static, uv, ibos, vaos))
+        # a few head vertices far apart under the proxies: while they stay put relative to
+        # the camera, the cards' depth order is kept (talking moves the jaw, not the scalp)
+        refs = np.unique(np.concatenate([p.refs.ravel() for p in self.proxies])) if self.proxies \
+            else np.zeros(1, int)
+        rest = np.asarray(head.positions, float)[refs]
+        self._anchors = refs[np.unique([rest[:, 0].argmin(), rest[:, 0].argmax(), rest[:, 1].argmax(),
+                                        rest[:, 2].argmin(), rest[:, 2].argmax()])]
+        span = float(np.ptp(rest, axis=0).max()) if len(rest) else 1.0
+        self._order_tolerance = SORT_TOLERANCE * max(span, 1e-9)
+        self._sorted_for = None                  # the anchors relative to the camera at the last sort
+        self.sorts = 0                           # depth sorts done (the single-sampled path)
         self._head_positions = None
         self._scales = None
         self.set_positions(head.positions)
@@ -133,12 +151,14 @@ class ProxyLayer:
         as :attr:`set` orders them (numpy: what the vertex shader computes)."""
         return self.set.pose(self._head_positions)[0]
 
-    def draw(self, view: np.ndarray, proj: bytes) -> None:
+    def draw(self, view: np.ndarray, proj: bytes, fringe: bool = True) -> None:
         """Draw into the bound framebuffer; ``view``: the camera's 4x4 view matrix.
         Multisampled: one pass, alpha to coverage (order independent: the scene draws it
         before the head, so that the depth test rejects the scalp under it early).
         Single-sampled: an opaque pass (alpha >= 0.5, depth written, front to back), then
-        the fringe blended back to front without writing depth."""
+        the fringe blended back to front without writing depth; ``fringe=False``: the
+        hair's opaque pass alone, no sort (the brows and lashes, mostly fringe, keep
+        theirs in the last order sorted)."""
         from .camera import gl_bytes
 
         ctx = self.ctx
@@ -153,7 +173,8 @@ class ProxyLayer:
         passes = (2,) if coverage else (0, 1)
         self.head_texture.use(location=HEAD_TEXTURE_UNIT)
         prog["u_head"].value = HEAD_TEXTURE_UNIT
-        posed = None if coverage else self.posed()
+        if not coverage and fringe:
+            self._sort(eye)
         for pass_ in passes:
             prog["u_pass"].value = pass_
             if pass_ == 2:
@@ -165,16 +186,9 @@ class ProxyLayer:
                 ctx.blend_func = (moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA, moderngl.ONE,
                                   moderngl.ONE_MINUS_SRC_ALPHA)
                 ctx.fbo.depth_mask = False
-            for (p, rng, _, _, ibo, vao), scale, colour in zip(self._items, self._scales, self.colours):
-                if pass_ != 2:
-                    # the two-pass path sorts: front to back for the opaque pass, back to
-                    # front for the blended fringe (alpha to coverage needs no order, and
-                    # software GL gains nothing from sorting it)
-                    rel = posed[rng] - eye
-                    vd = np.einsum("ij,ij->i", rel, rel)
-                    depth = vd[p.triangles].sum(axis=1)
-                    order = np.argsort(depth if pass_ == 0 else -depth)
-                    ibo.write(np.ascontiguousarray(p.triangles[order], "i4"))
+            for (p, _, _, _, _, vaos), scale, colour in zip(self._items, self._scales, self.colours):
+                if pass_ == 1 and not fringe and p.kind == "hair":
+                    continue                    # small pictures: the hair's opaque cards only
                 prog["u_scale"].value = float(scale)
                 prog["u_color"].value = colour
                 prog["u_strands"].value = STRANDS[p.kind]
@@ -186,7 +200,9 @@ class ProxyLayer:
                 if CULL.get(p.kind):
                     ctx.enable(moderngl.CULL_FACE)
                     ctx.cull_face = CULL[p.kind]
-                vao.render(moderngl.TRIANGLES)
+                # the opaque pass front to back, the fringe back to front (alpha to
+                # coverage needs no order: either buffer)
+                vaos[1 if pass_ == 1 else 0].render(moderngl.TRIANGLES)
                 ctx.disable(moderngl.CULL_FACE)
             if pass_ == 2:
                 ctx.disable_direct(GL_SAMPLE_ALPHA_TO_COVERAGE)
@@ -195,9 +211,27 @@ class ProxyLayer:
         ctx.disable(moderngl.BLEND)
         ctx.cull_face = 'back'
 
+    def _sort(self, eye: np.ndarray) -> None:
+        """Order the cards' triangles by distance from ``eye`` (model space) for the
+        two-pass path, unless the head has hardly moved relative to it since the last
+        sort (then the order stands: one sort serves many frames and both passes)."""
+        where = self._head_positions[self._anchors] - eye
+        if self._sorted_for is not None and np.abs(where - self._sorted_for).max() <= self._order_tolerance:
+            return
+        posed = self.posed()
+        for p, rng, _, _, ibos, _ in self._items:
+            rel = posed[rng] - eye
+            vd = np.einsum("ij,ij->i", rel, rel)
+            order = np.argsort(vd[p.triangles].sum(axis=1))
+            near_first = np.ascontiguousarray(p.triangles[order], "i4")
+            ibos[0].write(near_first)
+            ibos[1].write(np.ascontiguousarray(near_first[::-1]))
+        self._sorted_for = where
+        self.sorts += 1
+
     def release(self) -> None:
-        for _, _, static, uv, ibo, vao in self._items:
-            for obj in (vao, static, uv, ibo):
+        for _, _, static, uv, ibos, vaos in self._items:
+            for obj in (*vaos, static, uv, *ibos):
                 obj.release()
         self.head_texture.release()
         self.program.release()

@@ -17,6 +17,7 @@ upscaled on screen), when it runs over, and raises them again when there is room
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -41,6 +42,8 @@ BACKGROUND = (0.08, 0.08, 0.1, 1.0)
 #: how often a tile's stats line (bit rate, latency, lost) is set again: its text
 #: changes nearly every frame, and each change is a text rendering and an upload
 STATS_EVERY_S = 0.5
+#: frames whose time per tile sets how many tiles a frame may draw
+TILE_TIMES = 25
 #: the quality levels, best first: (multisampling samples, render scale of the tiles)
 LEVELS = ((4, 1.0), (2, 1.0), (0, 1.0), (0, 0.8), (0, 0.65), (0, 0.5))
 #: the window's default frame-time budget (ms): a frame drawn from the newest data and
@@ -87,7 +90,15 @@ def _health_line(h) -> str:
 
 
 def _percentile(values, q: float) -> float:
-    return float(np.percentile(np.asarray(values, float), q)) if len(values) else 0.0
+    """``np.percentile``'s linear percentile, in plain Python (the render loop asks for
+    one of a few dozen values every frame: numpy's overhead would be most of it)."""
+    if not len(values):
+        return 0.0
+    v = sorted(float(x) for x in values)
+    k = (len(v) - 1) * q / 100.0
+    f = int(k)
+    c = min(f + 1, len(v) - 1)
+    return v[f] + (v[c] - v[f]) * (k - f)
 
 
 # ---------------------------------------------------------------------- the budget
@@ -200,6 +211,7 @@ class DrawStats:
     tiles_drawn: int = 0
     heads_built: int = 0
     composed: bool = False
+    tiles_waiting: int = 0              # tiles with a new picture left for the next frame (the limit)
 
 
 class RoomCanvas:
@@ -211,15 +223,19 @@ class RoomCanvas:
     multisampling at full scale, else into a :class:`~.target.TileTarget` that is
     resolved and put in its place.  Each picture is the page with the labels over it."""
 
-    def __init__(self, ctx: moderngl.Context, size: tuple[int, int], samples: int = 4, scale: float = 1.0):
+    def __init__(self, ctx: moderngl.Context, size: tuple[int, int], samples: int = 4, scale: float = 1.0,
+                 stats_every_s: float = STATS_EVERY_S):
         self.ctx = ctx
         self.size = (max(1, int(size[0])), max(1, int(size[1])))
+        self.stats_every_s = float(stats_every_s)      # how often a tile's statistics line is set again (s)
         self.samples = samples if samples > 1 else 0
         self.scale = float(scale)
         self.faces = ParticipantRenderer(ctx)
         self.stats = DrawStats()
         self._labels: dict[tuple, Hud] = {}
         self._shown: dict[str, int | None] = {}
+        self._last_shown: list[tuple[str, int]] = []     # (name, frame) the last draw drew
+        self._tile_sent: dict[str, float] = {}          # name -> the sender's time of the frame it shows (s)
         self._targets: dict[str, TileTarget] = {}       # name -> its tile target (multisampled or scaled)
         self._content: dict[str, tuple] = {}            # name -> what its place in the page shows
         self._page_holds = None                         # the layout and quality the page was drawn for
@@ -263,7 +279,7 @@ class RoomCanvas:
     # ---- what to draw ----------------------------------------------------------------
     def _stats_line(self, name: str, health, now: float) -> str:
         got = self._stats_text.get(name)
-        if got is None or now - got[0] >= STATS_EVERY_S:
+        if got is None or now - got[0] >= self.stats_every_s:
             got = self._stats_text[name] = (now, _health_line(health))
         return got[1]
 
@@ -276,7 +292,8 @@ class RoomCanvas:
         now = time.monotonic()
         tiles, labels = [], []
         for view, (x, y, tw, th) in zip(views, rects):
-            tiles.append((view.name, (x, y, tw, th), (view.key, view.frame, id(view.pose))))
+            # what the tile shows: its head and its pose's moment (or the pose itself)
+            tiles.append((view.name, (x, y, tw, th), (view.key, view.moment or (view.frame, id(view.pose)))))
             hl = view.health
             talking = hl.talking and hl.state == "live"
             labels.append(((view.name, "name", talking), (view.name + ("  speaking" if talking else ""),),
@@ -328,7 +345,8 @@ class RoomCanvas:
             self.faces.draw(view, (x, y, tw, th), framebuffer=self.page, clear=False)
             return
         target = self._target(view.name, (max(1, round(tw * self.scale)), max(1, round(th * self.scale))))
-        self.faces.draw(view, (0, 0, *target.size), framebuffer=target.framebuffer)
+        # a tile drawn small leaves out the hair's soft fringe (a pass and a depth sort)
+        self.faces.draw(view, (0, 0, *target.size), framebuffer=target.framebuffer, fringe=self.scale >= 1.0)
         target.resolve()
         ctx = self.ctx
         self.page.use()
@@ -349,11 +367,16 @@ class RoomCanvas:
         return hud
 
     def draw(self, views: list, title: str | None = None, status: str | None = None,
-             framebuffer: moderngl.Framebuffer | None = None) -> moderngl.Framebuffer:
+             framebuffer: moderngl.Framebuffer | None = None, limit: int | None = None,
+             pose=None) -> moderngl.Framebuffer:
         """Draw the tiles whose picture changed, then the picture (the tiles and the
         labels over them) into ``framebuffer`` (default: :attr:`output`, which
-        :meth:`read` reads); ``status``: a second line under the title.  Returns that
-        framebuffer."""
+        :meth:`read` reads); ``status``: a second line under the title.  ``limit``: at
+        most this many tiles now, those showing the oldest frames first (the others keep
+        their picture and stay :meth:`pending`; a new layout draws them all).
+        ``pose``: gives a view without a pose its pose (``Receiver.pose_view``), called
+        only for the tiles drawn; a tile whose view still has none keeps its picture.
+        Returns that framebuffer."""
         ctx = self.ctx
         plan = self._plan(views, title, status)
         tiles, labels = plan
@@ -366,14 +389,31 @@ class RoomCanvas:
             self.page.clear(*BACKGROUND, depth=1.0)
             self._content.clear()
             self._page_holds = holds
+            limit = None
         by_name = {v.name: v for v in views}
-        for name, rect, content in tiles:
-            if self._content.get(name) != content:
-                view = by_name[name]
-                stats.heads_built += int(not self.faces.has_scene(view))
-                self._draw_tile(view, rect, first=not stats.tiles_drawn)
-                self._content[name] = content
-                stats.tiles_drawn += 1
+        changed = [t for t in tiles if self._content.get(t[0]) != t[2]]
+        if limit is not None and len(changed) > max(1, limit):
+            # the tiles that have waited longest: those showing the oldest sender time
+            changed.sort(key=lambda t: self._tile_sent.get(t[0], -math.inf))
+            stats.tiles_waiting = len(changed) - max(1, limit)
+            changed = changed[:max(1, limit)]
+        shown = []
+        for name, rect, content in changed:
+            view = by_name[name]
+            if view.pose is None and pose is not None:
+                view = pose(view)
+            if view.pose is None:
+                stats.tiles_waiting += 1
+                continue
+            stats.heads_built += int(not self.faces.has_scene(view))
+            self._draw_tile(view, rect, first=not stats.tiles_drawn)
+            self._content[name] = content
+            sent = view.sent_at if view.sent_at is not None else -math.inf
+            self._tile_sent[name] = sent
+            stats.tiles_drawn += 1
+            if view.frame is not None:
+                shown.append((name, view.frame))
+        self._last_shown = shown
         present = {name for name, _, _ in tiles}
         for name in [n for n in self._targets if n not in present]:
             self._targets.pop(name).release()
@@ -383,6 +423,8 @@ class RoomCanvas:
             self.faces.forget(name)
         for name in [n for n in self._stats_text if n not in present]:
             del self._stats_text[name]
+        for name in [n for n in self._tile_sent if n not in present]:
+            del self._tile_sent[name]
         # the picture: the page, the labels over it
         fbo = framebuffer or self.output
         ctx.copy_framebuffer(fbo, self.page)
@@ -398,18 +440,21 @@ class RoomCanvas:
             hud.draw((w, h), at=at)
         for key in [k for k in self._labels if k not in used and not k[0]]:
             self._labels.pop(key).release()          # "waiting" once someone came, and the like
-        self._composed = (plan, self.samples, self.scale, self.size)
+        # a picture with tiles left waiting is not the plan's: still pending
+        self._composed = None if stats.tiles_waiting else (plan, self.samples, self.scale, self.size)
         self.stats = stats
         check_gl_error(ctx, "drawing the room")
         return fbo
 
-    def newly_shown(self, views: list) -> list[tuple[str, int]]:
-        """(name, frame) of the views whose frame changed since the last call."""
+    def newly_shown(self) -> list[tuple[str, int]]:
+        """(name, frame) of the tiles the last :meth:`draw` drew with a new frame."""
         out = []
-        for v in views:
-            if v.frame is not None and self._shown.get(v.name) != v.frame:
-                out.append((v.name, v.frame))
-            self._shown[v.name] = v.frame
+        for name, frame in self._last_shown:
+            if self._shown.get(name) != frame:
+                out.append((name, frame))
+            self._shown[name] = frame
+        for name in [n for n in self._shown if n not in self._tile_sent]:
+            del self._shown[name]
         return out
 
     def read(self) -> np.ndarray:
@@ -454,8 +499,20 @@ class RoomWindow:
                                  self.budget.scale)
         self.title = title
         self.frame_ms: list[float] = []                 # every drawn frame's time, for the status
-        self._due: list[float] = []                     # when the frames taken from the receiver are due
+        self.tile_ms: list[float] = []                  # the recent frames' time per tile drawn (ms)
+        self._due: list[float] = []                     # when the frames that arrived are due (s)
+        self._cursors: dict[str, int] = {}              # name -> the receiver's arrivals cursor
         self._status_line = (0.0, "")
+
+    def _tile_limit(self) -> int | None:
+        """How many new tiles a frame may draw: as many as the budget holds at the
+        recent time per tile (at least one); all of them without a budget.  A frame
+        that drew every tile would hold each tile's new picture back until the last
+        one is drawn; within the budget, each goes out a frame after it is drawn."""
+        if not self.budget.enabled or len(self.tile_ms) < 3:
+            return None
+        per_tile = _percentile(self.tile_ms, 50)
+        return max(1, int(self.budget.budget_ms // max(per_tile, 1e-3)))
 
     def _status(self, now: float) -> str:
         """The overlay's quality line (its frame time set again twice a second)."""
@@ -468,11 +525,14 @@ class RoomWindow:
 
     def _news(self, receiver, now: float) -> bool:
         """Whether a participant's frame became due since the last look (cheap: the
-        receiver's queues of decoded frames, not its views)."""
+        receiver's arrivals, not its views; nothing is taken from it)."""
         delay = getattr(receiver, "delay", 0.0) or 0.0
-        for name in receiver.names():
-            for _, sent, _ in receiver.take(name):
-                self._due.append(sent + delay)
+        names = receiver.names()
+        for name in names:
+            self._cursors[name], sent = receiver.arrivals(name, self._cursors.get(name, 0))
+            self._due.extend(t + delay for t in sent)
+        for name in [n for n in self._cursors if n not in names]:
+            del self._cursors[name]
         if not self._due:
             return False
         wall = time.time()
@@ -501,6 +561,7 @@ class RoomWindow:
         wanted = True
         shown_counts: dict[str, int] = {}
         views: list = []
+        lazy = hasattr(receiver, "pose_view")
         while True:
             glfw.poll_events()
             t0 = time.perf_counter()
@@ -513,24 +574,29 @@ class RoomWindow:
             if wanted and t0 - last_draw >= 1.0 / fps:
                 wanted = False
                 last_look = t0
-                views = [v for v in receiver.views() if v.name != exclude]
+                # poses only for the tiles drawn (a frame may leave some for the next)
+                views = [v for v in (receiver.views(pose=False) if lazy else receiver.views()) if v.name != exclude]
                 status = self._status(t0)
                 if self.canvas.pending(views, self.title, status):
-                    self.canvas.draw(views, self.title, status, framebuffer=self.ctx.screen)
+                    self.canvas.draw(views, self.title, status, framebuffer=self.ctx.screen,
+                                     limit=self._tile_limit(), pose=receiver.pose_view if lazy else None)
                     glfw.swap_buffers(self.window)
                     now = time.time()
                     last_draw = t0
                     t1 = time.perf_counter()
-                    for name, frame in self.canvas.newly_shown(views):
+                    for name, frame in self.canvas.newly_shown():
                         receiver.presented(name, frame, now)
                         shown_counts[name] = shown_counts.get(name, 0) + 1
                     frames += 1
                     drew = True
                     drawn = self.canvas.stats
+                    wanted = wanted or drawn.tiles_waiting > 0        # the rest in the next frame
                     if drawn.tiles_drawn and not drawn.heads_built:
                         ms = (t1 - t0) * 1000.0
                         self.frame_ms.append(ms)
                         del self.frame_ms[:-2000]
+                        self.tile_ms.append(ms / drawn.tiles_drawn)
+                        del self.tile_ms[:-TILE_TIMES]
                         if self.budget.feed(ms, t1 - start):
                             self.canvas.set_quality(self.budget.samples, self.budget.scale)
             elapsed = time.perf_counter() - start
@@ -552,7 +618,8 @@ class RoomWindow:
                                            "scale": b.levels[lv][1], "why": why, "frame_ms": round(ms, 2)}
                                           for t, lv, why, ms in b.changes]}}
         if screenshot:
-            self.canvas.draw(views, self.title, self._status(time.perf_counter()))
+            self.canvas.draw(views, self.title, self._status(time.perf_counter()),
+                             pose=receiver.pose_view if lazy else None)
             save_png(screenshot, self.canvas.read())
         if status_file:
             with atomic_output(status_file, "w") as fh:

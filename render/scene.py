@@ -198,12 +198,14 @@ class HeadScene:
         self.mouth_visible = not self.head.lips_sealed(positions)
 
     def draw(self, camera: Camera, size: tuple[int, int], eyes: EyeState | None = None,
-             backdrop: bool = True, origin: tuple[int, int] = (0, 0)) -> None:
+             backdrop: bool = True, origin: tuple[int, int] = (0, 0), fringe: bool = True) -> None:
         """Draw the head into the bound framebuffer (viewport = ``size`` pixels at
         ``origin``, from the bottom-left), then, with ``backdrop``, the studio backdrop
         behind it.  With ``backdrop=False`` the head is left over whatever the
         framebuffer was cleared to (clear to transparent black and use
-        :meth:`draw_backdrop_under` after resolving: cheaper on software GL)."""
+        :meth:`draw_backdrop_under` after resolving: cheaper on software GL).
+        ``fringe=False``: single-sampled, the hair's soft fringe is left out (its
+        opaque cards only, without their depth sort: for small, fast pictures)."""
         ctx = self.ctx
         eyes = eyes or EyeState()
         w, h = size
@@ -240,7 +242,7 @@ class HeadScene:
         # two-pass blend of a single-sampled target must come last)
         hair_first = self.proxy_layer is not None and ctx.fbo.samples > 1
         if hair_first:
-            self.proxy_layer.draw(camera.view_matrix(), proj)
+            self.proxy_layer.draw(camera.view_matrix(), proj, fringe)
             ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
         self._draw("skin")
         if self._skull_coarse is not None:
@@ -265,7 +267,7 @@ class HeadScene:
         fbo.depth_mask = True
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
         if self.proxy_layer is not None and not hair_first:
-            self.proxy_layer.draw(camera.view_matrix(), proj)
+            self.proxy_layer.draw(camera.view_matrix(), proj, fringe)
         if backdrop:
             # at the far plane, last, so only uncovered pixels are shaded
             ctx.depth_func = "<="

@@ -101,3 +101,16 @@ def test_quad_edge_loops():
     topo = M.QuadTopology(quads)
     loop = topo.loop(n, n + 1)
     assert loop[0] == loop[-1] and sorted(loop[:-1]) == list(range(n, 2 * n))
+
+
+def test_face_normals_are_the_cross_products_of_their_edges(head):
+    """The per-coordinate gathering gives np.cross of the edges exactly, in float32 and
+    float64, on a deformed head."""
+    rng = np.random.default_rng(3)
+    t = head.triangles
+    for dtype in (np.float32, np.float64):
+        p = (head.positions + rng.normal(0, 0.05, head.positions.shape)).astype(dtype)
+        a = p[t[:, 0]]
+        got = head.normals.face_normals(p)
+        assert got.dtype == dtype
+        assert np.array_equal(got, np.cross(p[t[:, 1]] - a, p[t[:, 2]] - a))

@@ -227,3 +227,67 @@ def test_coiled_hair_has_no_card_edges(renderers, head):
             assert rough[view, True] < 0.6 * rough[view, False]
     finally:
         r.release()
+
+
+def test_the_cards_are_sorted_once_while_the_head_holds_still(gl_context, head):
+    """Single-sampled, the cards are drawn front to back, then their fringe back to
+    front: one depth sort serves both passes and every frame in which only the face
+    moves (talking); a head turn sorts them again, and the order is then right for the
+    turned head."""
+    from mpeg4face.decoder.face.rig import generic_rig
+    from mpeg4face.render.camera import frame_head, gl_bytes
+    from mpeg4face.render.proxies import ProxyLayer
+
+    layer = ProxyLayer(gl_context, Look(hair="short02"), head)
+    cam = frame_head(head.positions, "front")
+    fbo = gl_context.simple_framebuffer((64, 64))
+    rig = generic_rig()
+    proj = gl_bytes(cam.projection_matrix(1.0))
+    eye = np.asarray(cam.position, float)
+
+    def check_order(head_positions):                 # the head as it was at the sort
+        posed = layer.set.pose(head_positions)[0]
+        for p, rng, _, _, ibos, _ in layer._items:
+            near = np.frombuffer(ibos[0].read(), "i4").reshape(-1, 3)
+            far = np.frombuffer(ibos[1].read(), "i4").reshape(-1, 3)
+            assert np.array_equal(far, near[::-1])
+            d = (np.linalg.norm(posed[rng] - eye, axis=1) ** 2)[near].sum(axis=1)
+            assert np.all(np.diff(d) >= -1e-9 * d.max()), p.name       # front to back
+
+    try:
+        fbo.use()
+        values = np.zeros(68)
+        at_sort = rig.pose(values).positions
+        for k in range(6):                                   # talking: the jaw and lips move
+            values[2], values[4] = 100.0 * k, -60.0 * k      # open_jaw, lower_t_midlip
+            layer.set_positions(rig.pose(values).positions)
+            layer.draw(cam.view_matrix(), proj)
+        assert layer.sorts == 1
+        check_order(at_sort)
+        values[48] = 0.2e5                                    # head yaw, about 11 degrees
+        layer.set_positions(rig.pose(values).positions)
+        layer.draw(cam.view_matrix(), proj)
+        assert layer.sorts == 2
+        check_order(rig.pose(values).positions)
+        # without the fringe (small pictures) the opaque cards alone: no sort at all
+        values[48] = 0.4e5
+        layer.set_positions(rig.pose(values).positions)
+        layer.draw(cam.view_matrix(), proj, fringe=False)
+        assert layer.sorts == 2
+        layer.draw(cam.view_matrix(), proj)
+        assert layer.sorts == 3
+        # multisampled (alpha to coverage) no sort at all
+        ms = gl_context.framebuffer(color_attachments=[gl_context.renderbuffer((64, 64), 4, samples=4)],
+                                    depth_attachment=gl_context.depth_renderbuffer((64, 64), samples=4))
+        ms.use()
+        values[48] = -0.2e5
+        layer.set_positions(rig.pose(values).positions)
+        layer.draw(cam.view_matrix(), proj)
+        assert layer.sorts == 3
+        assert gl_context.error == "GL_NO_ERROR"
+        gl_context.detect_framebuffer(0).use()
+        ms.release()
+    finally:
+        gl_context.detect_framebuffer(0).use()
+        fbo.release()
+        layer.release()

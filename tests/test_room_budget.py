@@ -159,7 +159,9 @@ def room():
 
 
 def test_the_canvas_draws_only_the_tiles_that_changed(ctx, room):
-    canvas = RoomCanvas(ctx, (480, 360), 4)
+    # statistics lines held still: on a slow machine their twice-a-second refresh would
+    # (rightly) make a picture pending between two checks
+    canvas = RoomCanvas(ctx, (480, 360), 4, stats_every_s=1e9)
     try:
         views = room.views()
         assert canvas.pending(views, "title")
@@ -189,11 +191,78 @@ def test_the_canvas_draws_only_the_tiles_that_changed(ctx, room):
         canvas.release()
 
 
+def test_a_frame_with_a_tile_limit_draws_the_tiles_that_waited_longest(ctx, room):
+    """Within its budget a frame draws at most ``limit`` new tiles, those showing the
+    oldest frames first; the others keep their picture, stay pending and are drawn by
+    the next frames; only the tiles drawn count as shown.  The poses are computed for
+    the tiles drawn only (``Receiver.views(pose=False)`` and ``pose_view``)."""
+    rx = room.rx
+    canvas = RoomCanvas(ctx, (480, 360), 0, stats_every_s=1e9)
+    try:
+        first = {v.name: v for v in room.views()}
+        canvas.draw(list(first.values()), "t")
+        assert canvas.stats.tiles_drawn == 3
+        assert sorted(canvas.newly_shown()) == sorted((n, v.frame) for n, v in first.items())
+        room.step(slots=(2,))                                  # cal moves on alone
+        canvas.draw(room.views(), "t", limit=1)
+        assert canvas.stats.tiles_drawn == 1 and canvas.stats.tiles_waiting == 0
+        assert [n for n, _ in canvas.newly_shown()] == ["cal"]
+        room.step()                                            # then everyone
+        # ann and bea show older frames than cal: they go first, the older one first
+        order = sorted(("ann", "bea"), key=lambda n: first[n].sent_at)
+        views = rx.views(pose=False)
+        assert all(v.pose is None for v in views)              # nothing posed yet for these frames
+        posed = []
+
+        def pose(view):
+            posed.append(view.name)
+            return rx.pose_view(view)
+
+        for want, waiting in ((order[0], 2), (order[1], 1), ("cal", 0)):
+            assert canvas.pending(views, "t")
+            canvas.draw(views, "t", limit=1, pose=pose)
+            assert (canvas.stats.tiles_drawn, canvas.stats.tiles_waiting) == (1, waiting)
+            shown = canvas.newly_shown()
+            assert [n for n, _ in shown] == [want], (want, shown)
+            assert shown[0][1] == {v.name: v for v in views}[want].frame
+        assert posed == [order[0], order[1], "cal"]            # one pose per tile drawn
+        assert not canvas.pending(views, "t")
+        # the pose a view is given is the one views() computes for that moment
+        full = {v.name: v for v in rx.views()}
+        for v in views:
+            assert np.array_equal(rx.pose_view(v).pose.positions, full[v.name].pose.positions)
+        # a view that cannot be posed (its participant left) keeps its tile's picture
+        room.step(slots=(0,))
+        views = rx.views(pose=False)
+        canvas.draw(views, "t", limit=3, pose=lambda v: v)
+        assert canvas.stats.tiles_drawn == 0 and canvas.stats.tiles_waiting == 1
+        assert canvas.pending(views, "t")
+    finally:
+        canvas.release()
+
+
+def test_the_window_draws_as_many_tiles_a_frame_as_its_budget_holds():
+    from mpeg4face.render.room import FrameBudget, RoomWindow
+
+    class Probe:                    # RoomWindow's rule without a window
+        _tile_limit = RoomWindow._tile_limit
+
+        def __init__(self, budget_ms, tile_ms):
+            self.budget = FrameBudget(LEVELS, budget_ms=budget_ms or 24.0, enabled=budget_ms is not None)
+            self.tile_ms = tile_ms
+
+    assert Probe(24.0, [18.0, 17.0, 19.0])._tile_limit() == 1
+    assert Probe(24.0, [5.0, 6.0, 5.5, 40.0])._tile_limit() == 4      # the median, not one slow frame
+    assert Probe(24.0, [50.0, 60.0, 55.0])._tile_limit() == 1         # never less than one
+    assert Probe(24.0, [5.0])._tile_limit() is None                    # too few frames measured yet: all
+    assert Probe(None, [5.0, 5.0, 5.0])._tile_limit() is None          # no budget: every tile at once
+
+
 @pytest.mark.parametrize("level", range(len(LEVELS)))
 def test_every_quality_level_shows_the_faces(ctx, room, level):
     samples, scale = LEVELS[level]
-    best = RoomCanvas(ctx, (480, 360), 4)
-    canvas = RoomCanvas(ctx, (480, 360), 4)
+    best = RoomCanvas(ctx, (480, 360), 4, stats_every_s=1e9)
+    canvas = RoomCanvas(ctx, (480, 360), 4, stats_every_s=1e9)
     try:
         views = room.views()
         best.draw(views)

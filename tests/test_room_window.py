@@ -55,7 +55,7 @@ def test_the_room_window_shows_three_talking_heads(xvfb, three_senders, tmp_path
     assert sorted(st["names"]) == ["ann", "bea", "cal"] and st["tiles"] == 3
     assert all(st["states"][n] == "live" for n in st["names"])
     # talking: each face was redrawn with new frames many times
-    assert all(st["frames_shown"][n] > 15 for n in st["names"]), st["frames_shown"]
+    assert all(st["frames_shown"][n] > 15 for n in st["names"]), json.dumps(st)
     # the window's latency budget says where it stands (the level it draws at, and why it moved)
     q = st["quality"]
     assert q["adaptive"] and q["budget_ms"] > 0 and q["frame_ms_p50"] > 0

@@ -57,6 +57,7 @@ class VertexNormals:
         if tri.ndim != 2 or tri.shape[1] != 3:
             raise ValueError("triangles must be (T, 3)")
         self.triangles = tri
+        self._corners = tuple(np.ascontiguousarray(tri[:, k]) for k in range(3))
         self.n_vertices = int(n_vertices)
         t = len(tri)
         self._incidence = csr_matrix((np.ones(3 * t, np.float32), (tri.ravel(), np.repeat(np.arange(t), 3))),
@@ -64,10 +65,18 @@ class VertexNormals:
 
     def face_normals(self, positions: np.ndarray) -> np.ndarray:
         """Un-normalised triangle normals (length = twice the area)."""
-        p = positions
-        t = self.triangles
-        a = p[t[:, 0]]
-        return np.cross(p[t[:, 1]] - a, p[t[:, 2]] - a)
+        # coordinate by coordinate: gathering from contiguous rows is several times
+        # faster than gathering (T, 3) rows (the same arithmetic as np.cross, bit for bit)
+        x, y, z = np.ascontiguousarray(np.asarray(positions).T)
+        t0, t1, t2 = self._corners
+        ax, ay, az = x[t0], y[t0], z[t0]
+        ux, uy, uz = x[t1] - ax, y[t1] - ay, z[t1] - az
+        vx, vy, vz = x[t2] - ax, y[t2] - ay, z[t2] - az
+        out = np.empty((len(t0), 3), x.dtype)
+        out[:, 0] = uy * vz - uz * vy
+        out[:, 1] = uz * vx - ux * vz
+        out[:, 2] = ux * vy - uy * vx
+        return out
 
     def __call__(self, positions: np.ndarray, dtype=np.float32) -> np.ndarray:
         pos = np.asarray(positions, dtype=dtype)
