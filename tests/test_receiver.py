@@ -112,3 +112,37 @@ def test_a_lost_plane_counts_every_frame_not_shown_once():
         rx.feed(m)
     h = rx.health("ann")
     assert h.lost + h.frames == 40 and h.lost > 1 and h.resyncs == 1     # every frame counted once
+
+
+def test_arrivals_take_nothing_and_health_percentiles_follow_within_their_period():
+    """``arrivals`` gives the sender times of the frames decoded since a cursor without
+    taking them (a host's ``take`` still gets every frame); the latency percentiles are
+    taken again at most every PERCENTILES_EVERY seconds, so a render loop asking each
+    frame pays for them a few times a second."""
+    clock = Clock()
+    rx = Receiver(clock=clock, personalise=False)
+    msgs = _call(frames=30)
+    rx.feed(msgs[0])
+    for k, m in enumerate(msgs[1:11]):
+        clock.t = T0 + k / 25 + 0.003
+        rx.feed(m)
+    cursor, sent = rx.arrivals("ann")
+    assert cursor == 10 and np.allclose(sent, [T0 + k / 25 for k in range(10)])
+    assert rx.arrivals("ann", cursor) == (10, [])
+    for k, m in enumerate(msgs[11:16], start=10):
+        clock.t = T0 + k / 25 + 0.003
+        rx.feed(m)
+    cursor, sent = rx.arrivals("ann", cursor)
+    assert cursor == 15 and np.allclose(sent, [T0 + k / 25 for k in range(10, 15)])
+    assert [f for f, _, _ in rx.take("ann")] == list(range(15))        # nothing was taken
+    assert rx.arrivals("nobody") == (0, [])
+    # percentiles: 3 ms late so far; later frames 50 ms late show within the period
+    p50 = rx.health("ann").latency_p50_ms
+    assert abs(p50 - 3.0) < 0.5
+    for k, m in enumerate(msgs[16:], start=15):
+        clock.t = T0 + k / 25 + 0.050
+        rx.feed(m)
+    same = rx.health("ann", now=clock.t).latency_p50_ms
+    clock.t += receiver_module.PERCENTILES_EVERY
+    later = rx.health("ann").latency_p50_ms
+    assert later > 20.0 and same <= later
