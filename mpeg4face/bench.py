@@ -484,7 +484,9 @@ def bitstream_rows(repeat: int = 3, extra: tuple[str, ...] = (), quants=(1, 2, 4
 
     rig = generic_rig()
     head = rig.head
-    height = float(np.ptp(head.positions[:, 1]))
+    from .decoder.stream.rate import head_height
+
+    height = head_height()                  # H: the feature points' vertical extent
     here = os.path.dirname(os.path.abspath(__file__))
     samples = os.path.join(os.path.dirname(here), "samples")
     seqs = []

@@ -101,12 +101,16 @@ def test_model_overlay_sheet(tmp_path):
     _clean_error(run_cli("model", "--overlay", str(tmp_path / "nope" / "fp.png")))
 
 
-def test_bench_prints_its_table():
-    r = run_cli("bench", "--repeat", "1", "--frames", "3", "--size", "128x128", timeout=300)
+def test_bench_prints_its_table(tmp_path):
+    plot = tmp_path / "rd.png"
+    r = run_cli("bench", "--repeat", "1", "--frames", "3", "--size", "128x128", "--rd-plot", str(plot), timeout=300)
     assert r.returncode == 0, r.stderr
     for words in ("model load", "first frame", "shell to neutral.png", "steady headless frames/s",
-                  "loopback through serve", "relay on NATS", "receiver memory"):
+                  "loopback through serve", "relay on NATS", "receiver memory", "room window",
+                  "rate-distortion curves"):
         assert words in r.stdout
+    img = load_png(plot)                                  # the curves, drawn where asked
+    assert img.shape[0] > 200 and img.shape[1] > 200 and img.std() > 10
     _clean_error(run_cli("bench", "--repeat", "0"))
 
 

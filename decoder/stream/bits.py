@@ -82,6 +82,16 @@ class BitWriter:
         for k in range(n - 1, -1, -1):
             self.bit((value >> k) & 1)
 
+    def bits_at(self, at: int, n: int) -> list[int]:
+        """The ``n`` bits written from bit ``at``."""
+        return list(self._bits[at:at + n])
+
+    def insert_raw(self, at: int, bits) -> None:
+        """Put raw ``bits`` (header fields: not counted for emulation prevention) in
+        place of the one bit at ``at``, in a stretch already written (arithmetic
+        blocks count their zeros from their own start, so what follows is unchanged)."""
+        self._bits[at:at + 1] = [1 if b else 0 for b in bits]
+
     def start_code(self, code: int) -> None:
         """Byte-align (a 0 then 1s; nothing at the very start) and write ``0x000001`` +
         ``code``; resets the zero count."""

@@ -221,6 +221,37 @@ def default_ranges(fq: int):
     return [-i.copy(), i.copy(), -p.copy(), p.copy(), fq]
 
 
+def pad_before_start_code(w: BitWriter, plane_start: int) -> int:
+    """Make the plane written from bit ``plane_start`` to the end of ``w`` safe before
+    the start code that follows it; returns the bits added (0 or 4).
+
+    A decoder that peeks for the next start code at the next byte boundary (one byte on
+    from a boundary) without checking that the bits before it are stuffing, as the
+    reference lineage's ``nextbits_bytealigned`` does, skips a plane that ends, with one
+    stuffing bit, by that boundary: an inter plane of 6 or 7 bits.  Such a plane gets
+    ``skip_frames`` = 1 with a count of 0 frames (4 bits more, the same frames), which
+    takes it past the boundary."""
+    n = len(w) - plane_start
+    boundary = plane_start + 8 if plane_start % 8 == 0 else -(-plane_start // 8) * 8
+    if plane_start + n + 1 > boundary:
+        return 0
+    at = plane_start + 3                        # is_intra (0), paramset_mask (2), skip_frames
+    bits = w.bits_at(plane_start, 4)
+    if bits != [0, 0, 1, 0]:
+        raise ValueError(f"a plane of {n} bits that is not an inter plane without skipped frames")
+    w.insert_raw(at, (1, 0, 0, 0, 0))
+    return 4
+
+
+@functools.cache
+def default_range_steps() -> tuple[np.ndarray, np.ndarray]:
+    """Per FAP, the default intra and inter bounds as new-range values ``m`` (the
+    default in ``fap_quant`` 1 levels / 60, rounded up): sent, they mean the default at
+    any ``fap_quant``."""
+    _, imax, pmax = default_quantisation()
+    return _ceil_div(imax, RANGE_DELTA), _ceil_div(pmax, RANGE_DELTA)
+
+
 # --------------------------------------------------------------------------- encoder
 @dataclass
 class EncodeResult:
@@ -290,9 +321,11 @@ class PlaneEncoder:
     frame at a time, choosing causally.  Either way the planes are the same syntax and a
     decoder cannot tell them apart."""
 
-    def __init__(self, fps: float, quant: int = 1):
+    def __init__(self, fps: float, quant: int = 1, held=None):
         """``fps``: frames/s (coded to the nearest sixteenth, see :func:`encode_fba`);
-        ``quant``: fap_quant 1..31."""
+        ``quant``: fap_quant 1..31; ``held``: the ranges a decoder that keeps them
+        across intra planes holds before the first plane (:attr:`held`; None: the
+        stream starts here)."""
         if not 1 <= int(quant) <= 31:
             raise ValueError("fap_quant must be 1..31")
         self.fq = int(quant)
@@ -309,6 +342,14 @@ class PlaneEncoder:
         self.low = np.zeros(0, np.int64)                  # transmitted FAPs 3..68 (indices)
         self.clipped: dict[int, int] = {}                 # FAP number -> values clipped
         self.intra_planes = 0
+        #: the ranges ([i_min, i_max, p_min, p_max], (68,) each, coded levels) that a
+        #: decoder keeping them across intra planes holds, as the reference lineage's
+        #: does (defaults made once, at the first intra plane's fap_quant; later ones
+        #: replace only what they send): every intra plane sends the ranges where that
+        #: differs from what it means, so both kinds of decoder read the same values
+        self.held = None if held is None else [np.array(a, np.int64) for a in held]
+        self.stale_inter_ranges = False                   # this period's inter ranges differ there
+        self.plane_start = 0                              # the bit where the last plane began
 
     def set_quant(self, quant: int) -> None:
         """A new ``fap_quant`` (1..31) from the next plane on, which must be intra."""
@@ -357,6 +398,10 @@ class PlaneEncoder:
                              f"{MAX_PLANE_FRAMES_SKIP} frames can be skipped between planes")
         if not intra and self.models is None:
             raise ValueError("the first plane must be intra")
+        if not intra and self.stale_inter_ranges:
+            raise ValueError("an inter plane in a period that did not send its inter ranges, which a decoder "
+                             "keeping ranges across intra planes holds otherwise")
+        self.plane_start = len(w)
         values = np.asarray(values).astype(np.int64)
         fields = frame_fields(visemes, expressions)
         w.bit(1 if intra else 0)
@@ -438,9 +483,33 @@ class PlaneEncoder:
         self.fill = _lr_fill(types, tx)
         self.mask, self.tx = mask, tx
         self.low = np.flatnonzero(tx[2:]) + 2
+        chosen = new is not None              # by a caller that knows the period's length
         if new is None:
             new = self.needed_ranges(tx, values[None])
+        new = list(new)
         ranges = default_ranges(fq)
+        for which in range(4):
+            for k, m_ in (new[which] or {}).items():
+                bound = range_bound(m_ * RANGE_DELTA, fq)
+                ranges[NEW_RANGE_SLOT[which]][k] = -bound if which in (1, 3) else bound
+        held = self.held
+        if held is None or held[1][2] == 0:
+            # a decoder holding ranges makes the defaults at its first intra plane (while
+            # FAP 3's i_max is 0), at that plane's fap_quant
+            held = [np.array(a, np.int64) for a in default_ranges(fq)[:4]]
+        low = self.low
+        self.stale_inter_ranges = False
+        for which in range(4):
+            slot = NEW_RANGE_SLOT[which]
+            if new[which] is None and len(low) and np.any(held[slot][low] != ranges[slot][low]):
+                if which >= 2 and chosen:
+                    # the caller's period is one plane: it uses no inter range, and the
+                    # next intra plane sends them where needed
+                    self.stale_inter_ranges = True
+                    continue
+                # the default at this fap_quant, sent: (ceil(default / 60) x 60) // fap_quant
+                tops = default_range_steps()[0 if which < 2 else 1]
+                new[which] = {int(k): int(tops[k]) for k in low}
         w.bits(fq, 5)
         for g in range(10):
             lo, hi = GROUP_BOUNDS[g], GROUP_BOUNDS[g + 1]
@@ -457,9 +526,11 @@ class PlaneEncoder:
         for which in range(4):
             if flags[which]:
                 _write_new_range(w, tx, new[which])
-                for k, m_ in new[which].items():
-                    bound = range_bound(m_ * RANGE_DELTA, fq)
-                    ranges[NEW_RANGE_SLOT[which]][k] = -bound if which in (1, 3) else bound
+                slot = NEW_RANGE_SLOT[which]
+                for k in low:               # what the plane sends for every masked FAP
+                    bound = range_bound(new[which].get(int(k), 0) * RANGE_DELTA, fq)
+                    ranges[slot][k] = held[slot][k] = -bound if which in (1, 3) else bound
+        self.held = held
         self.models = _Models(_ranges_tuple(ranges))
 
     def _count_clipped(self, k: int) -> None:
@@ -518,6 +589,8 @@ def encode_fba(seq: FapSequence, quant: int = 1, intra_every: int | None = None,
         intra = i >= period_end
         # frames skipped before this plane (before the first: its frame number)
         skip = int(seq.frame_numbers[0]) if i == 0 else int(seq.frame_numbers[i] - seq.frame_numbers[i - 1] - 1)
+        if i and (intra or plane_start_codes == "all"):
+            pad_before_start_code(w, pe.plane_start)
         if intra or plane_start_codes == "all":
             w.start_code(FBA_PLANE_START_CODE)
         tx = new = None
@@ -533,6 +606,8 @@ def encode_fba(seq: FapSequence, quant: int = 1, intra_every: int | None = None,
             w, intra=intra, frame_number=int(seq.frame_numbers[i]), skip=skip, mask=mask, values=seq.values[i],
             visemes=seq.visemes[i], expressions=seq.expressions[i], tx=tx, new_ranges=new)
         sent[i] = pe.tx
+    if n:
+        pad_before_start_code(w, pe.plane_start)
     w.start_code(END_CODE)
     return EncodeResult(w.to_bytes(), rec, pe.intra_planes, pe.clipped, sent)
 

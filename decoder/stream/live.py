@@ -34,7 +34,7 @@ from ..face.tables import FAP_COUNT
 from ..limits import MAX_AU_BYTES
 from .bits import BitReader, BitstreamError, BitWriter
 from .bitstream import (END_CODE, FBA_OBJECT_START_CODE, FBA_PLANE_START_CODE, OBJECT_START_CODES,
-                        PLANE_START_CODES, RANGE_DELTA, PlaneEncoder,
+                        PLANE_START_CODES, RANGE_DELTA, PlaneEncoder, pad_before_start_code,
                         PlaneState, decode_plane, lr_pairs, transmitted_mask)
 from .fap_file import EXPRESSION_FIELDS, VISEME_FIELDS, FapSequence
 
@@ -506,13 +506,32 @@ class LiveDecoder:
 
 
 def to_fba(units) -> bytes:
-    """A file stream of access units (a plane start code before each)."""
+    """A file stream of access units (a plane start code before each).  An AU of one
+    byte (an inter plane of 6 or 7 bits and its stuffing) is written as two, with a
+    count of 0 frames skipped: a decoder that takes the bits before the next byte
+    boundary for stuffing without checking them (the reference lineage's) would skip
+    it otherwise (:func:`~.bitstream.pad_before_start_code`)."""
     parts = [_START + bytes([FBA_OBJECT_START_CODE]), b"\x7f"]       # the stuffing before the next code
     for au in units:
         parts.append(_START + bytes([FBA_PLANE_START_CODE]))
-        parts.append(au.payload)
+        parts.append(padded_payload(au.payload))
     parts.append(_START + bytes([END_CODE]))
     return b"".join(parts)
+
+
+def padded_payload(payload: bytes) -> bytes:
+    """An AU's payload as a file writes it after a start code: the same, or, for one
+    byte, the plane with ``skip_frames`` = 1 and a count of 0 (two bytes)."""
+    if len(payload) != 1:
+        return payload
+    w = BitWriter()
+    bits = [(payload[0] >> k) & 1 for k in range(7, -1, -1)]
+    end = max(i for i, b in enumerate(bits) if b == 0)              # the stuffing's 0
+    for b in bits[:end]:
+        w.bit(b)
+    if pad_before_start_code(w, 0) == 0:
+        return payload
+    return w.stuffed_bytes()
 
 
 def split_fba(data: bytes, source: str = "<bytes>") -> tuple[float, list[AccessUnit]]:

@@ -56,6 +56,7 @@ from .bitstream import (
     default_quantisation,
     default_ranges,
     lr_pairs,
+    pad_before_start_code,
     range_bound,
     transmitted_mask,
 )
@@ -73,11 +74,14 @@ def _generic():
     from ..face.rig import generic_rig
 
     rig = generic_rig()
-    return rig, float(np.ptp(rig.head.positions[:, 1]))
+    points = rig.head.feature_points.positions(rig.pose(np.zeros(FAP_COUNT, np.float32)).positions)
+    return rig, float(np.ptp(points[:, 1]))
 
 
 def head_height() -> float:
-    """The generic head's height (model units: decimetres), the error's yardstick."""
+    """H, the error's yardstick: the vertical extent of the 84 feature points of the
+    head the stream is measured on, the generic one (2.39 model units, decimetres:
+    0.1 % of it is 0.24 mm)."""
     return _generic()[1]
 
 
@@ -155,10 +159,14 @@ class RdResult:
 
 def _path(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """Integer levels, one per frame, each within ``[lo, hi]`` (lo <= hi), changing as
-    rarely as possible; a change goes to the nearest level of the longest-lasting run."""
+    rarely as possible (the runs where the bands share a level).  A change is the one
+    already made most often in this path that reaches the new run (the adaptive models
+    make a repeated difference cheap: a new one costs about log2 of the alphabet), else
+    the smallest; the first level is the one nearest 0."""
     n = len(lo)
     out = np.empty(n, np.int64)
     level = None
+    made: dict[int, int] = {}                       # change -> times made
     i = 0
     while i < n:
         a, b = lo[i], hi[i]
@@ -166,7 +174,14 @@ def _path(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         while j < n and max(a, lo[j]) <= min(b, hi[j]):
             a, b = max(a, lo[j]), min(b, hi[j])
             j += 1
-        level = min(max(0 if level is None else level, a), b)
+        if level is None or a <= level <= b:
+            level = min(max(0 if level is None else level, a), b)
+        else:
+            lo_d, hi_d = int(a - level), int(b - level)
+            known = [d for d in made if lo_d <= d <= hi_d]
+            d = max(known, key=lambda d: (made[d], -abs(d))) if known else (lo_d if lo_d > 0 else hi_d)
+            made[d] = made.get(d, 0) + 1
+            level += d
         out[i:j] = level
         i = j
     return out
@@ -230,6 +245,23 @@ def encode_rd(seq: FapSequence, max_error: float = DEFAULT_MAX_ERROR, max_intra_
         grows[0] = True
         grows[1:] = np.any(have[1:] & ~have[:-1], axis=1)
     fps = PlaneEncoder(seq.fps, 1).fps                 # the frame rate as coded
+    # once with the quantisers that twice the budgets allow; once more, where some
+    # period would also fit a coarser one, letting each such period take it where it
+    # codes smaller: the smaller stream is kept (a coarser period can cost its
+    # neighbours their ranges again, which one period alone cannot see)
+    w, rec, quants, clipped, intra_planes, coarser = _periods(seq, n, period_max, grows, target, tols, have, fields,
+                                                              tol, qp, fps, plane_start_codes, False)
+    if coarser:
+        other = _periods(seq, n, period_max, grows, target, tols, have, fields, tol, qp, fps, plane_start_codes, True)
+        if len(other[0]) < len(w):
+            w, rec, quants, clipped, intra_planes, _ = other
+    return RdResult(w.to_bytes(), rec, intra_planes, quants, float(max_error), clipped, _error_floor(seq))
+
+
+def _periods(seq, n, period_max, grows, target, tols, have, fields, tol, qp, fps, plane_start_codes, coarser):
+    """The stream, period by period: ``(writer, reconstruction, quants, clipped, intra
+    planes, whether a period would fit a coarser fap_quant)``; ``coarser``: take it
+    where it codes smaller."""
     w = BitWriter()
     w.start_code(FBA_OBJECT_START_CODE)
     rec = FapSequence(seq.version, seq.name, fps, np.zeros_like(seq.masks), np.zeros_like(seq.values),
@@ -237,15 +269,17 @@ def encode_rd(seq: FapSequence, max_error: float = DEFAULT_MAX_ERROR, max_intra_
                       source=seq.source)
     sent_before = np.zeros(FAP_COUNT, bool)
     decoder_holds = np.zeros(FAP_COUNT, np.int64)      # what the decoder shows for an unsent FAP
+    held = None                                        # the ranges a decoder holding them has
     quants, clipped, intra_planes = [], {}, 0
+    any_coarser = False
     i = 0
     while i < n:
         end = i + 1
         while end < n and end - i < period_max and not grows[end]:
             end += 1
-        best = _best_period(seq, i, end, target, tols, have[i], fields, tol, qp, sent_before, decoder_holds,
-                            fps, plane_start_codes)
-        fq, mask, trial = best
+        fq, mask, trial, fits = _best_period(seq, i, end, target, tols, have[i], fields, tol, qp, sent_before,
+                                             decoder_holds, fps, plane_start_codes, held, coarser)
+        any_coarser |= fits
         quants.append(fq)
         intra_planes += 1
         for k, c in trial.clipped.items():
@@ -254,11 +288,12 @@ def encode_rd(seq: FapSequence, max_error: float = DEFAULT_MAX_ERROR, max_intra_
         w.extend(trial.writer, 32)                    # the period after its plane start code
         rec.values[i:end] = np.clip(trial.values, -2**31 + 1, 2**31 - 1)
         rec.visemes[i:end], rec.expressions[i:end], rec.masks[i:end] = trial.visemes, trial.expressions, trial.masks
+        held = trial.held
         sent_before[2:] |= mask[2:]
         decoder_holds[2:][mask[2:]] = trial.values[-1, 2:][mask[2:]]
         i = end
     w.start_code(END_CODE)
-    return RdResult(w.to_bytes(), rec, intra_planes, quants, float(max_error), clipped, _error_floor(seq))
+    return w, rec, quants, clipped, intra_planes, any_coarser
 
 
 def interpolation_drops(target: np.ndarray, have: np.ndarray, tols: np.ndarray, qp: np.ndarray,
@@ -316,6 +351,13 @@ def interpolation_drops(target: np.ndarray, have: np.ndarray, tols: np.ndarray, 
         got = narrowed(trial)
         if got is not None:
             dropped, best = trial, got
+    # a decoder may copy a twin that is sent into one that is not (the reference
+    # lineage's interpolateLR): a twin is left to the interpolation only with the other
+    # (or when the source never sets the other)
+    for left, right in lr_pairs():
+        for a, b in ((left, right), (right, left)):
+            if dropped[a] and not dropped[b] and have[b]:
+                dropped[a] = False          # its sources stay narrowed: still within budget
     for r, (lo, hi) in (best or {}).items():
         target[:, r] = (lo + hi) / 2
         tols[:, r] = (hi - lo) / 2
@@ -360,8 +402,9 @@ def _held_fields(seq: FapSequence):
 
 
 def _best_period(seq, a, b, target, tols, have, fields, tol, qp, sent_before, decoder_holds, fps,
-                 plane_start_codes):
-    """``(fap_quant, mask (68,), trial)`` for frames ``a:b``: the candidate quants, each
+                 plane_start_codes, held=None, coarser=False):
+    """``(fap_quant, mask (68,), trial, whether a coarser fap_quant would fit)`` for
+    frames ``a:b`` (``coarser``: take that one where it codes smaller): the candidate quants, each
     planned and coded in full (a period starts with an intra plane, so its bits do not
     depend on what came before), the smallest kept.  ``target``, ``tols``: per frame,
     the value to reach and the budget around it (FAP units); ``tol``: the budgets."""
@@ -375,6 +418,13 @@ def _best_period(seq, a, b, target, tols, have, fields, tol, qp, sent_before, de
     for k in np.flatnonzero(have[2:]) + 2:
         if high or not sent_before[k] or np.any(np.abs(x[:, k] - decoder_holds[k]) > t[:, k]):
             need[k] = True
+    # a decoder may copy a twin that is sent into one that is not, whatever the group's
+    # mask type (the reference lineage's interpolateLR does): a twin held while the
+    # other is sent is sent too (where the two share a path, fap_mask_type 2 then
+    # leaves it to the decoder at no cost)
+    for left, right in lr_pairs():
+        if have[left] and have[right] and need[left] != need[right]:
+            need[left] = need[right] = True
     low = np.flatnonzero(need[2:]) + 2
     top = coarsest_quant(x, t, need, tol)
     keep = interpolation_roots(have) if high else np.zeros(FAP_COUNT, bool)
@@ -389,7 +439,32 @@ def _best_period(seq, a, b, target, tols, have, fields, tol, qp, sent_before, de
         if best is None or bits < best[0]:
             best = (bits, fq, values, ranges)
     _, fq, values, ranges = best
-    return fq, need, _Trial(seq, a, b, fq, need, values, fields, fps, plane_start_codes, ranges)
+    trial = _Trial(seq, a, b, fq, need, values, fields, fps, plane_start_codes, ranges, held)
+    coarsest = _coarsest_fitting(x, t, low, qp, top) if not (need[0] or need[1]) else top
+    if coarser and coarsest > top:
+        # a step over twice a budget may still leave a level within it in every frame of
+        # this period: the coarsest such fap_quant is coded too, and kept if smaller
+        values = _values(x, low, t, qp * coarsest, keep)
+        other = _Trial(seq, a, b, coarsest, need, values, fields, fps, plane_start_codes,
+                       _estimate(values, need, coarsest, qp, fps)[1], held)
+        if len(other.writer) < len(trial.writer):
+            return coarsest, need, other, True
+    return fq, need, trial, coarsest > top
+
+
+def _coarsest_fitting(x: np.ndarray, t: np.ndarray, low: np.ndarray, qp: np.ndarray, top: int) -> int:
+    """The coarsest ``fap_quant`` from ``top`` on at which every frame's band of every
+    FAP ``low`` (``x`` +- ``t``, FAP units) holds a level (a multiple of the step)."""
+    if not len(low):
+        return top
+    a, b = (x[:, low] - t[:, low]), (x[:, low] + t[:, low])
+    best = top
+    for fq in range(top + 1, 32):
+        step = (qp[low] * fq).astype(np.float64)
+        if np.any(np.ceil(a / step - 1e-9) > np.floor(b / step + 1e-9)):
+            break
+        best = fq
+    return best
 
 
 def fap_budgets(max_error: float) -> np.ndarray:
@@ -518,9 +593,9 @@ class _Trial:
     """One intra period coded at one ``fap_quant``: its bits (from its plane start code)
     and what a decoder reconstructs."""
 
-    def __init__(self, seq, a, b, fq, mask, values, fields, fps, plane_start_codes, ranges=None):
+    def __init__(self, seq, a, b, fq, mask, values, fields, fps, plane_start_codes, ranges=None, held=None):
         vis, exp = fields
-        pe = PlaneEncoder(fps, fq)
+        pe = PlaneEncoder(fps, fq, held)
         w = BitWriter()
         n = b - a
         self.values = np.zeros((n, FAP_COUNT), np.int64)
@@ -534,6 +609,8 @@ class _Trial:
         for i in range(a, b):
             intra = i == a
             skip = int(seq.frame_numbers[0]) if i == 0 else int(seq.frame_numbers[i] - seq.frame_numbers[i - 1] - 1)
+            if i > a and plane_start_codes == "all":
+                pad_before_start_code(w, pe.plane_start)
             if intra or plane_start_codes == "all":
                 w.start_code(FBA_PLANE_START_CODE)
             j = i - a
@@ -543,5 +620,9 @@ class _Trial:
             self.masks[j] = mask
             for dst, _src in pe.fill:
                 self.masks[j, dst] = True
+        # a start code follows every period (the next one's, or the end code); the
+        # period starts at a start code, so its bits keep their place in the byte
+        pad_before_start_code(w, pe.plane_start)
         self.writer = w
         self.clipped = pe.clipped
+        self.held = pe.held                   # the ranges a decoder holding them has after it
