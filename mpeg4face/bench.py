@@ -573,8 +573,10 @@ def bitstream_rows(repeat: int = 3, extra: tuple[str, ...] = (), quants=(1, 2, 4
     if rd_plot:
         from .rd_plot import draw_rd_curves, rd_curve
 
-        curves = {name: rd_curve(seq) for name, seq in seqs if not name.startswith("emotion")}
-        curves.update({name.split(" (")[0]: rd_curve(seq) for name, seq in seqs if name.startswith("emotion")})
+        budgets = {} if repeat >= 3 else {"budgets": (0.05, 0.2, 1.0)}     # quick runs: three points a curve
+        curves = {name: rd_curve(seq, **budgets) for name, seq in seqs if not name.startswith("emotion")}
+        curves.update({name.split(" (")[0]: rd_curve(seq, **budgets) for name, seq in seqs
+                       if name.startswith("emotion")})
         draw_rd_curves(curves, rd_plot)
         rows.append(_row(f"bitstream: rate-distortion curves of --max-error drawn into {rd_plot}", len(curves),
                          "streams", "", None))

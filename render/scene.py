@@ -14,6 +14,9 @@ import moderngl
 import numpy as np
 
 from ..decoder.face.head import IRIS_COLOR, MATERIALS, MOUTH_SOLID_MATERIALS, HeadModel
+
+#: the most points of the mouth's opening the shaders clip to (shaders/mouth_clip.glsl)
+MOUTH_CLIP_MAX = 48
 from ..decoder.face.proxies import Look
 from .camera import Camera, gl_bytes
 from .context import check_gl_error
@@ -256,7 +259,13 @@ class HeadScene:
                 self._vaos["skull"].render(moderngl.TRIANGLES, vertices=3 * len(tri))
                 ctx.depth_func = "<"
         if self.mouth_visible:
+            clip = self.mouth_clip(camera, (w, h), origin)
+            skin["u_clip_n"].value = len(clip)
+            if len(clip):
+                skin["u_clip"].write(np.ascontiguousarray(np.pad(clip, ((0, MOUTH_CLIP_MAX - len(clip)), (0, 0))),
+                                                          "f4"))
             self._draw("mouth")
+            skin["u_clip_n"].value = 0
         self._draw("eye")
         # the cornea adds its highlight over the eyeball, without writing depth
         fbo = ctx.fbo
@@ -273,6 +282,21 @@ class HeadScene:
             ctx.depth_func = "<="
             self._draw_backdrop()
             ctx.depth_func = "<"
+
+    def mouth_clip(self, camera: Camera, size: tuple[int, int], origin: tuple[int, int] = (0, 0)) -> np.ndarray:
+        """The mouth's opening (the inner lip contour of the current pose) in window
+        pixels for a draw at ``size`` from ``origin``: ``(K, 2)``, K <= MOUTH_CLIP_MAX
+        (empty: no clipping; a contour behind the camera, or none)."""
+        loop = self.head.mouth_opening
+        if not 3 <= len(loop) <= MOUTH_CLIP_MAX or self.positions is None:
+            return np.zeros((0, 2), np.float32)
+        w, h = size
+        p = np.c_[np.asarray(self.positions, float)[loop], np.ones(len(loop))]
+        clip = (camera.projection_matrix(w / h) @ camera.view_matrix() @ p.T).T
+        if np.any(clip[:, 3] <= 1e-9):
+            return np.zeros((0, 2), np.float32)
+        ndc = clip[:, :2] / clip[:, 3:4]
+        return np.c_[origin[0] + (ndc[:, 0] + 1) * 0.5 * w, origin[1] + (ndc[:, 1] + 1) * 0.5 * h].astype(np.float32)
 
     def _draw(self, group: str) -> None:
         vao = self._vaos.get(group)

@@ -11,7 +11,12 @@ in vec2 v_uv;
 
 out vec4 f_color;
 
+#include "mouth_clip.glsl"
+
 void main() {
+    if (outside_mouth(gl_FragCoord.xy)) {
+        discard;
+    }
     vec3 albedo = texture(u_atlas, v_uv).rgb;
     f_color = vec4(to_srgb(albedo * v_light + v_spec), 1.0);
 }

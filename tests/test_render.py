@@ -114,10 +114,11 @@ def test_sealed_lips_hide_the_mouth_and_parted_lips_show_it(renderer, head, fp):
     b = renderer.render(camera=cam)  # (no new positions: the same pose, forced flag)
     d = _diff(a, b).max(axis=2)
     assert (d > 8).sum() <= 0.0005 * d.size, (d > 8).sum()    # at most a few seam pixels
-    # part the lips (one contact pair 1 mm apart) and push the lower teeth out in front of
-    # the face so that a front camera must see them when the mouth parts are drawn
+    # part the lips (the lower lip's inner edge 1 cm down) and push the lower teeth out
+    # in front of the face so that a front camera must see them, through the opening,
+    # when the mouth parts are drawn
     p = head.positions.copy()
-    p[head.lip_pairs[len(head.lip_pairs) // 2, 1]] -= (0.0, 0.01, 0.0)
+    p[head.contours["lip_inner_lower"]] -= (0.0, 0.1, 0.0)
     p[head.part("teeth_lower")] += (0.0, 0.0, 0.3)
     opened = renderer.render(positions=p, camera=cam)
     assert sc.mouth_visible
@@ -151,3 +152,27 @@ def test_fap_frames_match_their_references(renderer, name, sample, frame, view):
     # and the frame is not the neutral face
     changed = _diff(img, renderer.render(positions=renderer.head.positions, view=view)).max(axis=2) > 20
     assert changed.sum() > 40
+
+
+def test_teeth_pushed_through_the_chin_stay_hidden(renderer, head, fp):
+    """The mouth's solid parts show only through the inner lip contour: lower teeth
+    moved down onto the chin and out in front of it are not drawn there, while the
+    same teeth do show through the parted lips."""
+    cam = Camera(tuple(fp["2.2"] + (0.0, -0.25, 0.0)), 4.0, 0.0, 0.0, 12.0)
+    p = head.positions.copy()
+    p[head.contours["lip_inner_lower"]] -= (0.0, 0.05, 0.0)          # the lips parted
+    bare = p.copy()
+    p[head.part("teeth_lower")] += (0.0, -0.35, 0.3)                 # on the chin, in front of it
+    renderer.scene.set_positions(p)
+    assert renderer.scene.mouth_visible
+    chin = renderer.render(positions=p, camera=cam)
+    renderer.scene.set_positions(bare)
+    renderer.scene.mouth_visible = False
+    skin = renderer.render(camera=cam)
+    x, y, _ = cam.project(np.array([fp["2.1"]]), (256, 256))[0]       # the chin
+    patch = (slice(int(y) - 12, int(y) + 4), slice(int(x) - 10, int(x) + 11))
+    assert chin[patch].size
+    assert _diff(chin[patch], skin[patch]).max() <= 8
+    # and the scene's clip is the lips' inner contour, projected
+    loop = renderer.scene.mouth_clip(cam, (256, 256))
+    assert len(loop) == len(head.mouth_opening) >= 30

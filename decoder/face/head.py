@@ -177,6 +177,19 @@ class HeadModel:
             self._cache["fapu"] = fapu_from_feature_points(self.feature_point_positions(), "generic head")
         return self._cache["fapu"]
 
+    @property
+    def mouth_opening(self) -> np.ndarray:
+        """The inner lip contour as one loop of vertex indices (the upper lip's inner
+        edge from the +x corner, then the lower one's back): what bounds the mouth's
+        opening (empty if the head has no such contours)."""
+        if "mouth_opening" not in self._cache:
+            up = self.contours.get("lip_inner_upper", np.zeros(0, np.int64))
+            low = self.contours.get("lip_inner_lower", np.zeros(0, np.int64))
+            loop = [int(v) for v in up] + [int(v) for v in low[::-1]]
+            out = [v for i, v in enumerate(loop) if v != loop[i - 1]] if len(loop) > 2 else []
+            self._cache["mouth_opening"] = np.asarray(out, np.int64)
+        return self._cache["mouth_opening"]
+
     def lips_sealed(self, positions: np.ndarray, tolerance: float = 2e-4) -> bool:
         """True when no pair along the lip contact line is further apart than in the
         neutral face (plus ``tolerance``, model units): nothing inside the mouth shows."""
