@@ -12,10 +12,12 @@ in vec3 in_normal;      // unit, model space
 in float in_ao;         // baked ambient occlusion, 1 = open
 in float in_material;   // material id (see decoder.head.MATERIALS)
 in vec2 in_uv;          // atlas coordinates, (0, 0) = top-left of the atlas image
+in vec3 in_albedo;      // linear RGB of the head's own material (the teeth take it)
 
 out vec3 v_light;       // diffuse irradiance (linear, AO applied)
 out vec3 v_spec;        // specular radiance (linear)
 out vec2 v_uv;
+out vec4 v_fixed;       // rgb: a material's own albedo (linear), a: 1 where it replaces the atlas
 
 void main() {
     vec4 p = u_view * vec4(in_position, 1.0);
@@ -29,5 +31,7 @@ void main() {
     float shin = m == 0 ? 18.0 : (m == 4 ? 40.0 : 35.0);
     v_spec = key_specular(n, v, shin) * spec_k * ao;
     v_uv = in_uv;
+    // teeth keep their ivory material: a photo's mouth picture tints them grey-green
+    v_fixed = vec4(in_albedo, m == 4 ? 1.0 : 0.0);
     gl_Position = u_proj * p;
 }

@@ -110,3 +110,33 @@ def test_the_samples_show_teeth_only_through_the_opening(heads):
 def test_every_real_world_stream_shows_teeth_only_through_the_opening(heads):
     report = _check(heads, sorted(glob.glob(os.path.join(REAL, "**", "*.fap"), recursive=True)))
     assert all(seen > 50 for _, seen in report), report
+
+
+def test_a_photo_head_keeps_ivory_teeth(gl_context, heads):
+    """Teeth take their own material, never the photo's colours: with the atlas made
+    pure green, the teeth seen through the opening (the depth buffer says where the
+    mouth's parts are the front surface) are still near-grey and bright."""
+    from dataclasses import replace
+
+    rig, _, _ = heads["grace_hopper.json"]
+    head = rig.head
+    green = np.zeros_like(head.texture.atlas)
+    green[..., 1] = 200
+    head = replace(head, texture=replace(head.texture, atlas=green), _cache={})
+    pair = _Pair(gl_context, head)
+    from mpeg4face.render.camera import frame_head
+
+    seq = read_fap(os.path.join(SAMPLES, "speech.fap"))
+    cam = frame_head(head.positions, "front")
+    pose = FaceRig(head).pose(resolve_sequence(seq)[20]).positions
+    r = pair.full
+    img = r.render(positions=pose, camera=cam).astype(int)
+    front = r.read_depth()
+    r.scene.mouth_visible = False
+    r.target.render(r.scene, cam)
+    parts = front < r.read_depth() - 1e-5
+    px = img[parts]
+    teeth = (px.min(axis=1) > 110) & (px.max(axis=1) - px.min(axis=1) < 40)
+    assert parts.sum() > 30 and teeth.sum() > 10, (parts.sum(), teeth.sum())
+    skin = img[~parts & (img[..., 1] > img[..., 0] + 60)]
+    assert len(skin) > 1000                                # the rest of the face is the green photo
