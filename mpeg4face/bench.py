@@ -519,7 +519,8 @@ def bitstream_rows(repeat: int = 3, extra: tuple[str, ...] = (), quants=(1, 2, 4
         ascii_xz = len(lzma.compress(format_fap(seq).encode("latin-1"), preset=9))
         frames = len(seq)
         results = {}
-        for q in range(1, 32):
+        # a quick run (tests) sweeps fewer quantisers: the coarsest within the target is then approximate
+        for q in range(1, 32) if repeat >= 3 else (1, 2, 3, 4, 6, 8, 12, 16, 24, 31):
             res = encode_fba(seq, quant=q)
             dec, _ = decode_fba(res.data)
             err = float(np.linalg.norm(fps_of(dec, resolve_sequence(dec)) - ref, axis=2).max()) / height * 100

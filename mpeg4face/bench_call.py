@@ -478,7 +478,7 @@ def call_rows(quick: bool = False) -> list[dict]:
     """Every live-call row; ``quick``: short runs that only show the rows work (tests;
     the hostile peers' rows run in tests/test_hostile_peers.py instead)."""
     if quick:
-        return latency_rows(3.0) + room_rows(1.5, 1.5, rounds=1) + relay_rows((4,), 3.0, processes=(1,)) + \
+        return latency_rows(4.0) + room_rows(1.5, 1.5, rounds=1) + relay_rows((4,), 3.0, processes=(1,)) + \
             soak_rows(1.0)
     rows = latency_rows(10.0)
     rows += latency_rows(10.0, samples=0)

@@ -46,9 +46,12 @@ def _as_sequence(lin, fps: float) -> FapSequence:
                        exp.astype(np.int16), lin.numbers)
 
 
-def check(source: FapSequence, data: bytes, budget: float | None, what: str) -> dict:
-    """The lineage model against our decoder on ``data``; ``budget``: the stream's (%
-    of H), else the values it shows alone must be what our player shows."""
+def check(source: FapSequence, data, budget: float | None, what: str) -> dict:
+    """The lineage model against our decoder on ``data`` (bytes, or an encode_rd result,
+    whose floor then counts); ``budget``: the stream's (% of H), else the values it
+    shows alone must be what our player shows."""
+    floor = getattr(data, "error_floor", 0.0)
+    data = getattr(data, "data", data)
     ours, _ = decode_fba(data)
     try:
         lin = lineage_decode(data)
@@ -80,13 +83,8 @@ def check(source: FapSequence, data: bytes, budget: float | None, what: str) -> 
         assert not bad.any(), f"{what}: a copied twin the player shows otherwise"
     else:
         err = stream_error(source, _as_sequence(lin, ours.fps))
-        assert err.max() <= budget_floor(source, budget) + 1e-9, f"{what}: {err.max():.4f} % in the lineage"
+        assert err.max() <= max(budget, floor) + 1e-9, f"{what}: {err.max():.4f} % in the lineage"
     return {"copies": int(only.sum())}
-
-
-def budget_floor(source: FapSequence, budget: float) -> float:
-    """The budget, or the syntax's floor where that is above it (half the finest step)."""
-    return max(budget, encode_rd(source, budget).error_floor)
 
 
 def _live(seq, quant=None, max_error=None):
@@ -108,14 +106,17 @@ def test_every_stream_we_write_reads_in_the_lineage_as_in_ours(path):
     name = os.path.basename(path)
     for q in QUANTS:
         check(seq, encode_fba(seq, quant=q).data, None, f"{name} --quant {q}")
-    check(seq, encode_fba(seq, quant=4, plane_start_codes="all").data, None, f"{name} --quant 4, every plane's code")
     for e in BUDGETS:
-        check(seq, encode_rd(seq, e).data, e, f"{name} --max-error {e}")
-    check(seq, encode_rd(seq, 0.1, interpolation=False).data, 0.1, f"{name} --send-interpolated")
-    check(seq, encode_rd(seq, 0.1, max_intra_period=100).data, 0.1, f"{name} --max-intra-period 4")
-    for q in (1, 12):
-        check(seq, to_fba(_live(seq, quant=q)), None, f"{name} live --quant {q}")
+        check(seq, encode_rd(seq, e), e, f"{name} --max-error {e}")
+    check(seq, encode_rd(seq, 0.1, interpolation=False), 0.1, f"{name} --send-interpolated")
+    check(seq, to_fba(_live(seq, quant=12)), None, f"{name} live --quant 12")
     check(seq, to_fba(_live(seq, max_error=0.1)), 0.1, f"{name} live --max-error 0.1")
+    if path in SAMPLES:
+        # the other options once per sample (they share the code paths above)
+        check(seq, encode_fba(seq, quant=4, plane_start_codes="all").data, None,
+              f"{name} --quant 4, every plane's code")
+        check(seq, encode_rd(seq, 0.1, max_intra_period=100), 0.1, f"{name} --max-intra-period 4")
+        check(seq, to_fba(_live(seq, quant=1)), None, f"{name} live --quant 1")
 
 
 # ---------------------------------------------------------------------- each cause alone
@@ -177,7 +178,7 @@ def test_a_twin_held_while_the_other_moves_is_sent():
     show the moving brow on both sides: the held one is sent too."""
     seq = _twins_seq()
     res = encode_rd(seq, 0.1)
-    stats = check(seq, res.data, 0.1, "twins")
+    stats = check(seq, res, 0.1, "twins")
     assert stats["copies"] == 0
     ours, _ = decode_fba(res.data)
     assert ours.masks[30:, 31].all() and np.abs(ours.values[30:, 31] - 200).max() <= fap_budgets(0.1)[31]
