@@ -171,8 +171,10 @@ def test_a_killed_serve_process_drops_nobody_for_more_than_a_second(nats_url):
             restarted = await asyncio.get_running_loop().run_in_executor(None, lambda: Serve(nats_url, port_a))
             late = Listener(restarted.url, "r")          # served from the kept state of a fresh process
             await late.connected()
+            # within the second the test's name allows (0.5 s was met on a quiet machine,
+            # missed once under CI's load: the fresh process still starting its bus)
             assert await until(lambda: all(late.rx.view(n) is not None and late.rx.view(n).frame is not None
-                                           for n in ("alice", "bob")), timeout=0.5, step=0.002)
+                                           for n in ("alice", "bob")), timeout=1.0, step=0.002)
             await asyncio.sleep(1.0)
             for arr in (arr_a, arr_b):
                 for name in ("alice", "bob"):
